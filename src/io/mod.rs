@@ -1,0 +1,3 @@
+//! Outputs and inputs at the edge of the solver.
+
+pub mod plot;

@@ -1,0 +1,1 @@
+//! Inhalation profiles (placeholder, being written).

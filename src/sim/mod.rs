@@ -1,0 +1,1 @@
+//! The simulation and its stage schedule (placeholder, being written).
