@@ -1,1 +1,4 @@
 //! The one integration-test binary (each extra binary would relink the whole dependency tree).
+
+mod cli;
+mod output;

@@ -1,0 +1,534 @@
+//! The case-file sections owned by the case module. `[geometry]` and `[drive]` belong to their
+//! modules ([`crate::geometry::GeometryConfig`], [`crate::profile::DriveConfig`]).
+//!
+//! Every field documents its unit and default; units are in the key names. Material values are
+//! the paper's Table 3 unless stated.
+
+use serde::{Deserialize, Serialize};
+
+use super::problems::{Problems, join};
+
+/// `[case]`: identity and clock of the run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CaseInfo {
+    /// Name of the case, used for the default output folder and the stream keys. Required.
+    pub name: String,
+    /// Free text shown by `dpisim check`. Default: empty.
+    #[serde(default)]
+    pub description: String,
+    /// Simulated time to reach, s. Default 1.4 (the paper's t_tot).
+    #[serde(default = "default_end_time_s")]
+    pub end_time_s: f64,
+    /// The one seed of every random choice (cup filling, turbulent dispersion). Default 1.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+}
+
+fn default_end_time_s() -> f64 {
+    1.4
+}
+fn default_seed() -> u64 {
+    1
+}
+
+/// How the air flow is computed (DESIGN.md §3).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Fidelity {
+    /// Full unsteady RANS, the paper's model and the reference.
+    Transient,
+    /// Library of steady solutions interpolated at Q(t); 1-way coupled.
+    QuasiSteady,
+    /// Pseudo-time iteration to a steady state at the final drive value.
+    Steady,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Turbulence {
+    Laminar,
+    /// Menter (2003) k-omega SST with automatic wall treatment.
+    KOmegaSst,
+}
+
+/// `[fluid]`: air properties and solver choices (paper §2.2.1, Table 3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FluidConfig {
+    /// Solve the air flow at all. Default true; false gives a DEM-only scene.
+    pub enabled: bool,
+    /// `transient` | `quasi_steady` | `steady`. Default `transient`.
+    pub fidelity: Fidelity,
+    /// `k_omega_sst` | `laminar`. Default `k_omega_sst`.
+    pub turbulence: Turbulence,
+    /// Air density, kg/m^3. Default 1.16.
+    pub density_kg_m3: f64,
+    /// Dynamic viscosity, Pa s. Default 18.27e-6.
+    pub viscosity_pa_s: f64,
+    /// Speed of sound for the Mach-number check, m/s. Default 343.
+    pub sound_speed_m_s: f64,
+    /// Largest advective Courant number of the adaptive step. Default 0.5 (the paper's Co).
+    pub courant_max: f64,
+    /// Cap on the fluid step, s. Default 2e-6 (the paper's dt_CFD).
+    pub dt_max_s: f64,
+    /// Relative residual at which the pressure Poisson solve stops. Default 1e-6.
+    pub pressure_tolerance: f64,
+    /// Turbulence intensity of air entering the inlets, fraction. Default 0.05 (assumption).
+    pub inlet_turbulence_intensity: f64,
+    /// Turbulence length scale at the inlets, mm. Default 0.1 (~7% of the 1.5 mm inlet width).
+    pub inlet_length_scale_mm: f64,
+}
+
+impl Default for FluidConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            fidelity: Fidelity::Transient,
+            turbulence: Turbulence::KOmegaSst,
+            density_kg_m3: 1.16,
+            viscosity_pa_s: 18.27e-6,
+            sound_speed_m_s: 343.0,
+            courant_max: 0.5,
+            dt_max_s: 2e-6,
+            pressure_tolerance: 1e-6,
+            inlet_turbulence_intensity: 0.05,
+            inlet_length_scale_mm: 0.1,
+        }
+    }
+}
+
+impl FluidConfig {
+    pub fn validate(&self, at: &str, p: &mut Problems) {
+        p.positive(at, "density_kg_m3", self.density_kg_m3);
+        p.positive(at, "viscosity_pa_s", self.viscosity_pa_s);
+        p.positive(at, "sound_speed_m_s", self.sound_speed_m_s);
+        p.in_range(at, "courant_max", self.courant_max, 1e-3, 1.0);
+        p.positive(at, "dt_max_s", self.dt_max_s);
+        p.in_range(at, "pressure_tolerance", self.pressure_tolerance, 1e-14, 1e-2);
+        p.in_range(at, "inlet_turbulence_intensity", self.inlet_turbulence_intensity, 0.0, 1.0);
+        p.positive(at, "inlet_length_scale_mm", self.inlet_length_scale_mm);
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SizeDistribution {
+    /// Diameters uniform between the bounds, by particle count.
+    UniformByNumber,
+    /// Diameters uniform between the bounds, by mass.
+    UniformByMass,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NormalModel {
+    Hertz,
+    /// Linear spring, for tests.
+    Hooke,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TangentialModel {
+    /// Mindlin spring with history and Coulomb limit.
+    Mindlin,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RollingModel {
+    None,
+    /// Constant directional torque (the paper's choice).
+    Cdt,
+    /// Elastic-plastic spring-dashpot.
+    Epsd,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CohesionModel {
+    /// The paper's runs: no cohesion.
+    None,
+    /// Simplified JKR with a cohesion energy density.
+    SimplifiedJkr,
+}
+
+/// `[carriers.contact]`: one slot per mechanism (LIGGGHTS `pair_style gran model hertz tangential
+/// history rolling_friction cdt`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ContactConfig {
+    /// `hertz` | `hooke`. Default `hertz`.
+    pub normal: NormalModel,
+    /// `mindlin`. Default `mindlin`.
+    pub tangential: TangentialModel,
+    /// `none` | `cdt` | `epsd`. Default `cdt`.
+    pub rolling: RollingModel,
+    /// `none` | `simplified_jkr`. Default `none`.
+    pub cohesion: CohesionModel,
+    /// Whether the damped normal force may pull the spheres together just before separation.
+    /// Default false: clipped at zero (the effective restitution is then slightly higher).
+    pub allow_attractive_normal_force: bool,
+}
+
+impl Default for ContactConfig {
+    fn default() -> Self {
+        Self {
+            normal: NormalModel::Hertz,
+            tangential: TangentialModel::Mindlin,
+            rolling: RollingModel::Cdt,
+            cohesion: CohesionModel::None,
+            allow_attractive_normal_force: false,
+        }
+    }
+}
+
+/// Interaction coefficients of one pair kind (particle-particle or particle-wall).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PairConfig {
+    /// Coefficient of restitution, (0, 1]. Default 0.5 (the paper's figures).
+    pub restitution: f64,
+    /// Coulomb sliding friction coefficient. Default 0.8.
+    pub sliding_friction: f64,
+    /// Rolling friction coefficient. Default 0.8.
+    pub rolling_friction: f64,
+    /// Cohesion energy density of simplified JKR, J/m^3. Default 0.
+    pub cohesion_energy_density_j_m3: f64,
+}
+
+impl Default for PairConfig {
+    fn default() -> Self {
+        Self { restitution: 0.5, sliding_friction: 0.8, rolling_friction: 0.8, cohesion_energy_density_j_m3: 0.0 }
+    }
+}
+
+impl PairConfig {
+    fn validate(&self, at: &str, p: &mut Problems) {
+        // e = 0 makes the LIGGGHTS damping coefficient infinite; e > 1 creates energy.
+        p.in_range(at, "restitution", self.restitution, 1e-3, 1.0);
+        p.in_range(at, "sliding_friction", self.sliding_friction, 0.0, 10.0);
+        p.in_range(at, "rolling_friction", self.rolling_friction, 0.0, 10.0);
+        p.non_negative(at, "cohesion_energy_density_j_m3", self.cohesion_energy_density_j_m3);
+    }
+}
+
+/// `[carriers]`: the lactose carrier dose (paper §2.2.2, Table 3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CarriersConfig {
+    /// Simulate carriers at all. Default true.
+    pub enabled: bool,
+    /// Dose mass, mg. Default 10.
+    pub dose_mg: f64,
+    /// Smallest carrier diameter, um. Default 212.
+    pub diameter_min_um: f64,
+    /// Largest carrier diameter, um. Default 355.
+    pub diameter_max_um: f64,
+    /// `uniform_by_number` | `uniform_by_mass`. Default `uniform_by_number`.
+    pub size_distribution: SizeDistribution,
+    /// Particle density, kg/m^3. Default 1525.
+    pub density_kg_m3: f64,
+    /// Particle Young modulus, Pa. Default 5e6.
+    pub young_modulus_pa: f64,
+    /// Particle Poisson ratio. Default 0.45.
+    pub poisson_ratio: f64,
+    /// Wall Young modulus, Pa. Default 1e7.
+    pub wall_young_modulus_pa: f64,
+    /// Wall Poisson ratio. Default 0.45.
+    pub wall_poisson_ratio: f64,
+    /// DEM sub-steps per fluid step. Default 10 (dt_DEM = dt_CFD / 10, the paper's choice).
+    pub substeps: u32,
+    pub contact: ContactConfig,
+    pub particle_particle: PairConfig,
+    pub particle_wall: PairConfig,
+}
+
+impl Default for CarriersConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            dose_mg: 10.0,
+            diameter_min_um: 212.0,
+            diameter_max_um: 355.0,
+            size_distribution: SizeDistribution::UniformByNumber,
+            density_kg_m3: 1525.0,
+            young_modulus_pa: 5e6,
+            poisson_ratio: 0.45,
+            wall_young_modulus_pa: 1e7,
+            wall_poisson_ratio: 0.45,
+            substeps: 10,
+            contact: ContactConfig::default(),
+            particle_particle: PairConfig::default(),
+            particle_wall: PairConfig::default(),
+        }
+    }
+}
+
+impl CarriersConfig {
+    pub fn validate(&self, at: &str, p: &mut Problems) {
+        p.positive(at, "dose_mg", self.dose_mg);
+        p.positive(at, "diameter_min_um", self.diameter_min_um);
+        p.positive(at, "diameter_max_um", self.diameter_max_um);
+        if self.diameter_min_um > self.diameter_max_um {
+            p.push(
+                join(at, "diameter_max_um"),
+                format!("a value >= diameter_min_um = {}", self.diameter_min_um),
+                self.diameter_max_um,
+            );
+        }
+        p.positive(at, "density_kg_m3", self.density_kg_m3);
+        p.positive(at, "young_modulus_pa", self.young_modulus_pa);
+        p.in_range(at, "poisson_ratio", self.poisson_ratio, -0.99, 0.5);
+        p.positive(at, "wall_young_modulus_pa", self.wall_young_modulus_pa);
+        p.in_range(at, "wall_poisson_ratio", self.wall_poisson_ratio, -0.99, 0.5);
+        if self.substeps == 0 {
+            p.push(join(at, "substeps"), "an integer >= 1", 0);
+        }
+        self.particle_particle.validate(&join(at, "particle_particle"), p);
+        self.particle_wall.validate(&join(at, "particle_wall"), p);
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CouplingMode {
+    /// Particles feel the fluid and the fluid feels them (the paper's model A, 4-way).
+    FourWay,
+    /// Particles feel the fluid only.
+    OneWay,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum DragModel {
+    DiFelice,
+    Gidaspow,
+    KochHill,
+    SchillerNaumann,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LiftModel {
+    None,
+    /// Saffman shear lift with Mei's correction.
+    SaffmanMei,
+}
+
+/// `[coupling]`: fluid-particle exchange (paper §2.2.3).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CouplingConfig {
+    /// `four_way` | `one_way`. Default `four_way`.
+    pub mode: CouplingMode,
+    /// `di_felice` | `gidaspow` | `koch_hill` | `schiller_naumann`. Default `di_felice`.
+    pub drag: DragModel,
+    /// `none` | `saffman_mei`. Default `none` (the paper found its effect negligible).
+    pub lift: LiftModel,
+    /// Magnus (rotation) lift, which the paper's software lacked. Default false.
+    pub magnus_lift: bool,
+    /// Pressure-gradient force on particles. Default true.
+    pub pressure_gradient_force: bool,
+    /// Viscous (stress divergence) force on particles. Default true.
+    pub viscous_force: bool,
+    /// Length of the diffusive smoothing of exchange fields, um. Default 240 (the paper's l_s).
+    pub smoothing_length_um: f64,
+}
+
+impl Default for CouplingConfig {
+    fn default() -> Self {
+        Self {
+            mode: CouplingMode::FourWay,
+            drag: DragModel::DiFelice,
+            lift: LiftModel::None,
+            magnus_lift: false,
+            pressure_gradient_force: true,
+            viscous_force: true,
+            smoothing_length_um: 240.0,
+        }
+    }
+}
+
+impl CouplingConfig {
+    pub fn validate(&self, at: &str, p: &mut Problems) {
+        p.non_negative(at, "smoothing_length_um", self.smoothing_length_um);
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Dispersion {
+    None,
+    /// Gosman-Ioannides eddy interaction from k and omega.
+    GosmanIoannides,
+}
+
+/// `[fines]`: fine API particles as one-way tracers (paper §2.2.4). They are released in the cup
+/// when the powder is exposed: at t = 0 without a dose protector, at its opening otherwise.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FinesConfig {
+    /// Track fines at all. Default true.
+    pub enabled: bool,
+    /// Number of tracers. Default 1000.
+    pub count: u32,
+    /// Tracer diameter, um. Default 3.
+    pub diameter_um: f64,
+    /// Tracer density, kg/m^3. Default 1525 (lactose surrogate).
+    pub density_kg_m3: f64,
+    /// Wall restitution. Default 0.05 (the paper: e < 0.15 matches the measured emission).
+    pub restitution: f64,
+    /// Wall sliding friction. Default 0.5.
+    pub sliding_friction: f64,
+    /// Tracer step, s. Default 5e-6 (the paper's dt_LT).
+    pub dt_s: f64,
+    /// `gosman_ioannides` | `none`. Default `gosman_ioannides`.
+    pub dispersion: Dispersion,
+}
+
+impl Default for FinesConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            count: 1000,
+            diameter_um: 3.0,
+            density_kg_m3: 1525.0,
+            restitution: 0.05,
+            sliding_friction: 0.5,
+            dt_s: 5e-6,
+            dispersion: Dispersion::GosmanIoannides,
+        }
+    }
+}
+
+impl FinesConfig {
+    pub fn validate(&self, at: &str, p: &mut Problems) {
+        if self.enabled && self.count == 0 {
+            p.push(join(at, "count"), "an integer >= 1 when fines are enabled", 0);
+        }
+        p.positive(at, "diameter_um", self.diameter_um);
+        p.positive(at, "density_kg_m3", self.density_kg_m3);
+        p.in_range(at, "restitution", self.restitution, 0.0, 1.0);
+        p.in_range(at, "sliding_friction", self.sliding_friction, 0.0, 10.0);
+        p.positive(at, "dt_s", self.dt_s);
+    }
+}
+
+/// `[dose_protector]`: the NEXThaler's breath-actuated cover of the cup.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DoseProtectorConfig {
+    /// Cover the cup until the trigger pressure drop is reached. Default true.
+    pub enabled: bool,
+    /// Inlet-outlet pressure drop at which it retracts, Pa. Default 2000.
+    pub trigger_pressure_drop_pa: f64,
+}
+
+impl Default for DoseProtectorConfig {
+    fn default() -> Self {
+        Self { enabled: true, trigger_pressure_drop_pa: 2000.0 }
+    }
+}
+
+impl DoseProtectorConfig {
+    pub fn validate(&self, at: &str, p: &mut Problems) {
+        p.positive(at, "trigger_pressure_drop_pa", self.trigger_pressure_drop_pa);
+    }
+}
+
+/// `[output]`: what a run writes into its folder (DESIGN.md §6).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OutputConfig {
+    /// Output folder; empty means `out/<case.name>`. `dpisim run --out` overrides it. Default "".
+    pub dir: String,
+    /// Interval of the series.csv rows, s. Default 1e-3.
+    pub interval_s: f64,
+    /// Interval of the mid-plane section PNG/VTK snapshots, s; 0 disables them. Default 5e-3.
+    pub section_interval_s: f64,
+    /// Write the rerun recording `run.rrd`. Default false.
+    pub rerun: bool,
+}
+
+impl Default for OutputConfig {
+    fn default() -> Self {
+        Self { dir: String::new(), interval_s: 1e-3, section_interval_s: 5e-3, rerun: false }
+    }
+}
+
+impl OutputConfig {
+    pub fn validate(&self, at: &str, end_time_s: f64, p: &mut Problems) {
+        p.positive(at, "interval_s", self.interval_s);
+        if self.interval_s.is_finite() && self.interval_s > end_time_s {
+            p.push(join(at, "interval_s"), format!("a value <= case.end_time_s = {end_time_s}"), self.interval_s);
+        }
+        p.non_negative(at, "section_interval_s", self.section_interval_s);
+    }
+}
+
+/// `[stream.zenoh]`: publication on zenoh (DESIGN.md §7).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ZenohConfig {
+    /// Publish on zenoh. Default false.
+    pub enabled: bool,
+    /// Endpoints to listen on. Default ["tcp/127.0.0.1:0"] (loopback, any free port).
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (e.g. a router for remote monitoring). Default [].
+    pub connect: Vec<String>,
+    /// Multicast scouting. Default false (never leaves the machine unasked).
+    pub multicast_scouting: bool,
+}
+
+impl Default for ZenohConfig {
+    fn default() -> Self {
+        Self { enabled: false, listen: vec!["tcp/127.0.0.1:0".into()], connect: vec![], multicast_scouting: false }
+    }
+}
+
+/// `[stream.ros2]`: publication on ROS 2 over DDS.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Ros2Config {
+    /// Publish on ROS 2 (DDS). Default false.
+    pub enabled: bool,
+    /// DDS domain id. Default 0.
+    pub domain_id: u16,
+    /// Restrict the participant to 127.0.0.1. Default true.
+    pub loopback_only: bool,
+}
+
+impl Default for Ros2Config {
+    fn default() -> Self {
+        Self { enabled: false, domain_id: 0, loopback_only: true }
+    }
+}
+
+/// `[stream]`: live topics. Keys live under `dpisim/<run_name>/`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct StreamConfig {
+    /// Run name in the topic keys; empty means `case.name`. Default "".
+    pub run_name: String,
+    /// Rate of particle-state frames, Hz of simulated time. Default 1000.
+    pub particle_rate_hz: f64,
+    pub zenoh: ZenohConfig,
+    pub ros2: Ros2Config,
+}
+
+impl Default for StreamConfig {
+    fn default() -> Self {
+        Self { run_name: String::new(), particle_rate_hz: 1000.0, zenoh: ZenohConfig::default(), ros2: Ros2Config::default() }
+    }
+}
+
+impl StreamConfig {
+    pub fn validate(&self, at: &str, p: &mut Problems) {
+        p.positive(at, "particle_rate_hz", self.particle_rate_hz);
+        if self.ros2.domain_id > 232 {
+            p.push(join(at, "ros2.domain_id"), "a DDS domain id in [0, 232]", self.ros2.domain_id);
+        }
+    }
+}

@@ -1,0 +1,132 @@
+//! The command-line contract (DESIGN.md §6), exercised through the real `dpisim` binary.
+//!
+//! Law: every shipped case validates; a bad case (misspelt key, out-of-range value, missing
+//! file, bad override) is refused with a non-zero exit code and a one-line message naming the key
+//! or file — never a panic (exit code 101) and never a partial result. These tests fail if a
+//! schema loses `deny_unknown_fields`, if validation misses a range, or if `run` pretends.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn dpisim(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_dpisim")).args(args).output().expect("the dpisim binary runs")
+}
+
+fn text(o: &Output) -> (String, String) {
+    (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
+}
+
+fn cases_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("cases")
+}
+
+fn shipped_cases() -> Vec<PathBuf> {
+    let mut cases: Vec<_> = std::fs::read_dir(cases_dir())
+        .expect("cases/ exists")
+        .map(|e| e.expect("readable entry").path())
+        .filter(|p| p.extension().is_some_and(|e| e == "toml"))
+        .collect();
+    cases.sort();
+    cases
+}
+
+/// A case file in a fresh temporary folder.
+fn temp_case(body: &str) -> (tempfile::TempDir, PathBuf) {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let path = dir.path().join("case.toml");
+    std::fs::write(&path, body).expect("write case");
+    (dir, path)
+}
+
+/// Asserts a refusal: non-zero exit, no panic, and the first error line names `needle`.
+fn assert_refused(o: &Output, needle: &str) {
+    let (_, err) = text(o);
+    assert!(!o.status.success(), "expected failure, got success; stderr: {err}");
+    assert_ne!(o.status.code(), Some(101), "panicked: {err}");
+    assert!(!err.contains("panicked"), "panicked: {err}");
+    let first = err.lines().find(|l| l.starts_with("error:")).unwrap_or("");
+    assert!(first.contains(needle), "error line should name '{needle}': {err}");
+}
+
+#[test]
+fn every_shipped_case_passes_check() {
+    let cases = shipped_cases();
+    assert!(cases.len() >= 8, "the paper's 8 cases are shipped, found {}", cases.len());
+    for case in cases {
+        let o = dpisim(&["check", case.to_str().unwrap()]);
+        let (out, err) = text(&o);
+        assert!(o.status.success(), "{}: {err}", case.display());
+        assert!(out.contains("# ok:"), "{}: {out}", case.display());
+    }
+}
+
+#[test]
+fn check_prints_every_default_with_units() {
+    let (_d, path) = temp_case("[case]\nname = \"minimal\"\n");
+    let o = dpisim(&["check", path.to_str().unwrap()]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    for key in ["end_time_s = 1.4  # default", "diameter_min_um = 212.0  # default", "density_kg_m3 = 1.16  # default"] {
+        assert!(out.contains(key), "missing '{key}' in:\n{out}");
+    }
+    assert!(out.contains("name = \"minimal\"\n"), "given values are not marked as defaults:\n{out}");
+    // The printed resolution is itself a valid case that resolves to the same values.
+    let (_d2, again) = temp_case(&out);
+    let o2 = dpisim(&["check", again.to_str().unwrap()]);
+    assert!(o2.status.success(), "{}", text(&o2).1);
+}
+
+#[test]
+fn misspelt_key_is_refused_naming_it() {
+    let (_d, path) = temp_case("[case]\nname = \"x\"\n[carriers]\ndiamter_min_um = 200\n");
+    let o = dpisim(&["check", path.to_str().unwrap()]);
+    assert_refused(&o, "diamter_min_um");
+    assert_refused(&o, "carriers");
+}
+
+#[test]
+fn negative_diameter_is_refused_naming_the_key() {
+    let (_d, path) = temp_case("[case]\nname = \"x\"\n[carriers]\ndiameter_min_um = -5\n");
+    let o = dpisim(&["check", path.to_str().unwrap()]);
+    assert_refused(&o, "carriers.diameter_min_um: expected a finite value > 0, found -5");
+}
+
+#[test]
+fn missing_stl_is_refused_naming_the_file() {
+    let (_d, path) = temp_case("[case]\nname = \"x\"\n[geometry]\nsource = \"stl\"\n[geometry.stl]\npath = \"nowhere.stl\"\n");
+    let o = dpisim(&["check", path.to_str().unwrap()]);
+    let (_, err) = text(&o);
+    assert!(!o.status.success() && o.status.code() != Some(101), "{err}");
+    assert!(err.contains("geometry.stl") && err.contains("nowhere.stl"), "{err}");
+}
+
+#[test]
+fn override_is_validated_like_the_file() {
+    let case = cases_dir().join("nexthaler_60lpm_0.3s.toml");
+    let ok = dpisim(&["check", case.to_str().unwrap(), "--set", "carriers.restitution_unknown=1"]);
+    assert_refused(&ok, "restitution_unknown");
+    let bad = dpisim(&["check", case.to_str().unwrap(), "--set", "fluid.density_kg_m3=-1"]);
+    assert_refused(&bad, "fluid.density_kg_m3");
+    let good = dpisim(&["check", case.to_str().unwrap(), "--set", "carriers.particle_wall.restitution=0.3"]);
+    let (out, err) = text(&good);
+    assert!(good.status.success(), "{err}");
+    assert!(out.contains("restitution = 0.3\n"), "{out}");
+}
+
+#[test]
+fn syntax_error_names_the_file() {
+    let (_d, path) = temp_case("[case\nname = \"x\"\n");
+    let o = dpisim(&["check", path.to_str().unwrap()]);
+    assert_refused(&o, "case.toml");
+}
+
+#[test]
+fn run_refuses_naming_the_missing_stages() {
+    let case = cases_dir().join("nexthaler_60lpm_0.3s.toml");
+    let out = tempfile::tempdir().expect("temp dir");
+    let o = dpisim(&["run", case.to_str().unwrap(), "--out", out.path().to_str().unwrap()]);
+    let (_, err) = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("fluid") && err.contains("dem") && err.contains("tracers"), "{err}");
+    assert!(std::fs::read_dir(out.path()).unwrap().next().is_none(), "a refused run writes nothing");
+}
