@@ -154,7 +154,7 @@ fn inertial_step_response_is_tanh() {
 /// Law: flow -> pressure (dp = (R Q)^2 + I dQ/dt) -> flow (the ODE) is the identity. The A1 ramp
 /// (60 L/min, 0.3 s) with I = 2000 Pa s^2/m^3 (rho L / A of a 7 mm, 66 mm air column) is turned
 /// into a pressure-drop CSV sampled every 10 us, read back as a pressure-driven drive, and its
-/// flow compared with the original for t >= 20 ms. Tolerance 1e-6 relative (the brief asked for
+/// flow compared with the original at every ms from 1 ms to 0.6 s. Tolerance 1e-6 relative (the brief asked for
 /// 1e-3; measured 3e-9): the linear interpolation of dp between 10 us samples, h^2 dp''/8, bounds
 /// it. Without the inertance term the error at the start of the ramp is about 3 %, which the test
 /// checks too, so the inertance is really exercised.
@@ -179,7 +179,7 @@ fn flow_pressure_flow_round_trip_with_inertance() {
     let quasi_steady = DeviceModel { inertance_pa_s2_per_m3: 0.0, ..*pressure_drive.device() };
     let mut worst = 0.0f64;
     let mut worst_quasi_steady = 0.0f64;
-    for i in 20..=600 {
+    for i in 1..=600 {
         let t = i as f64 * 1e-3 + 3.3e-6;
         let q0 = flow_drive.flow_rate_m3_s(t);
         worst = worst.max(((pressure_drive.flow_rate_m3_s(t) - q0) / q0).abs());
@@ -383,10 +383,53 @@ fn profile_figure_shows_both_quantities() {
     let red = px.iter().filter(|p| p[0] > 200 && p[1] < 60 && p[2] < 60).count();
     let blue = px.iter().filter(|p| p[2] > 200 && p[0] < 60 && p[1] < 60).count();
     assert!(red > 1000 && blue > 1000, "red {red}, blue {blue}");
+    // A flow-driven patient inhalation with inertance: dp from the device model.
+    let patient = drive_of("mode = \"flow\"\n[profile]\nkind = \"patient\"\npreset = \"asthma\"\n[device]\ninertance_pa_s2_per_m3 = 20000\n");
+    let t = patient.trigger_time_s(DOSE_PROTECTOR_PA, 4.0);
+    write_plot_png(&patient, 4.0, Some((DOSE_PROTECTOR_PA, t)), &tmp("profile_patient_asthma.png")).unwrap();
+    assert!(write_plot_png(&patient, 0.0, None, &tmp("never.png")).is_err());
     let rows = table(&drive, 0.5, 11);
     assert_eq!(rows.len(), 11);
     assert_eq!(rows[10].0, 0.5);
     assert!((rows[5].1 - drive.pressure_drop_pa(0.25)).abs() < 1e-9);
+}
+
+/// Law: `dpisim check` prints the resolved `[drive]` and a case can be written back: every
+/// profile kind serialises to TOML and parses back to the same configuration (a variant whose
+/// tag or field names differ between the two directions fails).
+#[test]
+fn drive_config_round_trips_through_toml() {
+    let texts = [
+        "",
+        "[profile]\nkind = \"paper_pressure_ramp\"\nt_ramp_s = 0.5\np0_kpa = 1.5\na = [6.0, 40.0, 250.0]\n",
+        "mode = \"flow\"\n[profile]\nkind = \"paper_flow_ramp\"\nq_max_lpm = 80\nt_ramp_s = 1.2\n",
+        "[profile]\nkind = \"linear_ramp\"\nquantity = \"pressure_drop\"\npeak_kpa = 4.0\nt_ramp_s = 0.2\n",
+        "mode = \"flow\"\n[profile]\nkind = \"constant\"\nquantity = \"flow_rate\"\nvalue_lpm = 60\n",
+        "mode = \"flow\"\n[profile]\nkind = \"csv\"\npath = \"x.csv\"\nunit = \"flow_rate_lpm\"\n",
+        "mode = \"flow\"\n[profile]\nkind = \"patient\"\npreset = \"child\"\nvolume_l = 0.9\n[device]\ninertance_pa_s2_per_m3 = 1500\n",
+    ];
+    for text in texts {
+        let cfg: DriveConfig = toml::from_str(text).unwrap();
+        let written = toml::to_string(&cfg).unwrap();
+        let back: DriveConfig = toml::from_str(&written).unwrap_or_else(|e| panic!("{written}\n{e}"));
+        assert_eq!(back, cfg, "{written}");
+    }
+    // The resolved form shows every default: the Table B.1 row, the preset's numbers, the unit
+    // a CSV header declares.
+    let resolved = toml::to_string(&DriveConfig::default().resolved(Path::new("."))).unwrap();
+    println!("{resolved}");
+    for line in ["mode = \"pressure\"", "kind = \"paper_pressure_ramp\"", "q_max_lpm = 60.0", "t_ramp_s = 0.3",
+        "resistance_kpa05_min_per_l = 0.0355", "inertance_pa_s2_per_m3 = 0.0"] {
+        assert!(resolved.contains(line), "{line} missing in\n{resolved}");
+    }
+    let patient: DriveConfig = toml::from_str(texts[6]).unwrap();
+    let ProfileConfig::Patient(p) = patient.resolved(Path::new(".")).profile else { unreachable!() };
+    assert_eq!((p.pif_lpm, p.t_peak_s, p.volume_l), (Some(40.0), Some(0.25), Some(0.9)));
+    let csv_path = tmp("resolved_unit.csv");
+    write_csv(&csv_path, CsvUnit::PressureDropKpa, &[(0.0, 0.0), (0.1, 1.0)]).unwrap();
+    let csv_cfg: DriveConfig = toml::from_str("[profile]\nkind = \"csv\"\npath = \"resolved_unit.csv\"\n").unwrap();
+    let ProfileConfig::Csv(c) = csv_cfg.resolved(csv_path.parent().unwrap()).profile else { unreachable!() };
+    assert_eq!(c.unit, Some(CsvUnit::PressureDropKpa));
 }
 
 proptest::proptest! {

@@ -358,6 +358,33 @@ fn check_unit_keys(
 }
 
 impl DriveConfig {
+    /// The configuration with every default made explicit, for `dpisim check` to print: the
+    /// Table B.1 row's `q_max_lpm`, eq. (A1)'s `b`, a CSV's `unit` from its header, a patient
+    /// preset's three numbers. Unresolvable parts (an unknown row, an unreadable file) are left
+    /// as they are; `validate` reports them.
+    pub fn resolved(&self, base_dir: &Path) -> DriveConfig {
+        let mut out = self.clone();
+        match &mut out.profile {
+            ProfileConfig::PaperPressureRamp(c) => {
+                if c.p0_kpa.is_none() && c.a.is_none() {
+                    c.q_max_lpm = Some(c.q_max_lpm.unwrap_or(60.0));
+                }
+            }
+            ProfileConfig::PaperFlowRamp(c) => c.b = c.b.or_else(|| laws::table_a1_b(c.t_ramp_s)),
+            ProfileConfig::Csv(c) => {
+                if c.unit.is_none() {
+                    c.unit = series::read_csv(&base_dir.join(&c.path), None).ok().and_then(|s| s.unit());
+                }
+            }
+            ProfileConfig::Patient(c) => {
+                let p = c.resolved();
+                (c.pif_lpm, c.t_peak_s, c.volume_l) = (Some(p.pif_lpm), Some(p.t_peak_s), Some(p.volume_l));
+            }
+            ProfileConfig::LinearRamp(_) | ProfileConfig::Constant(_) => {}
+        }
+        out
+    }
+
     /// Validates the section; `at` is its key path (normally "drive") and `base_dir` the folder
     /// that relative CSV paths are taken from.
     pub fn validate(&self, at: &str, base_dir: &Path, problems: &mut Problems) {

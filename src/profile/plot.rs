@@ -60,7 +60,7 @@ pub fn write_plot_png(
         ))
         .map_err(|e| plot_err(&e))?;
     let panels = body.split_evenly((2, 1));
-    let trigger_label = trigger_s.map(|t| format!("trigger at {:.1} ms", t * 1000.0));
+    let trigger_label = trigger_s.map(|t| format!("threshold reached at {:.1} ms", t * 1000.0));
 
     let specs = [
         ("pressure drop, inlet - outlet (kPa)", &dp_kpa, range(&dp_kpa, threshold_kpa), RED),
@@ -103,9 +103,16 @@ pub fn write_plot_png(
                 .label(label.clone())
                 .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 25, y)], green.stroke_width(2)));
         }
+        // The legend goes where the curve is not: below it when the curve ends high, above it else.
+        let end_value = data.last().map_or(0.0, |p| p.1);
+        let legend_at = if end_value > 0.5 * (y_lo + y_hi) {
+            SeriesLabelPosition::LowerRight
+        } else {
+            SeriesLabelPosition::UpperRight
+        };
         chart
             .configure_series_labels()
-            .position(SeriesLabelPosition::LowerRight)
+            .position(legend_at)
             .label_font(("sans-serif", 18))
             .background_style(WHITE.mix(0.85))
             .border_style(BLACK)

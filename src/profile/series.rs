@@ -84,6 +84,8 @@ pub struct Series {
     time_s: Vec<f64>,
     value_si: Vec<f64>,
     quantity: Quantity,
+    /// The unit of the file it was read from (None when built from samples).
+    unit: Option<CsvUnit>,
 }
 
 impl Series {
@@ -102,11 +104,16 @@ impl Series {
                 return Err(format!("sample {i}: {m}"));
             }
         }
-        Ok(Self { time_s, value_si, quantity })
+        Ok(Self { time_s, value_si, quantity, unit: None })
     }
 
     pub fn quantity(&self) -> Quantity {
         self.quantity
+    }
+
+    /// The unit of the CSV file the series was read from.
+    pub fn unit(&self) -> Option<CsvUnit> {
+        self.unit
     }
 
     pub fn time_s(&self) -> &[f64] {
@@ -244,7 +251,8 @@ pub fn read_csv(path: &Path, unit: Option<CsvUnit>) -> Result<Series, ProfileErr
     if times.len() < 2 {
         return Err(csv_err(None, format!("too few rows: at least 2 data rows needed, found {}", times.len())));
     }
-    Series::new(times, values, quantity).map_err(|m| csv_err(None, m))
+    let series = Series::new(times, values, quantity).map_err(|m| csv_err(None, m))?;
+    Ok(Series { unit: Some(unit), ..series })
 }
 
 /// Writes `(time_s, value)` samples, the value in `unit` (the file's own unit, not SI), with a
