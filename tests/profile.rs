@@ -83,7 +83,8 @@ fn table_b1_ramps_reach_two_kpa_at_paper_times() {
 }
 
 /// Law: eq. (A1) rises monotonically to Q_max, within 0.5 % at t_tot = 1.4 s (the paper's total
-/// duration) for each of its three ramps. Swapping b1/b2 into the wrong row does not break this,
+/// duration) for each of its three ramps. With the device model, the 60 L/min, 0.3 s ramp is
+/// below 2 kPa at 45 ms and below the (A2)-driven flow there, as the paper's Appendix B reports. Swapping b1/b2 into the wrong row does not break this,
 /// but a missing factor 1/2, or t_ramp applied twice, does (by 100 % or ~30 % at 1.2 s).
 #[test]
 fn eq_a1_flow_ramps_rise_monotonically_to_q_max() {
@@ -93,6 +94,22 @@ fn eq_a1_flow_ramps_rise_monotonically_to_q_max() {
                 "mode = \"flow\"\n[profile]\nkind = \"paper_flow_ramp\"\nq_max_lpm = {q_max}\nt_ramp_s = {t_ramp}\n"
             ));
             let q_end = drive.flow_rate_lpm(1.4);
+            if (q_max, t_ramp) == (60.0, 0.3) {
+                // The paper (Appendix B): driven by (A1), dp is still below 2 kPa at 45 ms, where
+                // the experiments put the dose protector's opening. The device model agrees.
+                let dp_45ms = drive.pressure_drop_pa(0.045);
+                println!("A1 60 L/min, 0.3 s: Q(45 ms) = {:.2} L/min, dp = {dp_45ms:.0} Pa", drive.flow_rate_lpm(0.045));
+                assert!(dp_45ms < DOSE_PROTECTOR_PA);
+                // ... and under (A2) "the flow rate grows quicker" (the paper's CFD: up to
+                // 10 L/min more, largest near 45 ms). Through the quasi-steady device model:
+                let a2 = a2_row(60.0, 0.3);
+                let (diff_max, t_max) = (1..300)
+                    .map(|i| (a2.flow_rate_lpm(i as f64 * 1e-3) - drive.flow_rate_lpm(i as f64 * 1e-3), i as f64 * 1e-3))
+                    .fold((f64::MIN, 0.0), |m, d| if d.0 > m.0 { d } else { m });
+                println!("Q(A2) - Q(A1) at 45 ms: {:.2} L/min; largest {diff_max:.2} L/min at {:.0} ms",
+                    a2.flow_rate_lpm(0.045) - drive.flow_rate_lpm(0.045), t_max * 1e3);
+                assert!(a2.flow_rate_lpm(0.045) > drive.flow_rate_lpm(0.045));
+            }
             assert!(q_end <= q_max && (q_max - q_end) / q_max < 0.005, "{q_max}/{t_ramp}: Q(1.4 s) = {q_end}");
             let mut prev = drive.flow_rate_lpm(0.0);
             assert_eq!(prev, 0.0);
@@ -148,6 +165,15 @@ fn inertial_step_response_is_tanh() {
         let q = drive.flow_rate_m3_s(t);
         let exact = q_inf * (t / tau).tanh();
         assert!((q - exact).abs() < 1e-6 * q_inf, "t = {t}: {q} vs {exact}");
+    }
+    // Extending the table past its end gives the same flow as integrating on at each call.
+    assert!(drive.horizon_s() < 5.0);
+    let mut extended = drive.clone();
+    extended.extend_horizon(5.0);
+    assert!(extended.horizon_s() >= 5.0);
+    for t in [2.5, 3.3301, 4.99] {
+        let (a, b) = (drive.flow_rate_m3_s(t), extended.flow_rate_m3_s(t));
+        assert!((a - b).abs() < 1e-9 * q_inf, "t = {t}: {a} vs {b}");
     }
 }
 

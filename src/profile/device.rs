@@ -85,6 +85,22 @@ impl InertialResponse {
         Self { device, node_dt_s, substeps, flow_m3_s }
     }
 
+    /// The end of the table, s.
+    pub(crate) fn horizon_s(&self) -> f64 {
+        (self.flow_m3_s.len() - 1) as f64 * self.node_dt_s
+    }
+
+    /// Continues the table to at least `horizon_s` (the same RK4 steps, so values already in the
+    /// table and values past its old end are those of one integration).
+    pub(crate) fn extend_to(&mut self, dp: &dyn Fn(f64) -> f64, horizon_s: f64) {
+        let n = (horizon_s / self.node_dt_s).ceil() as usize + 1;
+        let mut q = self.flow_m3_s[self.flow_m3_s.len() - 1];
+        for i in self.flow_m3_s.len()..n {
+            q = Self::advance(&self.device, dp, (i - 1) as f64 * self.node_dt_s, q, self.node_dt_s, self.substeps);
+            self.flow_m3_s.push(q);
+        }
+    }
+
     /// The time constant I / (2 k Q) at the flow that dp_peak drives.
     pub(crate) fn time_constant_s(device: &DeviceModel, dp_peak_pa: f64) -> f64 {
         let q_peak = device.steady_flow_rate_m3_s(dp_peak_pa.abs()).max(1e-12);

@@ -153,6 +153,22 @@ impl Drive {
         Drive { profile, device, description: description.into(), response }
     }
 
+    /// Up to when flow rates are read from a precomputed table, s (`f64::INFINITY` when no table
+    /// is needed). Past it each call integrates the flow-rate ODE on from the table's end, which
+    /// costs time in proportion to the distance: a simulation running longer calls
+    /// [`Drive::extend_horizon`] once with its end time.
+    pub fn horizon_s(&self) -> f64 {
+        self.response.as_ref().map_or(f64::INFINITY, |r| r.horizon_s())
+    }
+
+    /// Extends the precomputed flow-rate table to cover [0, t_end] (no-op without a table).
+    pub fn extend_horizon(&mut self, t_end_s: f64) {
+        let profile = &self.profile;
+        if let Some(r) = &mut self.response {
+            r.extend_to(&|t| profile.value_si(t), t_end_s);
+        }
+    }
+
     pub fn profile(&self) -> &Profile {
         &self.profile
     }
