@@ -392,6 +392,43 @@ fn drive_mode_must_match_profile_quantity() {
     }
 }
 
+/// Law: the ramp-and-hold and the step follow their definitions through the device model —
+/// a pressure ramp to 4 kPa over 0.2 s gives Q = sqrt(dp) / R at every instant (2 kPa and
+/// sqrt(2)/0.0355 = 39.84 L/min at 0.1 s, 4 kPa held after); a flow ramp gives
+/// dp = (R Q)^2 + I dQ/dt with the ramp's slope; a step is its value from t = 0 and zero before.
+/// Tolerance 1e-9 relative (closed forms, only rounding). A ramp that does not hold, or an
+/// inertance term with the wrong slope, fails by > 1 %.
+#[test]
+fn linear_ramp_and_step_follow_their_definitions() {
+    let ramp = drive_of("[profile]\nkind = \"linear_ramp\"\nquantity = \"pressure_drop\"\npeak_kpa = 4.0\nt_ramp_s = 0.2\n");
+    let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * b.abs().max(1e-12);
+    assert!(close(ramp.pressure_drop_pa(0.1), 2000.0));
+    assert!(close(ramp.flow_rate_lpm(0.1), 2.0f64.sqrt() / 0.0355));
+    assert!(close(ramp.pressure_drop_pa(0.7), 4000.0) && close(ramp.flow_rate_lpm(0.7), 2.0 / 0.0355));
+    assert!(close(ramp.trigger_time_s(DOSE_PROTECTOR_PA, 1.0).unwrap(), 0.1));
+
+    let inertance = 3000.0;
+    let flow = drive_of(&format!(
+        "mode = \"flow\"\n[profile]\nkind = \"linear_ramp\"\nquantity = \"flow_rate\"\npeak_lpm = 60\nt_ramp_s = 0.3\n\
+         [device]\ninertance_pa_s2_per_m3 = {inertance}\n"
+    ));
+    let slope = lpm_to_m3_s(60.0) / 0.3;
+    let q = lpm_to_m3_s(30.0);
+    let k = flow.device().k_pa_s2_per_m6();
+    assert!(close(flow.pressure_drop_pa(0.15), k * q * q + inertance * slope));
+    assert!(close(flow.pressure_drop_pa(0.5), 1000.0 * (0.0355f64 * 60.0).powi(2)));
+
+    let step = drive_of("mode = \"flow\"\n[profile]\nkind = \"constant\"\nquantity = \"flow_rate\"\nvalue_lpm = 45\n");
+    assert_eq!(step.flow_rate_lpm(-1e-3), 0.0);
+    assert!(close(step.flow_rate_lpm(0.0), 45.0) && close(step.flow_rate_lpm(0.8), 45.0));
+    // A flow step through an inertance would need an infinite pressure drop: refused.
+    let cfg: DriveConfig = toml::from_str(
+        "mode = \"flow\"\n[profile]\nkind = \"constant\"\nquantity = \"flow_rate\"\nvalue_lpm = 45\n[device]\ninertance_pa_s2_per_m3 = 10\n",
+    )
+    .unwrap();
+    assert!(matches!(build(&cfg, Path::new(".")), Err(ProfileError::Invalid { problems }) if problems.contains("inertance")));
+}
+
 /// The figure: a 1200 x 900 PNG with both curves drawn (checked by decoding it and counting the
 /// red pressure-drop and blue flow-rate pixels: an empty or one-panel figure fails).
 #[test]

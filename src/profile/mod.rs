@@ -22,8 +22,9 @@
 //! printed is negative (each bracket is -tanh(a_i (t/t_ramp)^2 / 2)); dpisim reports its
 //! magnitude, which tends to 3 p0.
 //!
-//! The dose protector of the NEXThaler opens when dp reaches 2 kPa ([`DOSE_PROTECTOR_PA`]);
-//! [`Drive::trigger_time_s`] finds that instant (38 ms for the 60 L/min, 0.3 s ramp of Table B.1).
+//! The dose protector of the NEXThaler opens when dp reaches 2 kPa ([`DOSE_PROTECTOR_PA`], paper
+//! section 2.2); [`Drive::trigger_time_s`] finds that instant: 38 ms for the 60 L/min, 0.3 s ramp
+//! of Table B.1 (the fit; the experiments cited by the paper put the opening at 45 ms).
 //!
 //! SI inside (s, Pa, m^3/s); case files, CSV files and tables use L/min and kPa with the unit in
 //! the key ([`units`]).
@@ -52,7 +53,7 @@ use std::path::Path;
 use crate::case::Problems;
 use device::InertialResponse;
 
-/// The NEXThaler dose protector opens at this pressure drop, Pa (paper, section 2.1 / Appendix B).
+/// The NEXThaler dose protector opens at this pressure drop, Pa (paper, section 2.2 and Appendix B).
 pub const DOSE_PROTECTOR_PA: f64 = 2000.0;
 
 /// A profile in SI units of its quantity (m^3/s or Pa), ready to evaluate.
@@ -214,7 +215,7 @@ impl Drive {
     /// sampled every 0.1 ms (finer for short windows) and the first crossing refined by bisection
     /// to 1e-12 s; a crossing and re-crossing inside one sample interval would be missed.
     pub fn trigger_time_s(&self, threshold_pa: f64, t_end_s: f64) -> Option<f64> {
-        if !(t_end_s >= 0.0) {
+        if t_end_s.is_nan() || t_end_s < 0.0 {
             return None;
         }
         let reached = |t: f64| self.pressure_drop_pa(t) >= threshold_pa;

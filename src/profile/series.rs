@@ -178,10 +178,8 @@ fn check_sample(t: f64, v: f64, prev_t: Option<f64>, quantity: Quantity) -> Resu
     if t < 0.0 {
         return Err(format!("time_s is {t}, expected >= 0"));
     }
-    if let Some(p) = prev_t {
-        if t <= p {
-            return Err(format!("time_s {t} does not increase (previous row has {p})"));
-        }
+    if let Some(p) = prev_t.filter(|&p| t <= p) {
+        return Err(format!("time_s {t} does not increase (previous row has {p})"));
     }
     if v < 0.0 {
         return Err(format!("negative {} {v}, expected >= 0", quantity.name()));
