@@ -451,6 +451,9 @@ fn profile_figure_shows_both_quantities() {
     let t = patient.trigger_time_s(DOSE_PROTECTOR_PA, 4.0);
     write_plot_png(&patient, 4.0, Some((DOSE_PROTECTOR_PA, t)), &tmp("profile_patient_asthma.png")).unwrap();
     assert!(write_plot_png(&patient, 0.0, None, &tmp("never.png")).is_err());
+    fn shareable<T: Send + Sync>(_: &T) {}
+    shareable(&drive); // the simulation may read the drive from worker threads
+    assert_eq!(drive.suggested_duration_s(), 1.4);
     let rows = table(&drive, 0.5, 11);
     assert_eq!(rows.len(), 11);
     assert_eq!(rows[10].0, 0.5);

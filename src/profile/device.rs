@@ -19,6 +19,16 @@
 //!   When I / (2 k Q_peak) is below [`NEGLIGIBLE_TAU_S`] (1 us, half the paper's CFD step), the
 //!   inertance has no effect at any time scale the simulation resolves, and the quasi-steady
 //!   relation is used instead.
+//!
+//! A pressure step dp on air at rest has the closed-form response
+//!
+//! ```text
+//! Q(t) = Q_inf tanh(t / tau),    Q_inf = sqrt(dp / k),    tau = I / (k Q_inf) = I / sqrt(k dp),
+//! ```
+//!
+//! the leading term of the paper's relaxation law, eq. (1), Q(t) = Q_max [tanh(t/tau*) + ...].
+//! So an inertance calibrated to the CFD's relaxation time is I = tau* sqrt(k dp); tau* of a few
+//! ms at 60 L/min (k = 4.54e9 Pa s^2/m^6, dp = 4.53 kPa) means I of order 10^4 Pa s^2/m^3.
 
 use super::units::LPM_PER_M3_S;
 

@@ -154,6 +154,20 @@ impl Drive {
         Drive { profile, device, description: description.into(), response }
     }
 
+    /// A time window that shows the whole profile, s, for tables and figures: the paper's
+    /// t_tot = 1.4 s for its ramps (or 3 t_ramp if longer), twice the ramp of a linear ramp,
+    /// 0.1 s for a step, the series' end, the end of a patient's inhalation plus 10 %.
+    pub fn suggested_duration_s(&self) -> f64 {
+        match &self.profile {
+            Profile::PressureRampA2(p) => (3.0 * p.t_ramp_s).max(1.4),
+            Profile::FlowRampA1(p) => (3.0 * p.t_ramp_s).max(1.4),
+            Profile::LinearRamp { ramp, .. } => 2.0 * ramp.t_ramp_s,
+            Profile::Constant { .. } => 0.1,
+            Profile::Series(s) => s.end_s(),
+            Profile::Patient(p) => 1.1 * p.end_s(),
+        }
+    }
+
     /// Up to when flow rates are read from a precomputed table, s (`f64::INFINITY` when no table
     /// is needed). Past it each call integrates the flow-rate ODE on from the table's end, which
     /// costs time in proportion to the distance: a simulation running longer calls
