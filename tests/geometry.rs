@@ -159,6 +159,10 @@ fn voxel_fluid_volume_converges_to_analytic_at_second_order() {
 /// (1e-9 relative). With h = 0.3 mm the edges cut faces; the line-cut aperture is exact for a
 /// straight edge, so only faces holding a rectangle corner can err, each by at most its area:
 /// tolerance 4 h². A wrong patch tag, a missing boundary face or a wrong line-cut formula fails.
+/// Also the interior y-faces across the tapered pipe at y ≈ 30 mm sum to the disc π r(y)²: each
+/// face cut by the circle is approximated by its tangent line, an O(κ h³) error per face, O(h²)
+/// in all (an overestimate, the disc being convex); measured +3.4e-4 at h = 0.25 mm and +5.3e-4
+/// at 0.3 mm (ratio 1.55 against (0.3/0.25)² = 1.44); tolerance 0.1 %.
 #[test]
 fn inlet_and_outlet_apertures_sum_to_their_areas() {
     let dev = rig();
@@ -175,8 +179,20 @@ fn inlet_and_outlet_apertures_sum_to_their_areas() {
         }
         let wall = report.patches.iter().find(|p| p.name == "wall").expect("wall");
         assert_eq!(wall.open_boundary_faces, 0, "no wall face of the domain box may be open");
+        // The y-faces nearest y = 30 mm cut the tapered pipe: their apertures sum to the disc.
+        let [nx, ny, nz] = v.dims;
+        let j = ((30e-3 - v.origin_m.y) / h).round() as usize;
+        let y = v.origin_m.y + j as f64 * h;
+        let sum: f64 = (0..nz).flat_map(|k| (0..nx).map(move |i| (i, k))).map(|(i, k)| v.aperture_y[i + nx * (j + (ny + 1) * k)]).sum::<f64>() * h * h;
+        let radius = 3.5e-3 + 0.5e-3 * (y - 6e-3) / 44e-3;
+        let disc = std::f64::consts::PI * radius * radius;
+        eprintln!("h = {} mm: pipe section at y = {:.3} mm: aperture sum {:.5} mm^2, disc {:.5} mm^2", h * 1e3, y * 1e3, sum * 1e6, disc * 1e6);
+        assert!((sum - disc).abs() <= PIPE_SECTION_TOL * disc, "pipe section {} mm^2 vs {} mm^2", sum * 1e6, disc * 1e6);
     }
 }
+
+/// Relative tolerance of the pipe's cross-section from face apertures (see the test header).
+const PIPE_SECTION_TOL: f64 = 1e-3;
 
 /// A cube [0,10]^3 (file units) as ASCII STL: the -z face (2 triangles) is solid "inlet", the +z
 /// face "outlet", the rest "wall"; outward normals. `skip` drops one triangle, `flip` reverses one.
@@ -336,7 +352,8 @@ fn plane_cut_cell_fractions_match_sub_sampling() {
 
 /// Law: the `[geometry]` section's defaults validate cleanly; a too-narrow inlet (below 2
 /// cells), a cup wider than the chamber, an inlet taller than the chamber and a missing STL file
-/// are each reported under their own key; an unknown key is rejected by the parser.
+/// are each reported under their own key; an unknown key is rejected by the parser; the
+/// serialised section parses back to itself.
 #[test]
 fn geometry_config_validation_names_the_key() {
     let mut p = Problems::default();
@@ -363,6 +380,10 @@ fn geometry_config_validation_names_the_key() {
     assert!(parsed.unwrap_err().to_string().contains("chamber_diameter"));
     let parsed: GeometryConfig = toml::from_str("source = \"stl\"\n[stl]\nunit = \"um\"\npath = \"a.stl\"\n").expect("stl section");
     assert_eq!((parsed.source, parsed.stl.unit), (GeometrySource::Stl, StlUnit::Micrometre));
+    // The resolved section (what `dpisim check` prints) parses back to itself.
+    let text = toml::to_string(&GeometryConfig::default()).expect("serialise");
+    assert_eq!(toml::from_str::<GeometryConfig>(&text).expect("parse back"), GeometryConfig::default(), "{text}");
+    assert_eq!(toml::from_str::<GeometryConfig>(&toml::to_string(&parsed).unwrap()).unwrap(), parsed);
 }
 
 /// Law: the voxel sections PNG shows the fluid and the patches: it decodes to 1600 x 1000 and
@@ -444,4 +465,70 @@ proptest! {
             prop_assert_eq!(s.patch == 0, nearest_side);
         }
     }
+}
+
+/// Law: in the tapered pipe, far from the chamber and the plenum, the stored wall distance at a
+/// cell centre is the exact distance to the cone, (r(y) - ρ) / √(1 + s²) with taper s = dr/dy
+/// (1e-12 m: one primitive gives it, no CSG bound involved), and within 2 cells of the wall the
+/// wall normal is the cone's outward normal (ρ̂ - s ŷ) / √(1 + s²) to 1e-5 (central differences of
+/// a linear field are exact; f32 storage). A wrong sign convention or a normal pointing into the
+/// fluid fails.
+#[test]
+fn wall_distance_and_normal_in_the_pipe_are_those_of_the_cone() {
+    let v = rig().voxelise(0.4e-3).expect("voxelise");
+    let h = v.cell_size_m;
+    let s = 0.5e-3 / 44e-3;
+    let (mut checked, mut normals) = (0, 0);
+    for k in 0..v.dims[2] {
+        for j in 0..v.dims[1] {
+            for i in 0..v.dims[0] {
+                let p = v.origin_m + Vec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * h;
+                let rho = (p.x * p.x + p.z * p.z).sqrt();
+                let r = 3.5e-3 + s * (p.y - 6e-3);
+                if !(20e-3..40e-3).contains(&p.y) || rho >= r || rho < 1e-4 {
+                    continue;
+                }
+                let c = v.cell_index(i, j, k);
+                let expected = (r - rho) / (1.0 + s * s).sqrt();
+                assert!((v.wall_distance_m[c] - expected).abs() < 1e-12, "wall distance {} vs {expected} at {p:?}", v.wall_distance_m[c]);
+                checked += 1;
+                if expected < 2.0 * h {
+                    let n = Vec3::new(p.x / rho, -s, p.z / rho) / (1.0 + s * s).sqrt();
+                    let got = Vec3::new(v.wall_normal[c][0] as f64, v.wall_normal[c][1] as f64, v.wall_normal[c][2] as f64);
+                    assert!((got - n).norm() < 1e-5, "wall normal {got:?} vs {n:?} at {p:?}");
+                    normals += 1;
+                }
+            }
+        }
+    }
+    assert!(checked > 1000 && normals > 100, "{checked} cells, {normals} normals");
+}
+
+/// Law: an STL device given as one file per patch (`files = [{ path, patch }]`) gets the patch
+/// names of the case, shares the vertices across files (the union is closed: 8 vertices) and
+/// encloses the cube's volume; a single file of the set alone is an open surface and rejected.
+#[test]
+fn stl_device_from_one_file_per_patch_is_closed() {
+    let dir = scratch("files");
+    let text = cube_ascii(None, None);
+    // Split the multi-solid text into its three solids, one file each, renamed.
+    let mut files = Vec::new();
+    for (block, name) in text.split_inclusive("endsolid").zip(["in_face", "out_face", "walls"]) {
+        let block = block.trim_start().to_string() + " x\n";
+        let file = format!("{name}.stl");
+        std::fs::write(dir.join(&file), block).unwrap();
+        files.push(geometry::StlPatchFile { path: file.into(), patch: name.into() });
+    }
+    let mut cfg = GeometryConfig { source: GeometrySource::Stl, cell_size_mm: 1.0, ..Default::default() };
+    cfg.stl.files = files;
+    cfg.stl.inlets = vec!["in_face".into()];
+    cfg.stl.outlets = vec!["out_face".into()];
+    let dev = geometry::build(&cfg, &dir).expect("three files close the cube");
+    let names: Vec<&str> = dev.patches.iter().map(|p| p.name.as_str()).collect();
+    assert_eq!(names, ["in_face", "out_face", "walls"]);
+    let geometry::Body::Mesh(m) = &dev.body else { panic!("an STL device has a mesh body") };
+    assert_eq!(m.mesh.vertices_m.len(), 8);
+    assert!((m.mesh.signed_volume_m3() / 1e-6 - 1.0).abs() < 1e-12);
+    let e = read_stl(&dir.join("walls.stl"), StlUnit::Millimetre).expect_err("one patch alone is open").to_string();
+    assert!(e.contains("walls.stl") && e.contains("open edges"), "{e}");
 }
