@@ -133,10 +133,12 @@ fn exported_rig_surface_is_closed_and_encloses_analytic_volume() {
 /// Law: the voxel fluid volume Σ f h³ converges to the exact volume at second order (tangent
 /// plane in each cut cell, Scardovelli–Zaleski volume: O(h²) on smooth walls, see `voxel`).
 /// Three cell sizes 0.8, 0.4, 0.2 mm (the 1.5 mm inlet and the 7 mm pipe do not align with
-/// them); both observed orders must be >= 1.5 (measured relative errors 1.9e-3, 3.4e-4, 3.0e-5:
-/// orders 2.4 and 3.5, better than the O(h²) bound because the tangent-plane errors on the
-/// curved walls partly cancel) and the finest error below 0.05 %. A first-order method (a
-/// staircase, or a wrong plane offset of O(h)) would give order ~1 and fail.
+/// them). Measured relative errors 1.86e-3, 3.45e-4, 2.96e-5 (all positive), pairwise orders 2.4
+/// and 3.5; a fourth grid outside this test (h = 0.1 mm: 9.45e-6, 85 s, 4 GB) gives 1.65 for the
+/// last pair and 2.5 on average over 0.8 -> 0.1 mm: the pairwise order fluctuates (convex and
+/// concave walls err in opposite directions and partly cancel), so the test asserts the order
+/// over the whole range, >= 1.8, each pair >= 1.2, and the finest error below 0.01 %. A
+/// first-order method (a staircase, a plane offset wrong by O(h)) gives ~1 and fails.
 #[test]
 fn voxel_fluid_volume_converges_to_analytic_at_second_order() {
     let dev = rig();
@@ -148,9 +150,11 @@ fn voxel_fluid_volume_converges_to_analytic_at_second_order() {
     }
     let order_coarse = (errs[0] / errs[1]).log2();
     let order_fine = (errs[1] / errs[2]).log2();
-    eprintln!("voxel volume relative errors {errs:?}, observed orders {order_coarse:.2}, {order_fine:.2}");
-    assert!(order_coarse >= 1.5 && order_fine >= 1.5, "observed orders {order_coarse}, {order_fine} (errors {errs:?})");
-    assert!(errs[2] < 5e-4, "finest relative error {}", errs[2]);
+    eprintln!("voxel volume relative errors {errs:?}, observed orders {order_coarse:.2}, {order_fine:.2}, overall {:.2}", 0.5 * (errs[0] / errs[2]).log2());
+    let order_overall = 0.5 * (errs[0] / errs[2]).log2();
+    assert!(order_overall >= 1.8, "observed order {order_overall} over 0.8 -> 0.2 mm (errors {errs:?})");
+    assert!(order_coarse >= 1.2 && order_fine >= 1.2, "observed orders {order_coarse}, {order_fine} (errors {errs:?})");
+    assert!(errs[2] < 1e-4, "finest relative error {}", errs[2]);
 }
 
 /// Law: the apertures of the open domain-boundary faces of each inlet sum to the channel's
@@ -169,6 +173,9 @@ fn inlet_and_outlet_apertures_sum_to_their_areas() {
     for (h, tol_rel, tol_abs) in [(0.25e-3, 1e-9, 0.0), (0.3e-3, 0.0, 4.0 * 0.3e-3 * 0.3e-3)] {
         let v = dev.voxelise(h).expect("voxelise");
         let report = v.report();
+        eprintln!("{report}");
+        let json = serde_json::to_value(&report).expect("report serialises");
+        assert!(json["fluid_volume_mm3"].as_f64().is_some() && json["patches"][1]["name"] == "inlet_1");
         for name in ["inlet_1", "inlet_2", "outlet"] {
             let id = dev.patch_id(name).expect("patch");
             let area = v.boundary_area_m2(id);

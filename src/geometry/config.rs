@@ -2,7 +2,24 @@
 //! voxel size, every dimension of the rig, and the STL files with their patch names.
 //!
 //! Lengths at the case-file edge are in millimetres (`_mm` in the key); everything inside the
-//! geometry module is SI (metres).
+//! geometry module is SI (metres). Every key is optional (defaults in the field docs):
+//!
+//! ```toml
+//! [geometry]
+//! source = "test_rig"          # or "stl"
+//! cell_size_mm = 0.25
+//!
+//! [geometry.rig]
+//! inlet_height_mm = 4.0        # calibrated so that dp(60 L/min) = 4.53 kPa
+//! pipe_outlet_diameter_mm = 8.0
+//!
+//! [geometry.stl]               # used with source = "stl"
+//! path = "device.stl"          # multi-solid ASCII: one `solid NAME` per patch
+//! # files = [{ path = "walls.stl", patch = "wall" }, { path = "in.stl", patch = "inlet_1" }]
+//! unit = "mm"                  # "mm", "m" or "um"
+//! inlets = ["inlet_1", "inlet_2"]
+//! outlets = ["outlet"]
+//! ```
 
 use std::path::{Path, PathBuf};
 

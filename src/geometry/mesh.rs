@@ -81,7 +81,8 @@ pub(crate) fn read_into(path: &Path, unit: StlUnit, patch: Option<&str>, mesh: &
         let mut starts = Vec::new();
         let mut offset = 0;
         for line in text.split_inclusive('\n') {
-            if line.trim_start().starts_with("solid") && !line.trim_start().starts_with("solids") {
+            let t = line.trim();
+            if t == "solid" || t.starts_with("solid ") || t.starts_with("solid\t") {
                 starts.push(offset);
             }
             offset += line.len();
@@ -226,7 +227,7 @@ impl Mesh {
             });
         }
         let v = self.signed_volume_m3();
-        if !(v > 0.0) {
+        if v.is_nan() || v <= 0.0 {
             return Err(GeometryError::Stl {
                 file: file.into(),
                 problem: format!("enclosed signed volume {:.6e} mm^3 is not positive: the normals point into the fluid (expected outward)", v * 1e9),

@@ -257,7 +257,7 @@ impl Device {
 /// A grid spacing must be positive and give at most 2^31 nodes over the domain.
 fn check_spacing(key: &str, h: f64, domain: &Aabb) -> Result<(), GeometryError> {
     let n = if h.is_finite() && h > 0.0 { (0..3).map(|i| domain.extent()[i] / h + 3.0).product::<f64>() } else { f64::INFINITY };
-    if !(n < 2.0e9) {
+    if n.is_nan() || n >= 2.0e9 {
         return Err(GeometryError::Value {
             key: key.into(),
             expected: "a positive spacing giving at most 2e9 grid points over the domain".into(),

@@ -350,6 +350,7 @@ impl Voxels {
             .map(|(a, p)| a.iter().zip(p.iter()).filter(|(_, q)| **q == patch).map(|(a, _)| *a).sum::<f64>())
             .sum::<f64>()
             * h2
+            + 0.0 // an empty float sum is -0.0; report +0
     }
 
     pub fn report(&self) -> VoxelReport {
