@@ -539,3 +539,19 @@ fn stl_device_from_one_file_per_patch_is_closed() {
     let e = read_stl(&dir.join("walls.stl"), StlUnit::Millimetre).expect_err("one patch alone is open").to_string();
     assert!(e.contains("walls.stl") && e.contains("open edges"), "{e}");
 }
+
+/// Law: voxelisation and surface export are deterministic and do not depend on the number of
+/// threads: one thread and the default pool give bit-identical fractions, apertures, wall
+/// distances, patch tags and meshes (each cell is computed alone; the mesh is assembled serially).
+#[test]
+fn voxels_and_export_do_not_depend_on_thread_count() {
+    let dev = rig();
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
+    let (v1, m1) = one.install(|| (dev.voxelise(0.8e-3).unwrap(), dev.surface_mesh(0.8e-3).unwrap()));
+    let (v, m) = (dev.voxelise(0.8e-3).unwrap(), dev.surface_mesh(0.8e-3).unwrap());
+    assert_eq!(v1.fluid_fraction, v.fluid_fraction);
+    assert_eq!((&v1.aperture_x, &v1.aperture_y, &v1.aperture_z), (&v.aperture_x, &v.aperture_y, &v.aperture_z));
+    assert_eq!(v1.wall_distance_m, v.wall_distance_m);
+    assert_eq!((&v1.cell_patch, &v1.face_patch_x), (&v.cell_patch, &v.face_patch_x));
+    assert_eq!((&m1.vertices_m, &m1.triangles, &m1.triangle_patch), (&m.vertices_m, &m.triangles, &m.triangle_patch));
+}

@@ -112,6 +112,12 @@ impl RigDimensions {
         Some(chamber + cup + pipe + plenum + inlets)
     }
 
+    /// Volume of the dose cup below the chamber floor, m³ (10 mg of lactose is about 11 mm³ of
+    /// bulk powder; the default cup holds 25.1 mm³).
+    pub fn cup_volume_m3(&self) -> f64 {
+        std::f64::consts::PI * self.cup_radius_m.powi(2) * self.cup_depth_m
+    }
+
     /// Cross-section area of one inlet channel (w × h_i), m².
     pub fn inlet_area_m2(&self) -> f64 {
         self.inlet_width_m * self.inlet_height_m
