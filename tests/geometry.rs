@@ -317,6 +317,10 @@ fn stl_device_voxel_volume_and_patches_match_the_mesh() {
     assert!((v.fluid_volume_m3() - 1e-6).abs() <= corner_cells, "aligned voxel volume {} mm^3", v.fluid_volume_m3() * 1e9);
     let v = dev.voxelise(0.7e-3).expect("voxelise");
     assert!((v.fluid_volume_m3() / 1e-6 - 1.0).abs() < 5e-3, "voxel volume {} mm^3", v.fluid_volume_m3() * 1e9);
+    let report = v.report();
+    assert!((report.analytic_fluid_volume_mm3.expect("mesh volume") - 1000.0).abs() < 1e-9);
+    assert_eq!(report.patches[0].analytic_area_mm2.map(|a| (a * 1e6).round() / 1e6), Some(100.0), "inlet face area");
+    assert!(report.patches[0].cut_cells > 0 && report.patches[0].open_boundary_faces == 0, "the STL inlet is embedded");
 }
 
 /// Law: the plane-cut cube volume (Scardovelli–Zaleski) and the line-cut square area equal the

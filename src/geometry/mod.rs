@@ -214,23 +214,40 @@ impl Device {
         self.patches.iter().position(|p| p.name == name).map(|i| i as PatchId)
     }
 
-    /// Exact fluid volume of the rig in the nominal domain, m³ (`None` for an STL device).
+    /// Exact fluid volume in the nominal domain, m³: the rig's formula ([`rig`]), or for an STL
+    /// device the enclosed volume of its (closed) mesh.
     pub fn analytic_fluid_volume_m3(&self) -> Option<f64> {
         self.analytic_fluid_volume_in_m3(&self.domain)
     }
 
-    /// Exact fluid volume of the rig cut by `domain`, m³ (`None` for an STL device).
+    /// Exact fluid volume of the body cut by `domain`, m³ (for a mesh: its enclosed volume when
+    /// the box contains it, `None` otherwise).
     pub fn analytic_fluid_volume_in_m3(&self, domain: &Aabb) -> Option<f64> {
-        self.rig.as_ref().and_then(|r| r.fluid_volume_in_m3(domain))
+        match (&self.body, &self.rig) {
+            (_, Some(r)) => r.fluid_volume_in_m3(domain),
+            (Body::Mesh(m), None) => {
+                let b = m.mesh.bounds();
+                (domain.contains(&b.min) && domain.contains(&b.max)).then(|| m.mesh.signed_volume_m3())
+            }
+            (Body::Csg(_), None) => None,
+        }
     }
 
-    /// Exact area of an inlet or outlet patch, m² (the rig only).
+    /// Exact area of an inlet or outlet patch, m²: the rig's channel and plenum cross-sections,
+    /// or for an STL device the area of the patch's triangles.
     pub fn analytic_patch_area_m2(&self, patch: PatchId) -> Option<f64> {
-        let r = self.rig.as_ref()?;
-        match patch {
-            rig::INLET_1 | rig::INLET_2 => Some(r.inlet_area_m2()),
-            rig::OUTLET => Some(r.outlet_area_m2()),
-            _ => None,
+        let kind = self.patches.get(patch as usize)?.kind;
+        if kind == PatchKind::Wall {
+            return None;
+        }
+        match (&self.body, &self.rig) {
+            (_, Some(r)) => match patch {
+                rig::INLET_1 | rig::INLET_2 => Some(r.inlet_area_m2()),
+                rig::OUTLET => Some(r.outlet_area_m2()),
+                _ => None,
+            },
+            (Body::Mesh(m), None) => m.mesh.patch_areas_m2().get(patch as usize).copied(),
+            (Body::Csg(_), None) => None,
         }
     }
 

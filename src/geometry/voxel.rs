@@ -84,7 +84,8 @@ pub struct Voxels {
     pub wall_distance_m: Vec<f64>,
     pub wall_normal: Vec<[f32; 3]>,
     pub patches: Vec<Patch>,
-    /// Exact fluid volume of the body cut by the grid box, m³, where known.
+    /// Exact fluid volume of the body cut by the grid box, m³, where known (rig formula, or the
+    /// STL mesh's enclosed volume).
     pub analytic_fluid_volume_m3: Option<f64>,
     /// Exact area per patch, m², where known.
     pub analytic_patch_area_m2: Vec<Option<f64>>,
@@ -291,7 +292,7 @@ pub struct PatchReport {
     pub open_boundary_faces: usize,
     /// Σ aperture × h² over this patch's boundary faces, mm² (0 for embedded patches).
     pub area_from_apertures_mm2: f64,
-    /// Exact area where known, mm².
+    /// Exact area where known (rig formula, or the STL patch's triangles), mm².
     pub analytic_area_mm2: Option<f64>,
 }
 
@@ -321,8 +322,13 @@ impl fmt::Display for VoxelReport {
             _ => writeln!(f)?,
         }
         for p in &self.patches {
-            write!(f, "patch {:<10} {:<6} {:>6} cut cells, {:>6} open boundary faces, area {:.4} mm^2",
-                p.name, format!("{:?}", p.kind).to_lowercase(), p.cut_cells, p.open_boundary_faces, p.area_from_apertures_mm2)?;
+            write!(f, "patch {:<10} {:<6} {:>6} cut cells, {:>6} open boundary faces, ",
+                p.name, format!("{:?}", p.kind).to_lowercase(), p.cut_cells, p.open_boundary_faces)?;
+            if p.open_boundary_faces == 0 && p.kind != PatchKind::Wall {
+                write!(f, "embedded in cut cells (no boundary faces)")?;
+            } else {
+                write!(f, "area from apertures {:.4} mm^2", p.area_from_apertures_mm2)?;
+            }
             match p.analytic_area_mm2 {
                 Some(a) => writeln!(f, " (analytic {a:.4} mm^2)")?,
                 None => writeln!(f)?,
