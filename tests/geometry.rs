@@ -327,8 +327,16 @@ fn stl_device_voxel_volume_and_patches_match_the_mesh() {
 /// fraction of a 200³ (2000²) sub-sample grid of the cell on the fluid side of the same plane
 /// (line), for random normals and offsets. Sub-sampling errs by O(1/200) of the cut area:
 /// tolerance 1.5e-2 (2e-3 in 2-D). A wrong case boundary in the piecewise formula errs by far more.
+/// A plane parallel to an axis gives exactly the 2-D section's area (1-D: ½ - d/h), to 1e-15.
 #[test]
 fn plane_cut_cell_fractions_match_sub_sampling() {
+    // Planes parallel to two or one axes: exact (to rounding) in the reduced 2-D / 1-D forms.
+    for d in [-0.45, -0.2, 0.0, 0.3] {
+        assert!((cube_fluid_fraction(&Vec3::new(0.0, -1.0, 0.0), d, 1.0) - (0.5 - d)).abs() < 1e-15);
+        let diag = Vec3::new(1.0, 1.0, 0.0).normalize();
+        let sampled_free = square_open_fraction([diag.x, diag.y], d, 1.0);
+        assert!((cube_fluid_fraction(&diag, d, 1.0) - sampled_free).abs() < 1e-15, "prism = its section");
+    }
     let mut rng = Rng(12345);
     let n = 200;
     for _ in 0..8 {

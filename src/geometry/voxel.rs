@@ -105,13 +105,15 @@ pub fn unit_cube_volume(m: [f64; 3], alpha: f64) -> f64 {
     if alpha > 0.5 {
         return 1.0 - unit_cube_volume(m, 1.0 - alpha);
     }
-    // Tiny components would divide by ~0 in cancelling formulas: clamp and renormalise
-    // (the geometric change is <= 1e-7 of the cell).
-    let mut m = m.map(|v| v.max(1e-7));
-    let s: f64 = m.iter().sum();
-    m.iter_mut().for_each(|v| *v /= s);
+    let mut m = m;
     m.sort_by(f64::total_cmp);
     let [m1, m2, m3] = m;
+    // A (nearly) vanishing component would divide by ~0 in cancelling formulas: the plane is
+    // then parallel to that axis and the volume is the 2-D area of the section (error <= 1e-9).
+    if m1 < 1e-9 {
+        let s = m2 + m3;
+        return unit_square_area([m2 / s, m3 / s], alpha / s);
+    }
     let a = alpha;
     let m12 = m1 + m2;
     if a < m1 {
@@ -139,6 +141,9 @@ pub fn unit_square_area(m: [f64; 2], alpha: f64) -> f64 {
         return 1.0 - unit_square_area(m, 1.0 - alpha);
     }
     let (m1, m2) = if m[0] <= m[1] { (m[0], m[1]) } else { (m[1], m[0]) };
+    if m1 < 1e-9 {
+        return (alpha / m2).min(1.0); // line parallel to an edge
+    }
     if alpha < m1 { alpha * alpha / (2.0 * m1 * m2) } else { (alpha - 0.5 * m1) / m2 }
 }
 
