@@ -491,7 +491,10 @@ proptest! {
 /// (1e-12 m: one primitive gives it, no CSG bound involved), and within 2 cells of the wall the
 /// wall normal is the cone's outward normal (ρ̂ - s ŷ) / √(1 + s²) to 1e-5 (central differences of
 /// a linear field are exact; f32 storage). A wrong sign convention or a normal pointing into the
-/// fluid fails.
+/// fluid fails. And the embedded wall area of the cells between two y-face planes (20 and 40 mm,
+/// rounded to faces), from the aperture balance `Voxels::embedded_area_vector_m2`, equals the
+/// frustum's lateral area: one smooth surface per cell, tangent-line apertures, O(h²);
+/// measured -0.027 % at h = 0.4 mm (464.52 vs 464.64 mm²); tolerance 0.2 %.
 #[test]
 fn wall_distance_and_normal_in_the_pipe_are_those_of_the_cone() {
     let v = rig().voxelise(0.4e-3).expect("voxelise");
@@ -521,6 +524,23 @@ fn wall_distance_and_normal_in_the_pipe_are_those_of_the_cone() {
         }
     }
     assert!(checked > 1000 && normals > 100, "{checked} cells, {normals} normals");
+    // The embedded area (aperture balance) of the cells between two y-face planes in the pipe is
+    // the frustum's lateral area π (r_a + r_b) √(Δy² + Δr²).
+    let oy = v.origin_m.y;
+    let (j0, j1) = (((20e-3 - oy) / h).ceil() as usize, ((40e-3 - oy) / h).floor() as usize);
+    let (y0, y1) = (oy + j0 as f64 * h, oy + j1 as f64 * h);
+    let mut area = 0.0;
+    for k in 0..v.dims[2] {
+        for j in j0..j1 {
+            for i in 0..v.dims[0] {
+                area += v.embedded_area_vector_m2(i, j, k).norm();
+            }
+        }
+    }
+    let (ra, rb) = (3.5e-3 + s * (y0 - 6e-3), 3.5e-3 + s * (y1 - 6e-3));
+    let lateral = std::f64::consts::PI * (ra + rb) * ((y1 - y0).powi(2) + (rb - ra).powi(2)).sqrt();
+    eprintln!("pipe wall area between y = {:.1} and {:.1} mm from apertures: {:.4} mm^2, exact {:.4} mm^2", y0 * 1e3, y1 * 1e3, area * 1e6, lateral * 1e6);
+    assert!((area / lateral - 1.0).abs() < 2e-3, "embedded area {} mm^2 vs {} mm^2", area * 1e6, lateral * 1e6);
 }
 
 /// Law: an STL device given as one file per patch (`files = [{ path, patch }]`) gets the patch

@@ -348,6 +348,29 @@ impl Voxels {
         i + self.dims[0] * (j + self.dims[1] * k)
     }
 
+    /// Open area of the six faces of cell (i,j,k): `[-x, +x, -y, +y, -z, +z]`, m².
+    pub fn open_face_areas_m2(&self, i: usize, j: usize, k: usize) -> [f64; 6] {
+        let [nx, ny, _] = self.dims;
+        let h2 = self.cell_size_m * self.cell_size_m;
+        let fx = |i: usize| self.aperture_x[i + (nx + 1) * (j + ny * k)];
+        let fy = |j: usize| self.aperture_y[i + nx * (j + (ny + 1) * k)];
+        let fz = |k: usize| self.aperture_z[i + nx * (j + ny * k)];
+        [fx(i), fx(i + 1), fy(j), fy(j + 1), fz(k), fz(k + 1)].map(|a| a * h2)
+    }
+
+    /// Area vector `n A` of the embedded surface (walls and embedded patches) inside cell
+    /// (i,j,k), pointing out of the fluid, m². By the divergence theorem applied to the cell's
+    /// fluid part, `∮ n dA = 0`, so the embedded surface balances the open face areas:
+    /// `n A = h² (a_x(i) - a_x(i+1), a_y(j) - a_y(j+1), a_z(k) - a_z(k+1))`; its norm is the
+    /// surface area in the cell where that surface is planar (a lower bound otherwise).
+    pub fn embedded_area_vector_m2(&self, i: usize, j: usize, k: usize) -> Vec3 {
+        let a = self.open_face_areas_m2(i, j, k);
+        if self.fluid_fraction[self.cell_index(i, j, k)] <= 0.0 {
+            return Vec3::zeros();
+        }
+        Vec3::new(a[0] - a[1], a[2] - a[3], a[4] - a[5])
+    }
+
     /// Σ fraction × h³, m³.
     pub fn fluid_volume_m3(&self) -> f64 {
         self.fluid_fraction.iter().sum::<f64>() * self.cell_size_m.powi(3)
