@@ -406,8 +406,13 @@ impl Bvh {
         }
         let mut best: Option<(f64, u32, Vec3, Feature)> = None;
         let mut best_d2 = f64::INFINITY;
-        let mut stack = vec![0u32];
-        while let Some(n) = stack.pop() {
+        // Median splits give depth <= log2(n) + 1, and each level leaves at most one sibling on
+        // the stack: 128 entries cover any mesh that fits in memory.
+        let mut stack = [0u32; 128];
+        let mut top = 1;
+        while top > 0 {
+            top -= 1;
+            let n = stack[top];
             let node = &self.nodes[n as usize];
             if box_distance2(&node.min, &node.max, p) >= best_d2 {
                 continue;
@@ -426,13 +431,10 @@ impl Bvh {
                 let (l, r) = (node.first, node.first + 1);
                 let dl = box_distance2(&self.nodes[l as usize].min, &self.nodes[l as usize].max, p);
                 let dr = box_distance2(&self.nodes[r as usize].min, &self.nodes[r as usize].max, p);
-                if dl < dr {
-                    stack.push(r);
-                    stack.push(l);
-                } else {
-                    stack.push(l);
-                    stack.push(r);
-                }
+                let (far, near) = if dl < dr { (r, l) } else { (l, r) };
+                stack[top] = far;
+                stack[top + 1] = near;
+                top += 2;
             }
         }
         best

@@ -11,6 +11,15 @@
 //! - [`Device::voxelise`]: the embedded-boundary data of the Cartesian fluid grid
 //!   ([`voxel`]): cell fluid fractions, face apertures, wall distance and normal, patch tags.
 //!
+//! ```text
+//! let device = geometry::build(&case.geometry, case_dir)?;   // GeometryConfig, base dir
+//! device.write_stl(Path::new("device.stl"), 0.25e-3)?;      // multi-solid ASCII, metres
+//! let voxels = device.voxelise(case.geometry.cell_size_mm * 1e-3)?;
+//! println!("{}", voxels.report());                          // Display + Serialize
+//! voxels.write_sections_png(Path::new("sections.png"))?;
+//! let mesh = geometry::read_stl(path, StlUnit::Millimetre)?; // checked closed and oriented
+//! ```
+//!
 //! The fluid region is `body ∩ domain box`: for the rig the inlet channels and the plenum run
 //! through the box faces, which carry the inlet and outlet labels; for an STL device the box
 //! encloses the mesh with a margin and its faces are closed walls (the inlets and outlets are
