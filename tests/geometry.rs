@@ -545,7 +545,8 @@ fn wall_distance_and_normal_in_the_pipe_are_those_of_the_cone() {
 
 /// Law: an STL device given as one file per patch (`files = [{ path, patch }]`) gets the patch
 /// names of the case, shares the vertices across files (the union is closed: 8 vertices) and
-/// encloses the cube's volume; a single file of the set alone is an open surface and rejected.
+/// encloses the cube's volume; a single file of the set alone is an open surface and rejected;
+/// rims that differ by 0.2 um are open unless `merge_tolerance_um` (here 1 um) welds them.
 #[test]
 fn stl_device_from_one_file_per_patch_is_closed() {
     let dir = scratch("files");
@@ -570,6 +571,18 @@ fn stl_device_from_one_file_per_patch_is_closed() {
     assert!((m.mesh.signed_volume_m3() / 1e-6 - 1.0).abs() < 1e-12);
     let e = read_stl(&dir.join("walls.stl"), StlUnit::Millimetre).expect_err("one patch alone is open").to_string();
     assert!(e.contains("walls.stl") && e.contains("open edges"), "{e}");
+    // The inlet file written with its corner (0,0,0) rounded differently (0.0002 mm off): the
+    // rims no longer match bitwise, so the set is open, until vertices within 1 um are welded.
+    let shifted = std::fs::read_to_string(dir.join("in_face.stl")).unwrap().replace("vertex 0 0 0", "vertex 0.0002 0 0");
+    std::fs::write(dir.join("in_face.stl"), shifted).unwrap();
+    let e = geometry::build(&cfg, &dir).expect_err("rims differ by 0.2 um").to_string();
+    assert!(e.contains("in_face.stl") && e.contains("open edges"), "{e}");
+    cfg.stl.merge_tolerance_um = 1.0;
+    let dev = geometry::build(&cfg, &dir).expect("welded within 1 um");
+    let geometry::Body::Mesh(m) = &dev.body else { panic!("an STL device has a mesh body") };
+    // The weld keeps the first-read copy (0.2 um off): the volume moves by < 0.2 um x 100 mm².
+    assert_eq!(m.mesh.triangles.len(), 12);
+    assert!((m.mesh.signed_volume_m3() / 1e-6 - 1.0).abs() < 2e-5, "{}", m.mesh.signed_volume_m3());
 }
 
 /// Law: voxelisation and surface export are deterministic and do not depend on the number of

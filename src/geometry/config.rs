@@ -172,6 +172,10 @@ pub struct StlConfig {
     pub unit: StlUnit,
     /// Patch names that are inlets. Default `["inlet_1", "inlet_2"]`.
     pub inlets: Vec<String>,
+    /// Vertices closer than this are merged (welded) before the closed-surface check, um.
+    /// Default 0: only bitwise-equal coordinates merge (what a single CAD export writes); set
+    /// e.g. 1 um for per-patch files whose shared rims were written with different rounding.
+    pub merge_tolerance_um: f64,
     /// Patch names that are outlets. Default `["outlet"]`. Every other patch is a wall.
     pub outlets: Vec<String>,
 }
@@ -184,6 +188,7 @@ impl Default for StlConfig {
             unit: StlUnit::Millimetre,
             inlets: vec!["inlet_1".into(), "inlet_2".into()],
             outlets: vec!["outlet".into()],
+            merge_tolerance_um: 0.0,
         }
     }
 }
@@ -273,6 +278,7 @@ impl StlConfig {
             (Some(_), false) => problems.push(join(at, "path"), "either `path` or `files`, not both", "both"),
             (None, true) => problems.push(join(at, "path"), "an STL file (`path`) or a list of `files`", "neither"),
         }
+        problems.non_negative(at, "merge_tolerance_um", self.merge_tolerance_um);
         if self.inlets.is_empty() {
             problems.push(join(at, "inlets"), "at least one inlet patch name", "[]");
         }

@@ -134,6 +134,55 @@ pub(crate) fn read_into(path: &Path, unit: StlUnit, patch: Option<&str>, mesh: &
 }
 
 impl Mesh {
+    /// Merges vertices closer than `tolerance_m` (each to the first vertex within the tolerance,
+    /// found through a hash grid of that cell size) and drops triangles that collapse; returns
+    /// the number of vertices merged away. Unused vertices are kept (they touch no triangle).
+    pub fn weld(&mut self, tolerance_m: f64) -> usize {
+        if !(tolerance_m > 0.0) || self.vertices_m.is_empty() {
+            return 0;
+        }
+        let cell = |v: &Vec3| (v / tolerance_m).map(|c| c.floor() as i64);
+        let mut grid: HashMap<(i64, i64, i64), Vec<u32>> = HashMap::new();
+        let mut remap: Vec<u32> = Vec::with_capacity(self.vertices_m.len());
+        let mut merged = 0;
+        for (i, v) in self.vertices_m.iter().enumerate() {
+            let c = cell(v);
+            let mut target = i as u32;
+            'search: for dx in -1..=1 {
+                for dy in -1..=1 {
+                    for dz in -1..=1 {
+                        if let Some(list) = grid.get(&(c.x + dx, c.y + dy, c.z + dz)) {
+                            for &r in list {
+                                if (self.vertices_m[r as usize] - v).norm() <= tolerance_m {
+                                    target = r;
+                                    break 'search;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            if target == i as u32 {
+                grid.entry((c.x, c.y, c.z)).or_default().push(target);
+            } else {
+                merged += 1;
+            }
+            remap.push(target);
+        }
+        let mut triangles = Vec::with_capacity(self.triangles.len());
+        let mut patches = Vec::with_capacity(self.triangles.len());
+        for (t, &p) in self.triangles.iter().zip(&self.triangle_patch) {
+            let t = t.map(|i| remap[i as usize]);
+            if t[0] != t[1] && t[1] != t[2] && t[0] != t[2] {
+                triangles.push(t);
+                patches.push(p);
+            }
+        }
+        self.triangles = triangles;
+        self.triangle_patch = patches;
+        merged
+    }
+
     /// Enclosed signed volume `Σ v0·(v1×v2)/6`, m³ (positive for outward normals).
     pub fn signed_volume_m3(&self) -> f64 {
         self.triangles

@@ -162,6 +162,7 @@ pub fn build(cfg: &GeometryConfig, base_dir: &Path) -> Result<Device, GeometryEr
                     names.join(" + ")
                 }
             };
+            mesh.weld(stl.merge_tolerance_um * 1e-6);
             mesh.check_closed(&label)?;
             for (key, list) in [("geometry.stl.inlets", &stl.inlets), ("geometry.stl.outlets", &stl.outlets)] {
                 for name in list {
