@@ -138,7 +138,7 @@ impl Mesh {
     /// found through a hash grid of that cell size) and drops triangles that collapse; returns
     /// the number of vertices merged away. Unused vertices are kept (they touch no triangle).
     pub fn weld(&mut self, tolerance_m: f64) -> usize {
-        if !(tolerance_m > 0.0) || self.vertices_m.is_empty() {
+        if tolerance_m.is_nan() || tolerance_m <= 0.0 || self.vertices_m.is_empty() {
             return 0;
         }
         let cell = |v: &Vec3| (v / tolerance_m).map(|c| c.floor() as i64);
