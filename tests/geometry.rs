@@ -434,13 +434,15 @@ proptest! {
 
     /// Law: the box SDF equals the clamp-based brute force (outside: |p - clamp(p)|; inside:
     /// minus the distance to the nearest face), exact to 1e-12 m (same arithmetic, no
-    /// approximation anywhere).
+    /// approximation anywhere); inside, the label is that of the nearest face.
     #[test]
     fn box_sdf_equals_clamped_closest_point_distance(
         c in prop::array::uniform3(-1e-2..1e-2f64), h in prop::array::uniform3(1e-4..1e-2f64),
-        p in prop::array::uniform3(-3e-2..3e-2f64))
+        u in prop::array::uniform3(-1.5..1.5f64))
     {
-        let (c, h, p) = (Vec3::from(c), Vec3::from(h), Vec3::from(p));
+        // Points around the box, about 30 % of them inside.
+        let (c, h) = (Vec3::from(c), Vec3::from(h));
+        let p = c + Vec3::from(u).component_mul(&h);
         let b = Aabb::new(c - h, c + h);
         let shape = Shape::Box { bounds: b, labels: [0, 1, 2, 3, 4, 5] };
         let s = shape.eval(&p);
@@ -451,6 +453,12 @@ proptest! {
             (p - clamped).norm()
         };
         prop_assert!((s.distance_m - expected).abs() < 1e-12, "{} vs {}", s.distance_m, expected);
+        if b.contains(&p) {
+            // The label is the nearest face's (-x, +x, -y, +y, -z, +z = 0..6).
+            let gaps = [p.x - b.min.x, b.max.x - p.x, p.y - b.min.y, b.max.y - p.y, p.z - b.min.z, b.max.z - p.z];
+            let nearest = (0..6).min_by(|&i, &j| gaps[i].total_cmp(&gaps[j])).unwrap();
+            prop_assert_eq!(s.patch as usize, nearest);
+        }
     }
 
     /// Law: a capped cylinder along an arbitrary axis (our frustum with equal radii) equals the
@@ -461,12 +469,15 @@ proptest! {
     #[test]
     fn cylinder_sdf_equals_axis_coordinate_distance(
         a in prop::array::uniform3(-1e-2..1e-2f64), axis in prop::array::uniform3(-1.0..1.0f64),
-        len in 1e-3..2e-2f64, r in 1e-4..1e-2f64, p in prop::array::uniform3(-3e-2..3e-2f64))
+        len in 1e-3..2e-2f64, r in 1e-4..1e-2f64, q in prop::array::uniform3(-1.0..1.0f64))
     {
         let axis = Vec3::from(axis);
         prop_assume!(axis.norm() > 0.1);
         let u = axis.normalize();
-        let (a, p) = (Vec3::from(a), Vec3::from(p));
+        let a = Vec3::from(a);
+        // Points in a cube around the cylinder's middle, of half-size 0.8 max(L/2, r): a good
+        // share inside, near the side and near the caps.
+        let p = a + u * (0.5 * len) + Vec3::from(q) * (0.8 * (0.5 * len).max(r));
         let b = a + u * len;
         let labels = FrustumLabels { side: 0, cap_a: 1, cap_b: 2 };
         let cyl = Shape::cylinder(a, b, r, labels);
