@@ -1,5 +1,6 @@
 //! The one integration-test binary (each extra binary would relink the whole dependency tree).
 
 mod cli;
+mod geometry;
 mod output;
 mod profile;
