@@ -3,11 +3,12 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use anyhow::{Result, bail};
+use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
 
 use dpisim::case::{self, LoadedCase};
-use dpisim::sim::Schedule;
+use dpisim::io::OutputDir;
+use dpisim::sim::{Schedule, SimError, Simulation};
 
 #[derive(Parser)]
 #[command(name = "dpisim", version, about = "Live CFD-DEM simulator of dry powder inhalers")]
@@ -48,7 +49,7 @@ enum Command {
         /// Write the fluid surface as STL (one solid per patch).
         #[arg(long, value_name = "FILE")]
         stl: Option<PathBuf>,
-        /// Mesh size of the STL export, mm (default: half the case's cell size).
+        /// Mesh size of the STL export, mm (default: the case's cell size).
         #[arg(long, value_name = "MM")]
         stl_resolution_mm: Option<f64>,
         /// Voxelise at the case's cell size and print cell counts, volume and patch areas.
@@ -104,20 +105,80 @@ fn load(args: &CaseArgs) -> Result<LoadedCase> {
     Ok(case::load(&args.case, &args.overrides)?)
 }
 
-/// Refuses, naming every missing stage, until the stages the case needs exist.
+/// Runs a case, or refuses naming every stage the case needs that this build lacks.
 fn run(loaded: &LoadedCase, out: Option<&Path>) -> Result<ExitCode> {
-    let schedule = Schedule::for_case(&loaded.case);
-    let missing = schedule.missing();
-    if !missing.is_empty() {
-        eprintln!("dpisim run: cannot run {}: this build lacks stages the case needs:", loaded.path.display());
-        for (stage, why) in &missing {
-            eprintln!("  - {stage}: {why}");
+    let mut sim = match Simulation::new(&loaded.case, &loaded.base_dir) {
+        Err(SimError::MissingStages(missing)) => {
+            eprintln!("dpisim run: cannot run {}: this build lacks stages the case needs:", loaded.path.display());
+            for (stage, why) in &missing {
+                eprintln!("  - {stage}: {why}");
+            }
+            eprintln!("nothing was computed and no output was written.");
+            return Ok(ExitCode::from(2));
         }
-        eprintln!("nothing was computed and no output was written.");
-        return Ok(ExitCode::from(2));
-    }
+        other => other?,
+    };
     let dir = out.map(Path::to_path_buf).unwrap_or_else(|| loaded.case.output_dir());
-    bail!("no stage combination of this build runs on its own yet (output folder would be {})", dir.display())
+    let out = OutputDir::create(&dir)?;
+    let names: Vec<_> = sim.schedule().stages.iter().map(|s| s.name()).collect();
+    eprintln!("dpisim run: {} (stages: {}) -> {}", loaded.case.case.name, names.join(", "), dir.display());
+    let summary = sim.run(&out)?;
+    println!("{}", serde_json::to_string_pretty(&summary)?);
+    Ok(ExitCode::SUCCESS)
 }
-fn geometry(_l: &LoadedCase, _s: Option<&Path>, _r: Option<f64>, _rep: bool, _p: Option<&Path>) -> Result<ExitCode> { todo!() }
-fn profile(_l: &LoadedCase, _p: Option<&Path>, _r: usize) -> Result<ExitCode> { todo!() }
+
+/// Prints the drive over time (both quantities, the other one through the device model), the
+/// dose-protector trigger time, and plots it.
+fn profile(loaded: &LoadedCase, png: Option<&Path>, rows: usize) -> Result<ExitCode> {
+    let drive = dpisim::profile::build(&loaded.case.drive, &loaded.base_dir)?;
+    let t_end = drive.suggested_duration_s();
+    let threshold_pa = loaded.case.dose_protector.trigger_pressure_drop_pa;
+    let trigger = drive.trigger_time_s(threshold_pa, t_end);
+    println!("# {}", drive.description());
+    println!("# native quantity: {:?}; the other from dp = (R Q)^2 + I dQ/dt, R = {} kPa^0.5 min/L, I = {} Pa s^2/m^3",
+        drive.native_quantity(), drive.device().resistance_kpa05_min_per_l, drive.device().inertance_pa_s2_per_m3);
+    println!("{:>10} {:>18} {:>16}", "time_s", "pressure_drop_kpa", "flow_rate_lpm");
+    for (t, dp_pa, q_lpm) in dpisim::profile::table(&drive, t_end, rows.max(2)) {
+        println!("{t:>10.4} {:>18.4} {q_lpm:>16.3}", dp_pa / 1000.0);
+    }
+    match trigger {
+        Some(t) => println!("dose protector trigger ({threshold_pa} Pa) reached at t = {:.2} ms", t * 1e3),
+        None => println!("dose protector trigger ({threshold_pa} Pa) not reached within {t_end} s"),
+    }
+    let png = png.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(format!("{}_profile.png", loaded.case.case.name)));
+    dpisim::profile::write_plot_png(&drive, t_end, Some((threshold_pa, trigger)), &png)?;
+    println!("plot: {}", png.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Exports the device surface as STL and/or voxelises it at the case's cell size, printing the
+/// report and writing the three mid-plane sections as PNG.
+fn geometry(loaded: &LoadedCase, stl: Option<&Path>, stl_resolution_mm: Option<f64>, report: bool, png: Option<&Path>) -> Result<ExitCode> {
+    if stl.is_none() && !report && png.is_none() {
+        anyhow::bail!("nothing to do: give --stl FILE, --report and/or --png FILE");
+    }
+    let cfg = &loaded.case.geometry;
+    let device = dpisim::geometry::build(cfg, &loaded.base_dir)?;
+    if let Some(path) = stl {
+        let resolution_mm = stl_resolution_mm.unwrap_or(cfg.cell_size_mm);
+        if !(resolution_mm.is_finite() && resolution_mm > 0.0) {
+            anyhow::bail!("--stl-resolution-mm: expected a value > 0, found {resolution_mm}");
+        }
+        let started = std::time::Instant::now();
+        device.write_stl(path, resolution_mm * 1e-3)?;
+        println!("stl: {} (mesh size {resolution_mm} mm, {:.1} s)", path.display(), started.elapsed().as_secs_f64());
+    }
+    if report || png.is_some() {
+        let started = std::time::Instant::now();
+        let voxels = device.voxelise(cfg.cell_size_mm * 1e-3)?;
+        let elapsed = started.elapsed().as_secs_f64();
+        if report {
+            print!("{}", voxels.report());
+            println!("voxelised in {elapsed:.2} s");
+        }
+        let png = png.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(format!("{}_sections.png", loaded.case.case.name)));
+        voxels.write_sections_png(&png)?;
+        println!("sections: {}", png.display());
+    }
+    Ok(ExitCode::SUCCESS)
+}

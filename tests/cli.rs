@@ -130,3 +130,37 @@ fn run_refuses_naming_the_missing_stages() {
     assert!(err.contains("fluid") && err.contains("dem") && err.contains("tracers"), "{err}");
     assert!(std::fs::read_dir(out.path()).unwrap().next().is_none(), "a refused run writes nothing");
 }
+
+/// The drive-only scene runs today: series.csv and summary.json follow the output contract, the
+/// dose protector opens when eq. (A2) at 60 L/min / 0.3 s reaches 2 kPa (38.1 ms, the paper's
+/// Table B.1 fit; ±0.1 ms since the instant is found by bisection, not at the 1 ms output step),
+/// the final flow rate is the lumped model's sqrt(4.53 kPa)/R (R = 0.0355: 59.95 L/min, to 1e-9),
+/// and the summary's inhaled volume is the trapezoid of the series' flow column (to 1e-9 L).
+#[test]
+fn lumped_run_follows_the_output_contract() {
+    let case = cases_dir().join("lumped_60lpm_0.3s.toml");
+    let out = tempfile::tempdir().expect("temp dir");
+    let o = dpisim(&["run", case.to_str().unwrap(), "--out", out.path().to_str().unwrap()]);
+    assert!(o.status.success(), "{}", text(&o).1);
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("summary.json")).unwrap()).unwrap();
+    for key in ["case_name", "sim_time_s", "wall_time_s", "real_time_factor", "drive_steps"] {
+        assert!(summary.get(key).is_some(), "summary lacks {key}: {summary}");
+    }
+    let t_dp = summary["dose_protector_time_s"].as_f64().unwrap();
+    assert!((t_dp - 0.0381).abs() < 1e-4, "dose protector at {t_dp} s");
+    let q_final = summary["final_flow_rate_lpm"].as_f64().unwrap();
+    assert!((q_final - 4.53f64.sqrt() / 0.0355).abs() < 1e-9, "{q_final}");
+
+    let mut reader = csv::Reader::from_path(out.path().join("series.csv")).unwrap();
+    let header: Vec<String> = reader.headers().unwrap().iter().map(String::from).collect();
+    assert_eq!(header, ["time_s", "pressure_drop_pa", "flow_rate_lpm", "inhaled_volume_l", "dose_protector_open"]);
+    let rows: Vec<Vec<f64>> =
+        reader.records().map(|r| r.unwrap().iter().map(|v| v.parse().unwrap()).collect()).collect();
+    assert_eq!(rows.len(), 1401, "one row per 1 ms output interval over 1.4 s, plus t = 0");
+    let volume_l: f64 = rows.windows(2).map(|w| 0.5 * (w[1][0] - w[0][0]) * (w[0][2] + w[1][2]) / 60.0).sum();
+    let summary_volume = summary["inhaled_volume_l"].as_f64().unwrap();
+    assert!((volume_l - summary_volume).abs() < 1e-9, "{volume_l} vs {summary_volume}");
+    let first_open = rows.iter().find(|r| r[4] == 1.0).unwrap()[0];
+    assert!(first_open >= t_dp && first_open < t_dp + 1e-3, "{first_open}");
+}

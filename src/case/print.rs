@@ -7,7 +7,10 @@ use super::LoadedCase;
 
 /// TOML text of the resolved case; values not given in the file are marked `# default`.
 pub fn resolved_toml(loaded: &LoadedCase) -> String {
-    let resolved = toml::Value::try_from(&loaded.case).unwrap_or_else(|_| toml::Value::Table(Default::default()));
+    // Print the drive with the values it takes from tables filled in (Table B.1 row, CSV unit).
+    let mut case = loaded.case.clone();
+    case.drive = case.drive.resolved(&loaded.base_dir);
+    let resolved = toml::Value::try_from(&case).unwrap_or_else(|_| toml::Value::Table(Default::default()));
     let mut out = String::new();
     if let toml::Value::Table(t) = &resolved {
         print_table(&mut out, "", t, Some(&loaded.given));
