@@ -289,7 +289,7 @@ fn stl_import_keeps_patches_units_and_rejects_open_or_flipped_surfaces() {
 /// (h = 0.5 mm, the domain starts 2 mm below the cube) every cell is exact except the 8 corner
 /// cells, whose centres are equidistant from three faces, so the central-difference gradient is
 /// the diagonal and the cell loses a corner tetrahedron, h³/6 (measured: one such cell,
-/// -0.021 mm³): tolerance 8 h³/6; with h = 0.7 mm
+/// -0.021 mm³): tolerance 8 h³/6, and at most 8 cut cells; with h = 0.7 mm
 /// only the cells cut by the cube's edges are not exact (outside an edge the distance is
 /// rounded, so the tangent plane is oblique): measured +0.12 %, tolerance 0.5 %. A patch named in
 /// the case but absent from the file is an error naming the key and the patches found.
@@ -315,6 +315,8 @@ fn stl_device_voxel_volume_and_patches_match_the_mesh() {
     let v = dev.voxelise(0.5e-3).expect("voxelise");
     let corner_cells = 8.0 * (0.5e-3f64).powi(3) / 6.0;
     assert!((v.fluid_volume_m3() - 1e-6).abs() <= corner_cells, "aligned voxel volume {} mm^3", v.fluid_volume_m3() * 1e9);
+    // Faces on cell faces cut no cell: only the (at most 8) corner cells are cut.
+    assert!(v.report().cells_cut <= 8, "{} cut cells in an aligned cube", v.report().cells_cut);
     let v = dev.voxelise(0.7e-3).expect("voxelise");
     assert!((v.fluid_volume_m3() / 1e-6 - 1.0).abs() < 5e-3, "voxel volume {} mm^3", v.fluid_volume_m3() * 1e9);
     let report = v.report();
@@ -610,4 +612,52 @@ fn voxels_and_export_do_not_depend_on_thread_count() {
     assert_eq!(v1.wall_distance_m, v.wall_distance_m);
     assert_eq!((&v1.cell_patch, &v1.face_patch_x), (&v.cell_patch, &v.face_patch_x));
     assert_eq!((&m1.vertices_m, &m1.triangles, &m1.triangle_patch), (&m.vertices_m, &m.triangles, &m.triangle_patch));
+}
+
+/// Law: the analytic rig volume (module `rig`: parts added, the chamber/channel overlap
+/// subtracted exactly) holds for any valid set of dimensions, not only the defaults (whose planes
+/// all lie on 0.25 mm cell faces). For four random valid rigs (chamber 10–16 mm, inlets 1–2 mm
+/// wide and 1 mm up to the chamber height, pipes tapering both ways) the voxel volume converges
+/// to it: errors at h = 0.5, 0.25 mm measured +1.1e-3..+1.9e-3 and +2.1e-4..+6.1e-4, orders
+/// 1.65–2.5 (a further halving, 0.125 mm, measured once outside the test: 6.6e-5..8.4e-5, orders
+/// 1.5–2.9). Asserted: error at 0.25 mm < 0.1 % and order >= 1.3. A missed or double-counted
+/// overlap (e.g. the inlet segment inside the chamber, 0.3–1 % of the volume) would stall the
+/// error at that level and fail both.
+#[test]
+fn analytic_rig_volume_holds_for_random_valid_dimensions() {
+    let mut rng = Rng(0xD1B54A32D192ED03);
+    let mut tested = 0;
+    while tested < 4 {
+        let mut cfg = GeometryConfig::default();
+        let r = &mut cfg.rig;
+        r.chamber_diameter_mm = 10.0 + 6.0 * rng.next();
+        r.chamber_height_mm = 4.0 + 4.0 * rng.next();
+        r.cup_diameter_mm = 2.0 + 3.0 * rng.next();
+        r.cup_depth_mm = 1.0 + 2.0 * rng.next();
+        r.inlet_width_mm = 1.0 + rng.next();
+        r.inlet_height_mm = 1.0 + (r.chamber_height_mm - 1.0) * rng.next();
+        r.pipe_diameter_mm = 5.0 + 3.0 * rng.next();
+        r.pipe_outlet_diameter_mm = r.pipe_diameter_mm * (0.8 + 0.4 * rng.next());
+        r.pipe_outlet_y_mm = 20.0 + 20.0 * rng.next();
+        r.plenum_length_mm = 5.0 + 5.0 * rng.next();
+        r.plenum_width_mm = 14.0 + 4.0 * rng.next();
+        r.plenum_depth_mm = 14.0 + 4.0 * rng.next();
+        r.inlet_length_mm = 10.0 + 4.0 * rng.next();
+        let mut p = Problems::default();
+        cfg.validate("geometry", Path::new("."), &mut p);
+        if !p.is_empty() {
+            continue;
+        }
+        let dev = geometry::build(&cfg, Path::new(".")).expect("valid rig");
+        let relative_error = |h: f64| {
+            let v = dev.voxelise(h).expect("voxelise");
+            v.fluid_volume_m3() / v.analytic_fluid_volume_m3.expect("analytic") - 1.0
+        };
+        let (coarse, err) = (relative_error(0.5e-3), relative_error(0.25e-3));
+        let order = (coarse / err).abs().log2();
+        eprintln!("random rig {tested}: relative volume errors {coarse:+.2e} (0.5 mm), {err:+.2e} (0.25 mm), order {order:.2}");
+        assert!(order >= 1.3, "rig {:?}: order {order} (errors {coarse}, {err}): the analytic volume is off", cfg.rig);
+        assert!(err.abs() < 1e-3, "rig {:?}: relative volume error {err}", cfg.rig);
+        tested += 1;
+    }
 }

@@ -32,6 +32,8 @@
 //! cells errs by O(κ h⁴), so the volume error is O(h²); edges and corners of the CSG (O(h⁻¹)
 //! cells, each O(h³)) keep it O(h²). The test `voxel_fluid_volume_converges_to_analytic`
 //! measures the order. Cells with `|d_c| ≥ (√3/2) h` are not cut (`d` is 1-Lipschitz).
+//! Fractions and apertures within 1e-9 of 0 or 1 are set to 0 or 1 (rounding of the gradient
+//! would otherwise make the cells beside a wall on a cell face "cut" by 1e-13).
 //!
 //! ## Face apertures
 //!
@@ -153,8 +155,22 @@ pub fn cube_fluid_fraction(g: &Vec3, d_c: f64, h: f64) -> f64 {
     if s < 1e-12 {
         return if d_c < 0.0 { 1.0 } else { 0.0 };
     }
-    unit_cube_volume([g.x.abs() / s, g.y.abs() / s, g.z.abs() / s], 0.5 - d_c / (h * s))
+    snap(unit_cube_volume([g.x.abs() / s, g.y.abs() / s, g.z.abs() / s], 0.5 - d_c / (h * s)))
 }
+
+/// Fractions within 1e-9 of 0 or 1 are 0 or 1: rounding in the finite-difference gradient
+/// (relative 1e-13) must not turn the cells beside a wall lying on a cell face into cut cells.
+fn snap(f: f64) -> f64 {
+    if f < SNAP {
+        0.0
+    } else if f > 1.0 - SNAP {
+        1.0
+    } else {
+        f
+    }
+}
+
+const SNAP: f64 = 1e-9;
 
 /// Open fraction of the square face of edge `h` centred where `d = d_f`, in-plane gradient `t`.
 pub fn square_open_fraction(t: [f64; 2], d_f: f64, h: f64) -> f64 {
@@ -162,7 +178,7 @@ pub fn square_open_fraction(t: [f64; 2], d_f: f64, h: f64) -> f64 {
     if s < 1e-12 {
         return if d_f < 0.0 { 1.0 } else { 0.0 };
     }
-    unit_square_area([t[0].abs() / s, t[1].abs() / s], 0.5 - d_f / (h * s))
+    snap(unit_square_area([t[0].abs() / s, t[1].abs() / s], 0.5 - d_f / (h * s)))
 }
 
 pub(crate) fn voxelise(device: &Device, h: f64) -> Voxels {
