@@ -372,7 +372,8 @@ fn plane_cut_cell_fractions_match_sub_sampling() {
 }
 
 /// Law: the `[geometry]` section's defaults validate cleanly; a too-narrow inlet (below 2
-/// cells), a cup wider than the chamber, an inlet taller than the chamber and a missing STL file
+/// cells), a cup wider than the chamber, an inlet taller than the chamber, a NaN outlet position
+/// and a missing STL file
 /// are each reported under their own key; an unknown key is rejected by the parser; the
 /// serialised section parses back to itself.
 #[test]
@@ -384,10 +385,11 @@ fn geometry_config_validation_names_the_key() {
     cfg.rig.inlet_width_mm = 0.4;
     cfg.rig.cup_diameter_mm = 15.0;
     cfg.rig.inlet_height_mm = 7.0;
+    cfg.rig.pipe_outlet_y_mm = f64::NAN;
     let mut p = Problems::default();
     cfg.validate("geometry", Path::new("."), &mut p);
     let keys: Vec<&str> = p.0.iter().map(|q| q.key.as_str()).collect();
-    for k in ["geometry.rig.inlet_width_mm", "geometry.rig.cup_diameter_mm", "geometry.rig.inlet_height_mm"] {
+    for k in ["geometry.rig.inlet_width_mm", "geometry.rig.cup_diameter_mm", "geometry.rig.inlet_height_mm", "geometry.rig.pipe_outlet_y_mm"] {
         assert!(keys.contains(&k), "{k} missing in {p}");
     }
     let mut cfg = GeometryConfig { source: GeometrySource::Stl, ..Default::default() };

@@ -241,7 +241,7 @@ impl TestRigConfig {
         }
         less(problems, "pipe_outlet_diameter_mm", r.pipe_outlet_diameter_mm, r.plenum_width_mm.min(r.plenum_depth_mm),
             "the pipe must open into a wider plenum");
-        if r.pipe_outlet_y_mm.is_finite() && r.pipe_outlet_y_mm <= r.chamber_height_mm {
+        if !r.pipe_outlet_y_mm.is_finite() || r.pipe_outlet_y_mm <= r.chamber_height_mm {
             problems.push(join(at, "pipe_outlet_y_mm"), format!("a value > chamber_height_mm = {}", r.chamber_height_mm), r.pipe_outlet_y_mm);
         }
         let min_len = (d / 2.0).max(r.plenum_width_mm / 2.0);

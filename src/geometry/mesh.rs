@@ -103,6 +103,9 @@ pub(crate) fn read_into(path: &Path, unit: StlUnit, patch: Option<&str>, mesh: &
     for (name, block) in blocks {
         let pid = match mesh.patch_names.iter().position(|n| *n == name) {
             Some(i) => i,
+            None if mesh.patch_names.len() >= PatchId::MAX as usize - 1 => {
+                return Err(GeometryError::Stl { file, problem: format!("more than {} solids (patches)", PatchId::MAX - 1) });
+            }
             None => {
                 mesh.patch_names.push(name.clone());
                 mesh.patch_names.len() - 1
