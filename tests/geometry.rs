@@ -663,3 +663,61 @@ fn analytic_rig_volume_holds_for_random_valid_dimensions() {
         tested += 1;
     }
 }
+
+/// Law: the CSG distances are exact where the `sdf` module says so and bounds elsewhere: union
+/// exact outside (`|d| <=` true depth inside), intersection and difference exact inside
+/// (`d <=` true distance outside). Operands: a 12 x 8 x 8 mm box and a coaxial 3 mm-radius
+/// cylinder crossing it along x and leaving it (walls of 1 mm left by the difference, thicker
+/// than the reference's resolution). Reference: the brute-force distance to each result's
+/// exported surface (h = 0.4 mm) with the winding-number sign; as in the rig test the two
+/// surfaces differ by less than about h, most near the sharp edges: tolerance h on the exact
+/// side and on the bound (measured max errors on the exact side: 0.13 mm union, 0.007 mm
+/// intersection, 0.045 mm difference). 250 random points around the operands per operator. A
+/// wrong operator (min for max) or a wrong sign in the difference shows as millimetre errors.
+#[test]
+fn csg_distances_are_exact_where_documented() {
+    use dpisim::geometry::{Body, Device, Patch};
+    let bx = Shape::Box { bounds: Aabb::new(Vec3::new(-6e-3, -4e-3, -4e-3), Vec3::new(6e-3, 4e-3, 4e-3)), labels: [0; 6] };
+    let cyl = Shape::cylinder(Vec3::new(-9e-3, 0.0, 0.0), Vec3::new(9e-3, 0.0, 0.0), 3e-3, FrustumLabels::all(0));
+    let domain = Aabb::new(Vec3::repeat(-11e-3), Vec3::repeat(11e-3));
+    let h = 0.4e-3;
+    let mut rng = Rng(77);
+    for (name, shape, exact_inside) in [
+        ("union", Shape::Union(vec![bx.clone(), cyl.clone()]), false),
+        ("intersection", Shape::Intersection(vec![bx.clone(), cyl.clone()]), true),
+        ("difference", Shape::Difference(Box::new(bx.clone()), Box::new(cyl.clone())), true),
+    ] {
+        let dev = Device {
+            body: Body::Csg(shape),
+            domain,
+            domain_labels: [0; 6],
+            patches: vec![Patch { name: "wall".into(), kind: PatchKind::Wall }],
+            rig: None,
+        };
+        let mesh = dev.surface_mesh(h).expect("export");
+        mesh.check_closed(name).expect("closed");
+        let (mut exact_checked, mut max_err) = (0, 0.0f64);
+        // Sample around the operands (a quarter to a half of the points inside each result).
+        let around = Aabb::new(Vec3::new(-7e-3, -5e-3, -5e-3), Vec3::new(7e-3, 5e-3, 5e-3));
+        for _ in 0..250 {
+            let p = rng.in_box(&around);
+            let d = dev.fluid(&p).distance_m;
+            let reference = brute_force_distance(&mesh, &p);
+            let inside = winding_number(&mesh, &p) > 0.5;
+            if reference > h {
+                assert_eq!(d < 0.0, inside, "{name}: sign at {:?} mm", p * 1e3);
+            }
+            let exact_here = inside == exact_inside;
+            if exact_here {
+                let err = (d.abs() - reference).abs();
+                max_err = max_err.max(err);
+                assert!(err <= h, "{name}: |d| = {} vs reference {} mm at {:?} mm", d.abs() * 1e3, reference * 1e3, p * 1e3);
+                exact_checked += 1;
+            } else {
+                assert!(d.abs() <= reference + h, "{name}: bound violated, |d| = {} > {} mm at {:?} mm", d.abs() * 1e3, reference * 1e3, p * 1e3);
+            }
+        }
+        eprintln!("{name}: {exact_checked} points on the exact side, max error {:.4} mm", max_err * 1e3);
+        assert!(exact_checked > 20, "{name}: only {exact_checked} points on the exact side");
+    }
+}
