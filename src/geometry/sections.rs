@@ -50,7 +50,8 @@ pub(crate) fn write_sections_png(v: &Voxels, path: &Path) -> Result<(), Geometry
     let mm = |m: f64| m * 1e3;
     let o = v.origin_m;
     let idx_of = |x: f64, axis: usize, n: usize| (((x - o[axis]) / h).floor().max(0.0) as usize).min(n - 1);
-    let (i0, j0, k0) = (idx_of(0.0, 0, nx), idx_of(v.section_y_m, 1, ny), idx_of(0.0, 2, nz));
+    let c = v.section_planes_m;
+    let (i0, j0, k0) = (idx_of(c.x, 0, nx), idx_of(c.y, 1, ny), idx_of(c.z, 2, nz));
     let range = |axis: usize, n: usize| (mm(o[axis]), mm(o[axis] + n as f64 * h));
     let mut sections = Vec::new();
     // x = 0: y horizontal, z vertical.
@@ -81,7 +82,7 @@ pub(crate) fn write_sections_png(v: &Voxels, path: &Path) -> Result<(), Geometry
             cells.push((i, k, colour(v, c, boundary_patch(v, i, j0, k))));
         }
     }
-    sections.push(Section { title: format!("y = {:.2} mm (inlets)", mm(o.y + (j0 as f64 + 0.5) * h)), h_label: "x (mm)", v_label: "z (mm)",
+    sections.push(Section { title: format!("y = {:.2} mm", mm(o.y + (j0 as f64 + 0.5) * h)), h_label: "x (mm)", v_label: "z (mm)",
         h_range_mm: range(0, nx), v_range_mm: range(2, nz), cell_mm: mm(h), cells });
 
     crate::io::plot::ensure_fonts();

@@ -91,8 +91,9 @@ pub struct Voxels {
     pub analytic_fluid_volume_m3: Option<f64>,
     /// Exact area per patch, m², where known.
     pub analytic_patch_area_m2: Vec<Option<f64>>,
-    /// y of the x-z section in the PNG (through the rig's inlets; the grid's middle otherwise).
-    pub section_y_m: f64,
+    /// Planes of the three PNG sections, metres: for the rig x = 0, z = 0 (the axis) and y at
+    /// mid-inlet height; for an STL device the grid's middle planes.
+    pub section_planes_m: Vec3,
 }
 
 /// Volume of `{x in [0,1]^3 : m·x <= alpha}` for `m_i >= 0`, `Σ m_i = 1` (Scardovelli &
@@ -298,7 +299,10 @@ pub(crate) fn voxelise(device: &Device, h: f64) -> Voxels {
         patches: device.patches.clone(),
         analytic_fluid_volume_m3: device.analytic_fluid_volume_in_m3(&grid),
         analytic_patch_area_m2,
-        section_y_m: device.rig.as_ref().map(|r| 0.5 * r.inlet_height_m).unwrap_or(0.5 * (grid.min.y + grid.max.y)),
+        section_planes_m: match &device.rig {
+            Some(r) => Vec3::new(0.0, 0.5 * r.inlet_height_m, 0.0),
+            None => 0.5 * (grid.min + grid.max),
+        },
     }
 }
 
