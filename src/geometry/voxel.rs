@@ -54,6 +54,16 @@
 //! of each cut cell (`NO_PATCH` elsewhere); `face_patch_*`: the patch of each open domain-boundary
 //! face (`NO_PATCH` elsewhere).
 
+//!
+//! ## Cost and limits
+//!
+//! About 75 bytes per cell (fractions, three aperture arrays, wall distance and normal, tags):
+//! the default rig at h = 0.25 mm is 3.4 M cells (~250 MB, ~1.5 s on 2 cores); at 0.1 mm it is
+//! 53 M cells and ~4 GB. Cells holding a CSG corner or edge (where the gradient is ambiguous)
+//! take the tangent plane of one face only: an O(h³) error each, which keeps the total O(h²).
+//! Patches of an STL device other than the domain faces are embedded (cut cells tagged with the
+//! patch, no boundary faces); the fluid solver must treat them as such.
+
 use std::fmt;
 use std::path::Path;
 
