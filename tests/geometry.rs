@@ -289,7 +289,7 @@ fn stl_import_keeps_patches_units_and_rejects_open_or_flipped_surfaces() {
 /// (h = 0.5 mm, the domain starts 2 mm below the cube) every cell is exact except the 8 corner
 /// cells, whose centres are equidistant from three faces, so the central-difference gradient is
 /// the diagonal and the cell loses a corner tetrahedron, h³/6 (measured: one such cell,
-/// -0.021 mm³): tolerance 8 h³/6; with h = 0.7 mm
+/// -0.021 mm³): tolerance 8 h³/6, and at most 8 cut cells; with h = 0.7 mm
 /// only the cells cut by the cube's edges are not exact (outside an edge the distance is
 /// rounded, so the tangent plane is oblique): measured +0.12 %, tolerance 0.5 %. A patch named in
 /// the case but absent from the file is an error naming the key and the patches found.
@@ -315,6 +315,8 @@ fn stl_device_voxel_volume_and_patches_match_the_mesh() {
     let v = dev.voxelise(0.5e-3).expect("voxelise");
     let corner_cells = 8.0 * (0.5e-3f64).powi(3) / 6.0;
     assert!((v.fluid_volume_m3() - 1e-6).abs() <= corner_cells, "aligned voxel volume {} mm^3", v.fluid_volume_m3() * 1e9);
+    // Faces on cell faces cut no cell: only the (at most 8) corner cells are cut.
+    assert!(v.report().cells_cut <= 8, "{} cut cells in an aligned cube", v.report().cells_cut);
     let v = dev.voxelise(0.7e-3).expect("voxelise");
     assert!((v.fluid_volume_m3() / 1e-6 - 1.0).abs() < 5e-3, "voxel volume {} mm^3", v.fluid_volume_m3() * 1e9);
     let report = v.report();
@@ -370,7 +372,8 @@ fn plane_cut_cell_fractions_match_sub_sampling() {
 }
 
 /// Law: the `[geometry]` section's defaults validate cleanly; a too-narrow inlet (below 2
-/// cells), a cup wider than the chamber, an inlet taller than the chamber and a missing STL file
+/// cells), a cup wider than the chamber, an inlet taller than the chamber, a NaN outlet position
+/// and a missing STL file
 /// are each reported under their own key; an unknown key is rejected by the parser; the
 /// serialised section parses back to itself.
 #[test]
@@ -382,10 +385,11 @@ fn geometry_config_validation_names_the_key() {
     cfg.rig.inlet_width_mm = 0.4;
     cfg.rig.cup_diameter_mm = 15.0;
     cfg.rig.inlet_height_mm = 7.0;
+    cfg.rig.pipe_outlet_y_mm = f64::NAN;
     let mut p = Problems::default();
     cfg.validate("geometry", Path::new("."), &mut p);
     let keys: Vec<&str> = p.0.iter().map(|q| q.key.as_str()).collect();
-    for k in ["geometry.rig.inlet_width_mm", "geometry.rig.cup_diameter_mm", "geometry.rig.inlet_height_mm"] {
+    for k in ["geometry.rig.inlet_width_mm", "geometry.rig.cup_diameter_mm", "geometry.rig.inlet_height_mm", "geometry.rig.pipe_outlet_y_mm"] {
         assert!(keys.contains(&k), "{k} missing in {p}");
     }
     let mut cfg = GeometryConfig { source: GeometrySource::Stl, ..Default::default() };
@@ -610,4 +614,110 @@ fn voxels_and_export_do_not_depend_on_thread_count() {
     assert_eq!(v1.wall_distance_m, v.wall_distance_m);
     assert_eq!((&v1.cell_patch, &v1.face_patch_x), (&v.cell_patch, &v.face_patch_x));
     assert_eq!((&m1.vertices_m, &m1.triangles, &m1.triangle_patch), (&m.vertices_m, &m.triangles, &m.triangle_patch));
+}
+
+/// Law: the analytic rig volume (module `rig`: parts added, the chamber/channel overlap
+/// subtracted exactly) holds for any valid set of dimensions, not only the defaults (whose planes
+/// all lie on 0.25 mm cell faces). For four random valid rigs (chamber 10–16 mm, inlets 1–2 mm
+/// wide and 1 mm up to the chamber height, pipes tapering both ways) the voxel volume converges
+/// to it: errors at h = 0.5, 0.25 mm measured +1.1e-3..+1.9e-3 and +2.1e-4..+6.1e-4, orders
+/// 1.65–2.5 (a further halving, 0.125 mm, measured once outside the test: 6.6e-5..8.4e-5, orders
+/// 1.5–2.9). Asserted: error at 0.25 mm < 0.1 % and order >= 1.3. A missed or double-counted
+/// overlap (e.g. the inlet segment inside the chamber, 0.3–1 % of the volume) would stall the
+/// error at that level and fail both.
+#[test]
+fn analytic_rig_volume_holds_for_random_valid_dimensions() {
+    let mut rng = Rng(0xD1B54A32D192ED03);
+    let mut tested = 0;
+    while tested < 4 {
+        let mut cfg = GeometryConfig::default();
+        let r = &mut cfg.rig;
+        r.chamber_diameter_mm = 10.0 + 6.0 * rng.next();
+        r.chamber_height_mm = 4.0 + 4.0 * rng.next();
+        r.cup_diameter_mm = 2.0 + 3.0 * rng.next();
+        r.cup_depth_mm = 1.0 + 2.0 * rng.next();
+        r.inlet_width_mm = 1.0 + rng.next();
+        r.inlet_height_mm = 1.0 + (r.chamber_height_mm - 1.0) * rng.next();
+        r.pipe_diameter_mm = 5.0 + 3.0 * rng.next();
+        r.pipe_outlet_diameter_mm = r.pipe_diameter_mm * (0.8 + 0.4 * rng.next());
+        r.pipe_outlet_y_mm = 20.0 + 20.0 * rng.next();
+        r.plenum_length_mm = 5.0 + 5.0 * rng.next();
+        r.plenum_width_mm = 14.0 + 4.0 * rng.next();
+        r.plenum_depth_mm = 14.0 + 4.0 * rng.next();
+        r.inlet_length_mm = 10.0 + 4.0 * rng.next();
+        let mut p = Problems::default();
+        cfg.validate("geometry", Path::new("."), &mut p);
+        if !p.is_empty() {
+            continue;
+        }
+        let dev = geometry::build(&cfg, Path::new(".")).expect("valid rig");
+        let relative_error = |h: f64| {
+            let v = dev.voxelise(h).expect("voxelise");
+            v.fluid_volume_m3() / v.analytic_fluid_volume_m3.expect("analytic") - 1.0
+        };
+        let (coarse, err) = (relative_error(0.5e-3), relative_error(0.25e-3));
+        let order = (coarse / err).abs().log2();
+        eprintln!("random rig {tested}: relative volume errors {coarse:+.2e} (0.5 mm), {err:+.2e} (0.25 mm), order {order:.2}");
+        assert!(order >= 1.3, "rig {:?}: order {order} (errors {coarse}, {err}): the analytic volume is off", cfg.rig);
+        assert!(err.abs() < 1e-3, "rig {:?}: relative volume error {err}", cfg.rig);
+        tested += 1;
+    }
+}
+
+/// Law: the CSG distances are exact where the `sdf` module says so and bounds elsewhere: union
+/// exact outside (`|d| <=` true depth inside), intersection and difference exact inside
+/// (`d <=` true distance outside). Operands: a 12 x 8 x 8 mm box and a coaxial 3 mm-radius
+/// cylinder crossing it along x and leaving it (walls of 1 mm left by the difference, thicker
+/// than the reference's resolution). Reference: the brute-force distance to each result's
+/// exported surface (h = 0.4 mm) with the winding-number sign; as in the rig test the two
+/// surfaces differ by less than about h, most near the sharp edges: tolerance h on the exact
+/// side and on the bound (measured max errors on the exact side: 0.13 mm union, 0.007 mm
+/// intersection, 0.045 mm difference). 250 random points around the operands per operator. A
+/// wrong operator (min for max) or a wrong sign in the difference shows as millimetre errors.
+#[test]
+fn csg_distances_are_exact_where_documented() {
+    use dpisim::geometry::{Body, Device, Patch};
+    let bx = Shape::Box { bounds: Aabb::new(Vec3::new(-6e-3, -4e-3, -4e-3), Vec3::new(6e-3, 4e-3, 4e-3)), labels: [0; 6] };
+    let cyl = Shape::cylinder(Vec3::new(-9e-3, 0.0, 0.0), Vec3::new(9e-3, 0.0, 0.0), 3e-3, FrustumLabels::all(0));
+    let domain = Aabb::new(Vec3::repeat(-11e-3), Vec3::repeat(11e-3));
+    let h = 0.4e-3;
+    let mut rng = Rng(77);
+    for (name, shape, exact_inside) in [
+        ("union", Shape::Union(vec![bx.clone(), cyl.clone()]), false),
+        ("intersection", Shape::Intersection(vec![bx.clone(), cyl.clone()]), true),
+        ("difference", Shape::Difference(Box::new(bx.clone()), Box::new(cyl.clone())), true),
+    ] {
+        let dev = Device {
+            body: Body::Csg(shape),
+            domain,
+            domain_labels: [0; 6],
+            patches: vec![Patch { name: "wall".into(), kind: PatchKind::Wall }],
+            rig: None,
+        };
+        let mesh = dev.surface_mesh(h).expect("export");
+        mesh.check_closed(name).expect("closed");
+        let (mut exact_checked, mut max_err) = (0, 0.0f64);
+        // Sample around the operands (a quarter to a half of the points inside each result).
+        let around = Aabb::new(Vec3::new(-7e-3, -5e-3, -5e-3), Vec3::new(7e-3, 5e-3, 5e-3));
+        for _ in 0..250 {
+            let p = rng.in_box(&around);
+            let d = dev.fluid(&p).distance_m;
+            let reference = brute_force_distance(&mesh, &p);
+            let inside = winding_number(&mesh, &p) > 0.5;
+            if reference > h {
+                assert_eq!(d < 0.0, inside, "{name}: sign at {:?} mm", p * 1e3);
+            }
+            let exact_here = inside == exact_inside;
+            if exact_here {
+                let err = (d.abs() - reference).abs();
+                max_err = max_err.max(err);
+                assert!(err <= h, "{name}: |d| = {} vs reference {} mm at {:?} mm", d.abs() * 1e3, reference * 1e3, p * 1e3);
+                exact_checked += 1;
+            } else {
+                assert!(d.abs() <= reference + h, "{name}: bound violated, |d| = {} > {} mm at {:?} mm", d.abs() * 1e3, reference * 1e3, p * 1e3);
+            }
+        }
+        eprintln!("{name}: {exact_checked} points on the exact side, max error {:.4} mm", max_err * 1e3);
+        assert!(exact_checked > 20, "{name}: only {exact_checked} points on the exact side");
+    }
 }

@@ -32,6 +32,8 @@
 //! cells errs by O(κ h⁴), so the volume error is O(h²); edges and corners of the CSG (O(h⁻¹)
 //! cells, each O(h³)) keep it O(h²). The test `voxel_fluid_volume_converges_to_analytic`
 //! measures the order. Cells with `|d_c| ≥ (√3/2) h` are not cut (`d` is 1-Lipschitz).
+//! Fractions and apertures within 1e-9 of 0 or 1 are set to 0 or 1 (rounding of the gradient
+//! would otherwise make the cells beside a wall on a cell face "cut" by 1e-13).
 //!
 //! ## Face apertures
 //!
@@ -51,6 +53,16 @@
 //! 2 h of a wall (zero elsewhere). `cell_patch`: the patch of the surface nearest to the centre
 //! of each cut cell (`NO_PATCH` elsewhere); `face_patch_*`: the patch of each open domain-boundary
 //! face (`NO_PATCH` elsewhere).
+
+//!
+//! ## Cost and limits
+//!
+//! About 75 bytes per cell (fractions, three aperture arrays, wall distance and normal, tags):
+//! the default rig at h = 0.25 mm is 3.4 M cells (~250 MB, ~1.5 s on 2 cores); at 0.1 mm it is
+//! 53 M cells and ~4 GB. Cells holding a CSG corner or edge (where the gradient is ambiguous)
+//! take the tangent plane of one face only: an O(h³) error each, which keeps the total O(h²).
+//! Patches of an STL device other than the domain faces are embedded (cut cells tagged with the
+//! patch, no boundary faces); the fluid solver must treat them as such.
 
 use std::fmt;
 use std::path::Path;
@@ -89,8 +101,9 @@ pub struct Voxels {
     pub analytic_fluid_volume_m3: Option<f64>,
     /// Exact area per patch, m², where known.
     pub analytic_patch_area_m2: Vec<Option<f64>>,
-    /// y of the x-z section in the PNG (through the rig's inlets; the grid's middle otherwise).
-    pub section_y_m: f64,
+    /// Planes of the three PNG sections, metres: for the rig x = 0, z = 0 (the axis) and y at
+    /// mid-inlet height; for an STL device the grid's middle planes.
+    pub section_planes_m: Vec3,
 }
 
 /// Volume of `{x in [0,1]^3 : m·x <= alpha}` for `m_i >= 0`, `Σ m_i = 1` (Scardovelli &
@@ -153,8 +166,22 @@ pub fn cube_fluid_fraction(g: &Vec3, d_c: f64, h: f64) -> f64 {
     if s < 1e-12 {
         return if d_c < 0.0 { 1.0 } else { 0.0 };
     }
-    unit_cube_volume([g.x.abs() / s, g.y.abs() / s, g.z.abs() / s], 0.5 - d_c / (h * s))
+    snap(unit_cube_volume([g.x.abs() / s, g.y.abs() / s, g.z.abs() / s], 0.5 - d_c / (h * s)))
 }
+
+/// Fractions within 1e-9 of 0 or 1 are 0 or 1: rounding in the finite-difference gradient
+/// (relative 1e-13) must not turn the cells beside a wall lying on a cell face into cut cells.
+fn snap(f: f64) -> f64 {
+    if f < SNAP {
+        0.0
+    } else if f > 1.0 - SNAP {
+        1.0
+    } else {
+        f
+    }
+}
+
+const SNAP: f64 = 1e-9;
 
 /// Open fraction of the square face of edge `h` centred where `d = d_f`, in-plane gradient `t`.
 pub fn square_open_fraction(t: [f64; 2], d_f: f64, h: f64) -> f64 {
@@ -162,7 +189,7 @@ pub fn square_open_fraction(t: [f64; 2], d_f: f64, h: f64) -> f64 {
     if s < 1e-12 {
         return if d_f < 0.0 { 1.0 } else { 0.0 };
     }
-    unit_square_area([t[0].abs() / s, t[1].abs() / s], 0.5 - d_f / (h * s))
+    snap(unit_square_area([t[0].abs() / s, t[1].abs() / s], 0.5 - d_f / (h * s)))
 }
 
 pub(crate) fn voxelise(device: &Device, h: f64) -> Voxels {
@@ -282,7 +309,10 @@ pub(crate) fn voxelise(device: &Device, h: f64) -> Voxels {
         patches: device.patches.clone(),
         analytic_fluid_volume_m3: device.analytic_fluid_volume_in_m3(&grid),
         analytic_patch_area_m2,
-        section_y_m: device.rig.as_ref().map(|r| 0.5 * r.inlet_height_m).unwrap_or(0.5 * (grid.min.y + grid.max.y)),
+        section_planes_m: match &device.rig {
+            Some(r) => Vec3::new(0.0, 0.5 * r.inlet_height_m, 0.0),
+            None => 0.5 * (grid.min + grid.max),
+        },
     }
 }
 
