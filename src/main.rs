@@ -87,6 +87,10 @@ fn dispatch(command: Command) -> Result<ExitCode> {
     match command {
         Command::Check { case } => {
             let loaded = load(&case)?;
+            // Beyond the schema: the device must build (an STL must be readable, closed and
+            // consistently oriented) and so must the drive (a CSV must parse).
+            dpisim::geometry::build(&loaded.case.geometry, &loaded.base_dir)?;
+            dpisim::profile::build(&loaded.case.drive, &loaded.base_dir)?;
             print!("{}", case::print::resolved_toml(&loaded));
             let schedule = Schedule::for_case(&loaded.case);
             let names: Vec<_> = schedule.stages.iter().map(|s| s.name()).collect();

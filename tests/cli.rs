@@ -101,6 +101,16 @@ fn missing_stl_is_refused_naming_the_file() {
 }
 
 #[test]
+fn open_stl_is_refused_at_check_naming_the_file() {
+    let (dir, path) = temp_case("[case]\nname = \"x\"\n[geometry]\nsource = \"stl\"\n[geometry.stl]\npath = \"open.stl\"\n");
+    let one_triangle = "solid a\nfacet normal 0 0 1\nouter loop\nvertex 0 0 0\nvertex 1 0 0\nvertex 0 1 0\nendloop\nendfacet\nendsolid a\n";
+    std::fs::write(dir.path().join("open.stl"), one_triangle).unwrap();
+    let o = dpisim(&["check", path.to_str().unwrap()]);
+    assert_refused(&o, "open.stl");
+    assert_refused(&o, "not closed");
+}
+
+#[test]
 fn override_is_validated_like_the_file() {
     let case = cases_dir().join("nexthaler_60lpm_0.3s.toml");
     let ok = dpisim(&["check", case.to_str().unwrap(), "--set", "carriers.restitution_unknown=1"]);
