@@ -1,2 +1,45 @@
-//! Carrier particles: soft-sphere DEM (Hertz-Mindlin, rolling friction), walls from the geometry,
-//! neighbour search, dose-cup filling, collision statistics (issue "DEM").
+//! Carrier particles: soft-sphere DEM (Hertz-Mindlin with tangential history, rolling friction,
+//! optional simplified JKR cohesion), walls from signed distances, cell-list neighbour search,
+//! collision statistics, poly-disperse sizes (issue 5; paper §2.2.2, Table 3).
+//!
+//! The pieces, rapier-style (state apart from workspace):
+//! - state: [`ParticleSet`] (struct of arrays with stable ids), [`ContactHistory`] (tangential
+//!   and rolling springs keyed by sorted id pairs), [`CollisionStatistics`], bundled in
+//!   [`DemState`] — plain serialisable data, a checkpoint;
+//! - workspace: [`DemPipeline`] (cell list, contact buffers), whose [`DemPipeline::step`] advances a
+//!   state by one velocity-Verlet step;
+//! - configuration: [`DemParams`] with the [`ContactModel`] (one closed enum per mechanism) and the
+//!   [`MaterialTable`] (particle-particle and particle-wall pairs);
+//! - geometry: [`WallSet`] of planes or any [`WallSdf`].
+//!
+//! The contact laws and their equations are documented in [`contact`]; the time-step limits
+//! (Rayleigh and Hertz times) in [`timestep`]; the integrator, neighbour search and determinism
+//! in [`pipeline`].
+//!
+//! References: Di Renzo & Di Maio, Chem. Eng. Sci. 59 (2004) 525 (Hertz-Mindlin in DEM);
+//! Tsuji, Tanaka & Ishida, Powder Technol. 71 (1992) 239 (damping ∝ δ^{1/4});
+//! Ai, Chen, Rotter & Ooi, Powder Technol. 206 (2011) 269 (CDT, EPSD rolling resistance);
+//! Chung & Ooi, Granular Matter 13 (2011) 643 (verification tests);
+//! LIGGGHTS documentation, `gran model hertz`, `tangential history`, `rolling_friction cdt/epsd`,
+//! `cohesion sjkr` (damping from restitution); Johnson, Contact Mechanics (1985).
+
+pub mod bench;
+pub mod contact;
+pub mod particles;
+pub mod pipeline;
+pub mod sizes;
+pub mod stats;
+pub mod timestep;
+pub mod walls;
+
+pub use contact::{
+    CohesionModel, ContactModel, ContactState, DampingModel, InteractionProperties, Material,
+    MaterialError, MaterialTable, NormalAttraction, NormalModel, PairCoefficients, RollingModel,
+    TangentialModel,
+};
+pub use particles::{ParticleId, ParticleSet, SphereSpec};
+pub use pipeline::{ContactHistory, DemError, DemParams, DemPipeline, DemState, StepInfo};
+pub use sizes::{SizeDistribution, SizeWeighting, SplitMix64};
+pub use stats::{CollisionStatistics, ImpactTally};
+pub use timestep::{estimate_time_step, hertz_contact_time_s, hertz_max_overlap_m, rayleigh_time_s, TimeStepEstimate};
+pub use walls::{Wall, WallSdf, WallSet, WallShape};

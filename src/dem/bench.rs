@@ -1,0 +1,103 @@
+//! A throughput benchmark: a box of N poly-disperse carriers (Table 3 materials), on a cubic
+//! lattice at the largest diameter with random velocities of 0.5 m/s, colliding with each other
+//! and the box walls under gravity. Reports particle-steps per second of [`DemPipeline::step`].
+//! Run it inside a `rayon::ThreadPool` to choose the thread count.
+
+use std::time::Instant;
+
+use super::contact::*;
+use super::particles::{ParticleSet, SphereSpec};
+use super::pipeline::{DemParams, DemPipeline, DemState};
+use super::sizes::{SizeDistribution, SplitMix64};
+use super::timestep::estimate_time_step;
+use super::walls::WallSet;
+use super::DemError;
+use crate::Vec3;
+
+/// Result of [`dense_box`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BenchResult {
+    pub particles: usize,
+    pub steps: usize,
+    pub dt_s: f64,
+    pub wall_time_s: f64,
+    pub particle_steps_per_second: f64,
+    /// Mean particle-particle contacts per particle over the timed steps.
+    pub mean_contacts_per_particle: f64,
+}
+
+/// The paper's materials (Table 3): particles 5 MPa, walls 10 MPa, ν = 0.45, e = 0.5,
+/// μ_s = μ_r = 0.8. Material 0 is the particle, 1 the wall.
+pub fn paper_materials() -> MaterialTable {
+    let props = InteractionProperties {
+        restitution: 0.5,
+        sliding_friction: 0.8,
+        rolling_friction: 0.8,
+        cohesion_energy_density_j_m3: 0.0,
+    };
+    MaterialTable::new(
+        vec![
+            Material { young_modulus_pa: 5e6, poisson_ratio: 0.45 },
+            Material { young_modulus_pa: 10e6, poisson_ratio: 0.45 },
+        ],
+        &[(0, 0, props), (0, 1, props), (1, 1, props)],
+    )
+    .expect("the paper's materials are valid")
+}
+
+/// Builds the scene, runs `warmup_steps` untimed and `steps` timed steps.
+pub fn dense_box(n: usize, warmup_steps: usize, steps: usize, seed: u64) -> Result<BenchResult, DemError> {
+    let density = 1525.0;
+    let sizes = SizeDistribution::default();
+    let mut rng = SplitMix64::new(seed);
+    let side = (n as f64).cbrt().ceil() as usize;
+    let spacing = sizes.max_diameter_m;
+    let mut particles = ParticleSet::new();
+    'fill: for z in 0..side {
+        for y in 0..side {
+            for x in 0..side {
+                if particles.len() == n {
+                    break 'fill;
+                }
+                let pos = Vec3::new(x as f64 + 0.5, y as f64 + 0.5, z as f64 + 0.5) * spacing;
+                let mut dir = Vec3::new(rng.next_f64() - 0.5, rng.next_f64() - 0.5, rng.next_f64() - 0.5);
+                if dir.norm() == 0.0 {
+                    dir = Vec3::x();
+                }
+                let mut s = SphereSpec::at_rest(pos, 0.5 * sizes.sample(&mut rng), density, 0);
+                s.velocity = dir.normalize() * 0.5;
+                particles.add_sphere(s);
+            }
+        }
+    }
+    let l = side as f64 * spacing;
+    let walls = WallSet::closed_box(Vec3::zeros(), Vec3::repeat(l), 1);
+    let materials = paper_materials();
+    let est = estimate_time_step(&materials, 0, 1, 0.5 * sizes.min_diameter_m, density, 2.0, 0.2);
+    let params = DemParams {
+        dt_s: est.recommended_dt_s,
+        gravity_m_s2: Vec3::new(0.0, 0.0, -9.81),
+        model: ContactModel::default(),
+        materials,
+        max_speed_m_s: 50.0,
+    };
+    let mut state = DemState::new(particles);
+    let mut pipeline = DemPipeline::new();
+    for _ in 0..warmup_steps {
+        pipeline.step(&mut state, &walls, &params)?;
+    }
+    let mut contacts = 0usize;
+    let t0 = Instant::now();
+    for _ in 0..steps {
+        contacts += pipeline.step(&mut state, &walls, &params)?.particle_particle_contacts;
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    Ok(BenchResult {
+        particles: n,
+        steps,
+        dt_s: params.dt_s,
+        wall_time_s: wall,
+        particle_steps_per_second: (n * steps) as f64 / wall,
+        mean_contacts_per_particle: 2.0 * contacts as f64 / (steps * n.max(1)) as f64,
+    })
+}

@@ -1,0 +1,601 @@
+//! Contact laws of soft spheres, composed per mechanism (LIGGGHTS `pair_style gran model hertz
+//! tangential history rolling_friction cdt cohesion sjkr`).
+//!
+//! Notation for a contact between sphere i and sphere j (or a wall, taken as j with infinite mass
+//! and radius): overlap `δ = r_i + r_j - |x_i - x_j|`, unit normal `n` from j towards i,
+//! effective radius `R* = r_i r_j / (r_i + r_j)` (`R* = r_i` on a wall), effective mass
+//! `m* = m_i m_j / (m_i + m_j)` (`m* = m_i` on a wall),
+//! `1/E* = (1-ν_i²)/E_i + (1-ν_j²)/E_j`, `1/G* = 2(2-ν_i)(1+ν_i)/E_i + 2(2-ν_j)(1+ν_j)/E_j`.
+//!
+//! ## Normal force
+//! - Hertz: `F_el = 4/3 E* sqrt(R*) δ^{3/2}` (Di Renzo & Di Maio 2004, eq. 3).
+//! - Hooke (for tests): `F_el = k_n δ` with the LIGGGHTS choice
+//!   `k_n = 16/15 sqrt(R*) E* (15 m* V² / (16 sqrt(R*) E*))^{1/5}`, `V` a characteristic speed,
+//!   so that a linear contact at speed `V` has the Hertz maximum overlap.
+//!
+//! ## Damping from the restitution coefficient (LIGGGHTS/EDEM form, Tsuji et al. 1992 scaling)
+//! `β = ln e / sqrt(ln² e + π²)`, `S_n = 2 E* sqrt(R* δ)`, `S_t = 8 G* sqrt(R* δ)`,
+//! `γ_n = -2 sqrt(5/6) β sqrt(S_n m*)`, `γ_t = -2 sqrt(5/6) β sqrt(S_t m*)`,
+//! `F_n = F_el - γ_n v_n` with `v_n = (v_i - v_j)·n` (negative while approaching).
+//! For Hertz this damping `∝ δ^{1/4}` makes the restitution independent of the impact speed, but
+//! the map from input `e` to the realised one is not exact (the `sqrt(5/6)` factor comes from a
+//! linearisation); the verification tests measure the difference. For Hooke
+//! `γ_n = sqrt(4 m* k_n / (1 + (π / ln e)²))`, `γ_t = γ_n`, which is exact for a linear oscillator.
+//!
+//! Near separation the damping term can exceed the elastic one and `F_n` becomes attractive.
+//! [`NormalAttraction::ClippedAtZero`] (default) sets `F_n = max(F_n, 0)`: a contact never pulls,
+//! which is physical for dry spheres but makes the realised restitution *higher* than with
+//! [`NormalAttraction::Allowed`] (less work is done by the damper during unloading).
+//!
+//! ## Tangential force: Mindlin spring with history and Coulomb limit
+//! The tangential displacement `s` is accumulated over the contact, `s += v_t dt`, with `v_t` the
+//! tangential relative velocity of the contact points, and rotated into the current tangent plane
+//! each step (keeping its length). `F_t = -k_t s - γ_t v_t` with `k_t = S_t = 8 G* sqrt(R* δ)`. If
+//! the spring part exceeds `μ_s |F_n|` the force is set to `-μ_s |F_n| s/|s|` and the spring is
+//! shortened to match (`s = -F_t / k_t`), no damping while sliding (LIGGGHTS
+//! `tangential history`; Mindlin & Deresiewicz 1953 in its no-slip-annulus simplification of
+//! Di Renzo & Di Maio 2004).
+//!
+//! ## Rolling resistance (Ai et al. 2011)
+//! `ω_r` is the relative angular velocity `ω_i - ω_j` with its component along `n` (torsion)
+//! removed.
+//! - CDT (model A, constant directional torque): `M_r = -μ_r R* F_n ω_r / |ω_r|`. It does not have
+//!   a static state: a sphere at rest chatters with an angular velocity of order `M_r dt / I`.
+//! - EPSD (model C, elastic-plastic spring-dashpot): spring torque `M_k += -k_r ω_r dt`,
+//!   `k_r = 2.25 k_n μ_r² R*²` with `k_n = F_el / δ`, limited to `|M_k| ≤ μ_r R* F_n`; a viscous
+//!   torque `M_d = -C_r ω_r`, `C_r = 2 η_r sqrt(I_r k_r)`, while the spring is below the limit,
+//!   `1/I_r = 1/(I_i + m_i r_i²) + 1/(I_j + m_j r_j²)`.
+//!
+//! ## Cohesion: simplified JKR (LIGGGHTS `cohesion sjkr`)
+//! An attractive normal force `k_c A` with `A` the area of the circle where the undeformed
+//! surfaces intersect and `k_c` a cohesion energy density (J/m³). Added after the clipping.
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::Vec3;
+
+/// Elastic properties of one material.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Material {
+    pub young_modulus_pa: f64,
+    pub poisson_ratio: f64,
+}
+
+/// Interaction properties of a pair of materials (particle-particle or particle-wall).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct InteractionProperties {
+    /// Normal coefficient of restitution, 0..=1.
+    pub restitution: f64,
+    /// Coulomb sliding friction coefficient μ_s.
+    pub sliding_friction: f64,
+    /// Rolling friction coefficient μ_r (dimensionless: torque = μ_r R* F_n).
+    pub rolling_friction: f64,
+    /// Cohesion energy density k_c of the simplified JKR model (J/m³); 0 for none.
+    pub cohesion_energy_density_j_m3: f64,
+}
+
+/// Coefficients of one material pair, precomputed.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PairCoefficients {
+    pub effective_young_modulus_pa: f64,
+    pub effective_shear_modulus_pa: f64,
+    /// `β = ln e / sqrt(ln² e + π²)` (≤ 0).
+    pub damping_beta: f64,
+    /// `(π / ln e)²` for the Hooke damping (∞ for e = 1, 0 for e = 0).
+    pub hooke_pi_over_ln_e_sq: f64,
+    pub properties: InteractionProperties,
+}
+
+#[derive(Debug, Error, PartialEq)]
+pub enum MaterialError {
+    #[error("material {index}: Young modulus must be positive and finite, found {value} Pa")]
+    YoungModulus { index: usize, value: f64 },
+    #[error("material {index}: Poisson ratio must lie in (-1, 0.5], found {value}")]
+    PoissonRatio { index: usize, value: f64 },
+    #[error("materials ({a}, {b}): restitution must lie in [0, 1], found {value}")]
+    Restitution { a: usize, b: usize, value: f64 },
+    #[error("materials ({a}, {b}): {what} must be finite and non-negative, found {value}")]
+    Negative { a: usize, b: usize, what: &'static str, value: f64 },
+    #[error("materials ({a}, {b}): no interaction properties given for this pair")]
+    MissingPair { a: usize, b: usize },
+}
+
+/// All materials (particles and walls alike) and the interaction properties of every pair.
+/// Particles and walls carry a material index; particle-particle and particle-wall parameters
+/// are simply different pairs of this table.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MaterialTable {
+    materials: Vec<Material>,
+    /// Row-major `n × n`, symmetric.
+    pairs: Vec<PairCoefficients>,
+}
+
+impl MaterialTable {
+    /// `interactions` lists `(a, b, properties)`; every unordered pair must be present once (the
+    /// order of `a`, `b` does not matter).
+    pub fn new(
+        materials: Vec<Material>,
+        interactions: &[(usize, usize, InteractionProperties)],
+    ) -> Result<Self, MaterialError> {
+        for (index, m) in materials.iter().enumerate() {
+            if !(m.young_modulus_pa.is_finite() && m.young_modulus_pa > 0.0) {
+                return Err(MaterialError::YoungModulus { index, value: m.young_modulus_pa });
+            }
+            if !(m.poisson_ratio > -1.0 && m.poisson_ratio <= 0.5) {
+                return Err(MaterialError::PoissonRatio { index, value: m.poisson_ratio });
+            }
+        }
+        let n = materials.len();
+        let mut pairs: Vec<Option<PairCoefficients>> = vec![None; n * n];
+        for &(a, b, p) in interactions {
+            if a >= n || b >= n {
+                return Err(MaterialError::MissingPair { a, b });
+            }
+            if !(0.0..=1.0).contains(&p.restitution) {
+                return Err(MaterialError::Restitution { a, b, value: p.restitution });
+            }
+            for (what, value) in [
+                ("sliding_friction", p.sliding_friction),
+                ("rolling_friction", p.rolling_friction),
+                ("cohesion_energy_density_j_m3", p.cohesion_energy_density_j_m3),
+            ] {
+                if !(value.is_finite() && value >= 0.0) {
+                    return Err(MaterialError::Negative { a, b, what, value });
+                }
+            }
+            let (ma, mb) = (materials[a], materials[b]);
+            let inv_e = (1.0 - ma.poisson_ratio.powi(2)) / ma.young_modulus_pa
+                + (1.0 - mb.poisson_ratio.powi(2)) / mb.young_modulus_pa;
+            let inv_g = 2.0 * (2.0 - ma.poisson_ratio) * (1.0 + ma.poisson_ratio) / ma.young_modulus_pa
+                + 2.0 * (2.0 - mb.poisson_ratio) * (1.0 + mb.poisson_ratio) / mb.young_modulus_pa;
+            let ln_e = p.restitution.ln();
+            let (beta, pi_ln_sq) = if p.restitution <= 0.0 {
+                (-1.0, 0.0)
+            } else if p.restitution >= 1.0 {
+                (0.0, f64::INFINITY)
+            } else {
+                let pi = std::f64::consts::PI;
+                (ln_e / (ln_e * ln_e + pi * pi).sqrt(), (pi / ln_e).powi(2))
+            };
+            let c = PairCoefficients {
+                effective_young_modulus_pa: 1.0 / inv_e,
+                effective_shear_modulus_pa: 1.0 / inv_g,
+                damping_beta: beta,
+                hooke_pi_over_ln_e_sq: pi_ln_sq,
+                properties: p,
+            };
+            pairs[a * n + b] = Some(c);
+            pairs[b * n + a] = Some(c);
+        }
+        let mut full = Vec::with_capacity(n * n);
+        for a in 0..n {
+            for b in 0..n {
+                full.push(pairs[a * n + b].ok_or(MaterialError::MissingPair { a, b })?);
+            }
+        }
+        Ok(Self { materials, pairs: full })
+    }
+
+    pub fn len(&self) -> usize {
+        self.materials.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.materials.is_empty()
+    }
+
+    pub fn material(&self, index: usize) -> &Material {
+        &self.materials[index]
+    }
+
+    #[inline]
+    pub fn pair(&self, a: usize, b: usize) -> &PairCoefficients {
+        &self.pairs[a * self.materials.len() + b]
+    }
+}
+
+/// Normal elastic law.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub enum NormalModel {
+    Hertz,
+    /// Linear spring; stiffness from a characteristic impact speed (LIGGGHTS `hooke`).
+    Hooke { characteristic_speed_m_s: f64 },
+}
+
+/// Normal and tangential damping. One law for now (the slot exists so that the case file names it).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub enum DampingModel {
+    /// `γ` from the restitution coefficient in the LIGGGHTS/EDEM form (module docs).
+    #[default]
+    FromRestitution,
+}
+
+/// Tangential law. One law for now.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub enum TangentialModel {
+    /// Mindlin spring with history, tangential damping and Coulomb limit.
+    #[default]
+    MindlinHistory,
+}
+
+/// Rolling resistance.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub enum RollingModel {
+    #[default]
+    None,
+    /// Constant directional torque (Ai et al. 2011, model A).
+    Cdt,
+    /// Elastic-plastic spring-dashpot (Ai et al. 2011, model C) with damping ratio η_r.
+    Epsd { viscous_damping_ratio: f64 },
+}
+
+/// Cohesion.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub enum CohesionModel {
+    #[default]
+    None,
+    /// Simplified JKR: attraction `k_c A`, `k_c` from the pair's `cohesion_energy_density_j_m3`.
+    SimplifiedJkr,
+}
+
+/// Whether the (elastic + damping) normal force may become attractive near separation.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub enum NormalAttraction {
+    /// `F_n = max(F_n, 0)` (default; a dry contact never pulls).
+    #[default]
+    ClippedAtZero,
+    /// The damper may pull during unloading; restitution then matches its input more closely.
+    Allowed,
+}
+
+/// The contact model: one closed choice per mechanism.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ContactModel {
+    pub normal: NormalModel,
+    pub damping: DampingModel,
+    pub tangential: TangentialModel,
+    pub rolling: RollingModel,
+    pub cohesion: CohesionModel,
+    pub attraction: NormalAttraction,
+}
+
+impl Default for ContactModel {
+    /// The paper's model: Hertz-Mindlin with history, restitution damping, CDT rolling, no cohesion.
+    fn default() -> Self {
+        Self {
+            normal: NormalModel::Hertz,
+            damping: DampingModel::FromRestitution,
+            tangential: TangentialModel::MindlinHistory,
+            rolling: RollingModel::Cdt,
+            cohesion: CohesionModel::None,
+            attraction: NormalAttraction::ClippedAtZero,
+        }
+    }
+}
+
+/// History of one contact (serialisable; part of the contact history state).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ContactState {
+    /// Accumulated tangential displacement `s` (m).
+    pub shear_displacement: Vec3,
+    /// EPSD spring torque on i (N m); zero for other rolling models.
+    pub rolling_spring_torque: Vec3,
+}
+
+/// Geometry and inertia of one contact, as seen from particle i.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct ContactGeometry {
+    /// Unit normal from j (or the wall) towards i.
+    pub normal: Vec3,
+    pub overlap: f64,
+    /// Area of the intersection circle of the undeformed surfaces (m²), for cohesion.
+    pub contact_area: f64,
+    pub r_eff: f64,
+    pub m_eff: f64,
+    /// Distance from the centres to the contact point (m); `lever_j = 0` for a wall.
+    pub lever_i: f64,
+    pub lever_j: f64,
+    /// EPSD rolling inertia `I_r`.
+    pub rolling_inertia: f64,
+}
+
+/// Velocities of the two bodies (wall: zero).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct ContactKinematics {
+    /// `v_i - v_j` at the centres.
+    pub velocity_rel: Vec3,
+    pub omega_i: Vec3,
+    pub omega_j: Vec3,
+}
+
+/// Result of one contact evaluation.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct ContactForces {
+    /// Force on i (j gets the opposite).
+    pub force_i: Vec3,
+    pub torque_i: Vec3,
+    pub torque_j: Vec3,
+    /// Normal approach speed `-(v_i - v_j)·n` (m/s, positive when approaching).
+    pub approach_speed: f64,
+}
+
+/// Elastic force and damping/tangential coefficients of a normal law at overlap δ.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct NormalResponse {
+    pub elastic_force: f64,
+    /// Secant stiffness `F_el / δ`.
+    pub secant_stiffness: f64,
+    pub damping_normal: f64,
+    pub stiffness_tangential: f64,
+    pub damping_tangential: f64,
+}
+
+pub(crate) trait NormalLaw: Copy + Send + Sync {
+    fn response(&self, c: &PairCoefficients, g: &ContactGeometry) -> NormalResponse;
+}
+
+pub(crate) trait RollingLaw: Copy + Send + Sync {
+    /// Rolling torque on i (j gets the opposite).
+    fn torque(
+        &self,
+        c: &PairCoefficients,
+        g: &ContactGeometry,
+        omega_roll: &Vec3,
+        normal_force: f64,
+        secant_stiffness: f64,
+        state: &mut ContactState,
+        dt_s: f64,
+    ) -> Vec3;
+}
+
+pub(crate) trait CohesionLaw: Copy + Send + Sync {
+    /// Attractive force magnitude (N, ≥ 0).
+    fn attraction(&self, c: &PairCoefficients, g: &ContactGeometry) -> f64;
+}
+
+pub(crate) trait AttractionLaw: Copy + Send + Sync {
+    fn limit(&self, f_n: f64) -> f64;
+}
+
+const TWO_SQRT_5_6: f64 = 1.825_741_858_350_553_7; // 2 sqrt(5/6)
+
+#[derive(Clone, Copy)]
+pub(crate) struct HertzLaw;
+
+impl NormalLaw for HertzLaw {
+    #[inline(always)]
+    fn response(&self, c: &PairCoefficients, g: &ContactGeometry) -> NormalResponse {
+        let sqrt_rd = (g.r_eff * g.overlap).sqrt();
+        let s_n = 2.0 * c.effective_young_modulus_pa * sqrt_rd;
+        let s_t = 8.0 * c.effective_shear_modulus_pa * sqrt_rd;
+        let secant = 2.0 / 3.0 * s_n;
+        let minus_beta = -c.damping_beta;
+        NormalResponse {
+            elastic_force: secant * g.overlap,
+            secant_stiffness: secant,
+            damping_normal: TWO_SQRT_5_6 * minus_beta * (s_n * g.m_eff).sqrt(),
+            stiffness_tangential: s_t,
+            damping_tangential: TWO_SQRT_5_6 * minus_beta * (s_t * g.m_eff).sqrt(),
+        }
+    }
+}
+
+#[derive(Clone, Copy)]
+pub(crate) struct HookeLaw {
+    pub characteristic_speed_m_s: f64,
+}
+
+impl NormalLaw for HookeLaw {
+    #[inline(always)]
+    fn response(&self, c: &PairCoefficients, g: &ContactGeometry) -> NormalResponse {
+        let e_star = c.effective_young_modulus_pa;
+        let sqrt_r = g.r_eff.sqrt();
+        let v = self.characteristic_speed_m_s;
+        let k_n = 16.0 / 15.0 * sqrt_r * e_star
+            * (15.0 * g.m_eff * v * v / (16.0 * sqrt_r * e_star)).powf(0.2);
+        let gamma = (4.0 * g.m_eff * k_n / (1.0 + c.hooke_pi_over_ln_e_sq)).sqrt();
+        NormalResponse {
+            elastic_force: k_n * g.overlap,
+            secant_stiffness: k_n,
+            damping_normal: gamma,
+            stiffness_tangential: k_n,
+            damping_tangential: gamma,
+        }
+    }
+}
+
+#[derive(Clone, Copy)]
+pub(crate) struct NoRolling;
+
+impl RollingLaw for NoRolling {
+    #[inline(always)]
+    fn torque(
+        &self,
+        _: &PairCoefficients,
+        _: &ContactGeometry,
+        _: &Vec3,
+        _: f64,
+        _: f64,
+        _: &mut ContactState,
+        _: f64,
+    ) -> Vec3 {
+        Vec3::zeros()
+    }
+}
+
+#[derive(Clone, Copy)]
+pub(crate) struct CdtRolling;
+
+impl RollingLaw for CdtRolling {
+    #[inline(always)]
+    fn torque(
+        &self,
+        c: &PairCoefficients,
+        g: &ContactGeometry,
+        omega_roll: &Vec3,
+        normal_force: f64,
+        _: f64,
+        _: &mut ContactState,
+        _: f64,
+    ) -> Vec3 {
+        let w = omega_roll.norm();
+        if w > 0.0 {
+            omega_roll * (-c.properties.rolling_friction * g.r_eff * normal_force.abs() / w)
+        } else {
+            Vec3::zeros()
+        }
+    }
+}
+
+#[derive(Clone, Copy)]
+pub(crate) struct EpsdRolling {
+    pub viscous_damping_ratio: f64,
+}
+
+impl RollingLaw for EpsdRolling {
+    #[inline(always)]
+    fn torque(
+        &self,
+        c: &PairCoefficients,
+        g: &ContactGeometry,
+        omega_roll: &Vec3,
+        normal_force: f64,
+        secant_stiffness: f64,
+        state: &mut ContactState,
+        dt_s: f64,
+    ) -> Vec3 {
+        let mu_r = c.properties.rolling_friction;
+        let k_r = 2.25 * secant_stiffness * mu_r * mu_r * g.r_eff * g.r_eff;
+        // Keep the spring torque in the tangent plane (the contact frame turns with the pair).
+        let n = g.normal;
+        let old = state.rolling_spring_torque;
+        let old_len = old.norm();
+        let mut spring = old - n * old.dot(&n);
+        let len = spring.norm();
+        if len > 0.0 {
+            spring *= old_len / len;
+        }
+        spring -= omega_roll * (k_r * dt_s);
+        let limit = mu_r * g.r_eff * normal_force.abs();
+        let spring_len = spring.norm();
+        if spring_len > limit {
+            spring *= if spring_len > 0.0 { limit / spring_len } else { 0.0 };
+            state.rolling_spring_torque = spring;
+            spring
+        } else {
+            state.rolling_spring_torque = spring;
+            let c_r = 2.0 * self.viscous_damping_ratio * (g.rolling_inertia * k_r).sqrt();
+            spring - omega_roll * c_r
+        }
+    }
+}
+
+#[derive(Clone, Copy)]
+pub(crate) struct NoCohesion;
+
+impl CohesionLaw for NoCohesion {
+    #[inline(always)]
+    fn attraction(&self, _: &PairCoefficients, _: &ContactGeometry) -> f64 {
+        0.0
+    }
+}
+
+#[derive(Clone, Copy)]
+pub(crate) struct SjkrCohesion;
+
+impl CohesionLaw for SjkrCohesion {
+    #[inline(always)]
+    fn attraction(&self, c: &PairCoefficients, g: &ContactGeometry) -> f64 {
+        c.properties.cohesion_energy_density_j_m3 * g.contact_area
+    }
+}
+
+#[derive(Clone, Copy)]
+pub(crate) struct Clipped;
+
+impl AttractionLaw for Clipped {
+    #[inline(always)]
+    fn limit(&self, f_n: f64) -> f64 {
+        f_n.max(0.0)
+    }
+}
+
+#[derive(Clone, Copy)]
+pub(crate) struct Unclipped;
+
+impl AttractionLaw for Unclipped {
+    #[inline(always)]
+    fn limit(&self, f_n: f64) -> f64 {
+        f_n
+    }
+}
+
+/// A concrete contact kernel: the model's choices as types, so that the hot loop is monomorphised.
+#[derive(Clone, Copy)]
+pub(crate) struct Kernel<N, R, C, A> {
+    pub normal: N,
+    pub rolling: R,
+    pub cohesion: C,
+    pub attraction: A,
+}
+
+impl<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw> Kernel<N, R, C, A> {
+    /// Evaluates one contact with `g.overlap > 0`; updates its history with increment `dt_s`
+    /// (0 at set-up, so that a force evaluation there does not advance the springs).
+    #[inline(always)]
+    pub fn evaluate(
+        &self,
+        c: &PairCoefficients,
+        g: &ContactGeometry,
+        k: &ContactKinematics,
+        state: &mut ContactState,
+        dt_s: f64,
+    ) -> ContactForces {
+        let n = g.normal;
+        let resp = self.normal.response(c, g);
+        let v_n = k.velocity_rel.dot(&n);
+        let f_n = self.attraction.limit(resp.elastic_force - resp.damping_normal * v_n);
+
+        // Relative velocity of the contact points: i's point at -lever_i n, j's at +lever_j n.
+        let v_c = k.velocity_rel - (k.omega_i * g.lever_i + k.omega_j * g.lever_j).cross(&n);
+        let v_t = v_c - n * v_c.dot(&n);
+
+        // Shear displacement: rotate into the tangent plane keeping its length, then increment.
+        let old = state.shear_displacement;
+        let old_len = old.norm();
+        let mut s = old - n * old.dot(&n);
+        let len = s.norm();
+        if len > 0.0 {
+            s *= old_len / len;
+        }
+        s += v_t * dt_s;
+        let mut f_t = s * (-resp.stiffness_tangential);
+        let f_t_len = f_t.norm();
+        let friction_limit = c.properties.sliding_friction * f_n.abs();
+        if f_t_len > friction_limit {
+            // Gross sliding: Coulomb force along the spring, spring shortened to match.
+            f_t *= if f_t_len > 0.0 { friction_limit / f_t_len } else { 0.0 };
+            s = f_t * (-1.0 / resp.stiffness_tangential);
+        } else {
+            f_t -= v_t * resp.damping_tangential;
+        }
+        state.shear_displacement = s;
+
+        let f_coh = self.cohesion.attraction(c, g);
+        let force_i = n * (f_n - f_coh) + f_t;
+
+        // Torques of the tangential force about the centres.
+        let n_cross_ft = n.cross(&f_t);
+        let mut torque_i = n_cross_ft * (-g.lever_i);
+        let mut torque_j = n_cross_ft * (-g.lever_j);
+
+        let omega_rel = k.omega_i - k.omega_j;
+        let omega_roll = omega_rel - n * omega_rel.dot(&n);
+        let m_r = self.rolling.torque(c, g, &omega_roll, f_n, resp.secant_stiffness, state, dt_s);
+        torque_i += m_r;
+        torque_j -= m_r;
+
+        ContactForces { force_i, torque_i, torque_j, approach_speed: -v_n }
+    }
+}

@@ -1,0 +1,560 @@
+//! The DEM step: neighbour search, contacts, velocity Verlet.
+//!
+//! ## Integration (velocity Verlet, as LAMMPS `fix nve/sphere`)
+//! ```text
+//! v += F/m dt/2,  ω += T/I dt/2          (half kick with the force of the previous step)
+//! x += v dt                              (drift)
+//! F, T = contacts(x, v, ω) + m g         (forces at the new positions, half-step velocities)
+//! v += F/m dt/2,  ω += T/I dt/2          (second half kick)
+//! ```
+//! Orientation is not tracked (spheres). The first step after particles were added computes the
+//! forces once before the first half kick (LAMMPS `setup()`), with the springs not advanced.
+//!
+//! ## Neighbour search
+//! A cell list with cells of the largest particle diameter over the particles' bounding box,
+//! rebuilt every step (counting sort, so each cell lists its particles in index order). Particle
+//! i tests the 27 cells around its own against particles `j > i`.
+//!
+//! ## Determinism
+//! Particles are processed in fixed chunks of [`CHUNK`] indices (the chunking does not depend on
+//! the number of threads); each chunk lists its contacts sorted by `(i, j)` and by `(i, wall)`,
+//! and evaluates them in parallel across chunks. The forces are then accumulated serially in that
+//! order, so the floating-point sums — and therefore the whole trajectory — are bitwise identical
+//! for any thread count. Each pair force is applied as `+f` to i and `-f` to j, so momentum is
+//! conserved to round-off.
+//!
+//! ## Contact history
+//! Keyed by sorted id pairs `(id_i, id_j)`, `id_i < id_j`, and by `(id, wall index)` for walls;
+//! stored as sorted vectors, looked up by binary search, rebuilt every step with the contacts that
+//! have positive overlap (a contact that opens forgets its springs).
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use super::contact::*;
+use super::particles::{ParticleId, ParticleSet};
+use super::stats::CollisionStatistics;
+use super::walls::WallSet;
+use crate::Vec3;
+
+/// Particles per work chunk (fixed: determinism must not depend on the thread count).
+pub const CHUNK: usize = 128;
+
+/// Contact history, keyed by sorted particle ids (and particle id, wall index for walls).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ContactHistory {
+    /// Sorted by key, `key.0 < key.1`.
+    pub particle_pairs: Vec<((ParticleId, ParticleId), ContactState)>,
+    /// Sorted by key.
+    pub particle_walls: Vec<((ParticleId, usize), ContactState)>,
+}
+
+impl ContactHistory {
+    pub fn particle_pair(&self, a: ParticleId, b: ParticleId) -> Option<&ContactState> {
+        let key = if a < b { (a, b) } else { (b, a) };
+        self.particle_pairs
+            .binary_search_by(|e| e.0.cmp(&key))
+            .ok()
+            .map(|k| &self.particle_pairs[k].1)
+    }
+
+    pub fn particle_wall(&self, id: ParticleId, wall: usize) -> Option<&ContactState> {
+        self.particle_walls
+            .binary_search_by(|e| e.0.cmp(&(id, wall)))
+            .ok()
+            .map(|k| &self.particle_walls[k].1)
+    }
+}
+
+/// The DEM state: everything a checkpoint needs.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct DemState {
+    pub particles: ParticleSet,
+    pub history: ContactHistory,
+    /// Collisions since the last `take_interval()`.
+    pub collisions: CollisionStatistics,
+    pub time_s: f64,
+    pub steps: u64,
+}
+
+impl DemState {
+    pub fn new(particles: ParticleSet) -> Self {
+        Self { particles, ..Self::default() }
+    }
+}
+
+/// Parameters of the DEM step.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DemParams {
+    pub dt_s: f64,
+    pub gravity_m_s2: Vec3,
+    pub model: ContactModel,
+    pub materials: MaterialTable,
+    /// A particle faster than this stops the run with [`DemError::AbsurdSpeed`] (m/s).
+    pub max_speed_m_s: f64,
+}
+
+/// What one step did.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StepInfo {
+    /// Time at the end of the step (s).
+    pub time_s: f64,
+    pub particle_particle_contacts: usize,
+    pub particle_wall_contacts: usize,
+    pub particle_particle_started: usize,
+    pub particle_wall_started: usize,
+    /// Largest overlap divided by the smaller radius of its contact.
+    pub max_overlap_ratio: f64,
+}
+
+#[derive(Debug, Error, PartialEq)]
+pub enum DemError {
+    #[error("non-finite force or torque on particle {id} at ({:.6e}, {:.6e}, {:.6e}) m, t = {time_s:.9e} s", position.x, position.y, position.z)]
+    NonFiniteForce { id: ParticleId, position: Vec3, time_s: f64 },
+    #[error("particle {id} at ({:.6e}, {:.6e}, {:.6e}) m moves at {speed_m_s:.3e} m/s (limit {limit_m_s} m/s), t = {time_s:.9e} s", position.x, position.y, position.z)]
+    AbsurdSpeed { id: ParticleId, position: Vec3, speed_m_s: f64, limit_m_s: f64, time_s: f64 },
+    #[error("time step must be positive and finite, found {dt_s} s")]
+    InvalidTimeStep { dt_s: f64 },
+    #[error("particle {id} has material {material}, the table has {materials} materials")]
+    UnknownMaterial { id: ParticleId, material: usize, materials: usize },
+    #[error("particles spread over {extent_m:?} m need {cells} neighbour cells (limit {limit}); a particle has escaped the domain")]
+    DomainTooLarge { extent_m: [f64; 3], cells: usize, limit: usize },
+}
+
+#[derive(Clone, Copy, Debug)]
+struct PairContact {
+    i: usize,
+    j: usize,
+    forces: ContactForces,
+    state: ContactState,
+    is_new: bool,
+    overlap_ratio: f64,
+}
+
+#[derive(Clone, Copy, Debug)]
+struct WallContact {
+    i: usize,
+    wall: usize,
+    forces: ContactForces,
+    state: ContactState,
+    is_new: bool,
+    overlap_ratio: f64,
+}
+
+#[derive(Default)]
+struct ChunkBuffers {
+    pairs: Vec<PairContact>,
+    walls: Vec<WallContact>,
+    candidates: Vec<usize>,
+}
+
+/// Cell list over the bounding box of the particles.
+#[derive(Default)]
+struct CellGrid {
+    origin: Vec3,
+    inv_cell: f64,
+    dims: [usize; 3],
+    /// `cell_start[c]..cell_start[c+1]` indexes `sorted`.
+    cell_start: Vec<usize>,
+    sorted: Vec<usize>,
+    cell_of: Vec<usize>,
+}
+
+impl CellGrid {
+    fn build(&mut self, particles: &ParticleSet) -> Result<(), DemError> {
+        let n = particles.len();
+        let mut lo = Vec3::repeat(f64::INFINITY);
+        let mut hi = Vec3::repeat(f64::NEG_INFINITY);
+        for p in &particles.position {
+            lo = lo.inf(p);
+            hi = hi.sup(p);
+        }
+        let cell = 2.0 * particles.max_radius();
+        let cell = if cell > 0.0 { cell } else { 1.0 };
+        self.origin = lo;
+        self.inv_cell = 1.0 / cell;
+        let extent = hi - lo;
+        let mut total: usize = 1;
+        let limit = 64 * n + (1 << 22);
+        for a in 0..3 {
+            let d = (extent[a] * self.inv_cell).floor();
+            let d = if d.is_finite() && d < 1e12 { d as usize + 1 } else { usize::MAX / 4 };
+            self.dims[a] = d;
+            total = total.saturating_mul(d);
+        }
+        if total > limit {
+            return Err(DemError::DomainTooLarge { extent_m: [extent.x, extent.y, extent.z], cells: total, limit });
+        }
+        self.cell_start.clear();
+        self.cell_start.resize(total + 1, 0);
+        self.cell_of.clear();
+        for p in &particles.position {
+            let c = self.cell_index(&self.cell_coords(p));
+            self.cell_of.push(c);
+            self.cell_start[c + 1] += 1;
+        }
+        for c in 0..total {
+            self.cell_start[c + 1] += self.cell_start[c];
+        }
+        self.sorted.clear();
+        self.sorted.resize(n, 0);
+        // Fill with a moving cursor per cell; reuse the counts by walking back afterwards.
+        let mut cursor = self.cell_start.clone();
+        for (i, &c) in self.cell_of.iter().enumerate() {
+            self.sorted[cursor[c]] = i;
+            cursor[c] += 1;
+        }
+        Ok(())
+    }
+
+    #[inline]
+    fn cell_coords(&self, p: &Vec3) -> [usize; 3] {
+        let r = (p - self.origin) * self.inv_cell;
+        [
+            (r.x as usize).min(self.dims[0] - 1),
+            (r.y as usize).min(self.dims[1] - 1),
+            (r.z as usize).min(self.dims[2] - 1),
+        ]
+    }
+
+    #[inline]
+    fn cell_index(&self, c: &[usize; 3]) -> usize {
+        (c[2] * self.dims[1] + c[1]) * self.dims[0] + c[0]
+    }
+
+    /// Appends to `out` the indices `j > i` in the 27 cells around particle i (unsorted).
+    #[inline]
+    fn candidates(&self, i: usize, p: &Vec3, out: &mut Vec<usize>) {
+        let c = self.cell_coords(p);
+        let range = |k: usize, d: usize| k.saturating_sub(1)..=(k + 1).min(d - 1);
+        for z in range(c[2], self.dims[2]) {
+            for y in range(c[1], self.dims[1]) {
+                for x in range(c[0], self.dims[0]) {
+                    let cell = self.cell_index(&[x, y, z]);
+                    for &j in &self.sorted[self.cell_start[cell]..self.cell_start[cell + 1]] {
+                        if j > i {
+                            out.push(j);
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Scratch of the DEM step (no state: a checkpoint does not need it).
+#[derive(Default)]
+pub struct DemPipeline {
+    grid: CellGrid,
+    chunks: Vec<ChunkBuffers>,
+    new_pairs: Vec<((ParticleId, ParticleId), ContactState)>,
+    new_walls: Vec<((ParticleId, usize), ContactState)>,
+}
+
+struct PassInput<'a> {
+    particles: &'a ParticleSet,
+    history: &'a ContactHistory,
+    walls: &'a WallSet,
+    materials: &'a MaterialTable,
+    grid: &'a CellGrid,
+    dt_increment_s: f64,
+}
+
+impl DemPipeline {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Advances the state by `params.dt_s`. On error the state is left as it was at the failing
+    /// evaluation, for inspection.
+    pub fn step(&mut self, state: &mut DemState, walls: &WallSet, params: &DemParams) -> Result<StepInfo, DemError> {
+        let dt = params.dt_s;
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(DemError::InvalidTimeStep { dt_s: dt });
+        }
+        if let Some(i) = state.particles.material.iter().position(|&m| m >= params.materials.len()) {
+            return Err(DemError::UnknownMaterial {
+                id: state.particles.id[i],
+                material: state.particles.material[i],
+                materials: params.materials.len(),
+            });
+        }
+        if state.particles.forces_stale() {
+            self.compute_forces(state, walls, params, 0.0, false)?;
+            state.particles.mark_forces_current();
+        }
+        half_kick(&mut state.particles, dt);
+        {
+            let p = &mut state.particles;
+            p.position.par_iter_mut().zip(p.velocity.par_iter()).for_each(|(x, v)| *x += v * dt);
+        }
+        let mut info = self.compute_forces(state, walls, params, dt, true)?;
+        half_kick(&mut state.particles, dt);
+        state.time_s += dt;
+        state.steps += 1;
+        info.time_s = state.time_s;
+        let p = &state.particles;
+        let limit2 = params.max_speed_m_s * params.max_speed_m_s;
+        if let Some(i) = p.velocity.iter().position(|v| !(v.norm_squared() <= limit2)) {
+            return Err(DemError::AbsurdSpeed {
+                id: p.id[i],
+                position: p.position[i],
+                speed_m_s: p.velocity[i].norm(),
+                limit_m_s: params.max_speed_m_s,
+                time_s: state.time_s,
+            });
+        }
+        Ok(info)
+    }
+
+    /// Forces and torques at the current positions and velocities (gravity included), stored in
+    /// the particle set; the history is replaced by that of the touching contacts.
+    fn compute_forces(
+        &mut self,
+        state: &mut DemState,
+        walls: &WallSet,
+        params: &DemParams,
+        dt_increment_s: f64,
+        record: bool,
+    ) -> Result<StepInfo, DemError> {
+        let n = state.particles.len();
+        if n > 0 {
+            self.grid.build(&state.particles)?;
+        }
+        let n_chunks = n.div_ceil(CHUNK);
+        if self.chunks.len() < n_chunks {
+            self.chunks.resize_with(n_chunks, ChunkBuffers::default);
+        }
+        let input = PassInput {
+            particles: &state.particles,
+            history: &state.history,
+            walls,
+            materials: &params.materials,
+            grid: &self.grid,
+            dt_increment_s,
+        };
+        dispatch(&params.model, &input, &mut self.chunks[..n_chunks]);
+
+        // Serial accumulation in (i, j) order: bitwise independent of the thread count.
+        let g = params.gravity_m_s2;
+        let p = &mut state.particles;
+        for i in 0..n {
+            p.force[i] = g * p.mass[i];
+            p.torque[i] = Vec3::zeros();
+        }
+        self.new_pairs.clear();
+        self.new_walls.clear();
+        let mut info = StepInfo::default();
+        for chunk in &self.chunks[..n_chunks] {
+            for c in &chunk.pairs {
+                p.force[c.i] += c.forces.force_i;
+                p.force[c.j] -= c.forces.force_i;
+                p.torque[c.i] += c.forces.torque_i;
+                p.torque[c.j] += c.forces.torque_j;
+                self.new_pairs.push(((p.id[c.i], p.id[c.j]), c.state));
+                info.max_overlap_ratio = info.max_overlap_ratio.max(c.overlap_ratio);
+                if c.is_new {
+                    info.particle_particle_started += 1;
+                    if record {
+                        state.collisions.particle_particle.record(c.forces.approach_speed);
+                    }
+                }
+            }
+            for c in &chunk.walls {
+                p.force[c.i] += c.forces.force_i;
+                p.torque[c.i] += c.forces.torque_i;
+                self.new_walls.push(((p.id[c.i], c.wall), c.state));
+                info.max_overlap_ratio = info.max_overlap_ratio.max(c.overlap_ratio);
+                if c.is_new {
+                    info.particle_wall_started += 1;
+                    if record {
+                        state.collisions.particle_wall.record(c.forces.approach_speed);
+                    }
+                }
+            }
+        }
+        info.particle_particle_contacts = self.new_pairs.len();
+        info.particle_wall_contacts = self.new_walls.len();
+        std::mem::swap(&mut state.history.particle_pairs, &mut self.new_pairs);
+        std::mem::swap(&mut state.history.particle_walls, &mut self.new_walls);
+
+        if let Some(i) = (0..n).find(|&i| {
+            !(p.force[i].iter().all(|x| x.is_finite()) && p.torque[i].iter().all(|x| x.is_finite()))
+        }) {
+            return Err(DemError::NonFiniteForce {
+                id: p.id[i],
+                position: p.position[i],
+                time_s: state.time_s + dt_increment_s,
+            });
+        }
+        Ok(info)
+    }
+}
+
+fn half_kick(p: &mut ParticleSet, dt: f64) {
+    let h = 0.5 * dt;
+    p.velocity
+        .par_iter_mut()
+        .zip(p.force.par_iter())
+        .zip(p.mass.par_iter())
+        .for_each(|((v, f), m)| *v += f * (h / m));
+    p.angular_velocity
+        .par_iter_mut()
+        .zip(p.torque.par_iter())
+        .zip(p.moment_of_inertia.par_iter())
+        .for_each(|((w, t), inertia)| *w += t * (h / inertia));
+}
+
+/// `match` once on the model, then run the pass monomorphised for the chosen laws.
+fn dispatch(model: &ContactModel, input: &PassInput, chunks: &mut [ChunkBuffers]) {
+    match model.normal {
+        NormalModel::Hertz => dispatch_rolling(HertzLaw, model, input, chunks),
+        NormalModel::Hooke { characteristic_speed_m_s } => {
+            dispatch_rolling(HookeLaw { characteristic_speed_m_s }, model, input, chunks)
+        }
+    }
+}
+
+fn dispatch_rolling<N: NormalLaw>(n: N, model: &ContactModel, input: &PassInput, chunks: &mut [ChunkBuffers]) {
+    match model.rolling {
+        RollingModel::None => dispatch_cohesion(n, NoRolling, model, input, chunks),
+        RollingModel::Cdt => dispatch_cohesion(n, CdtRolling, model, input, chunks),
+        RollingModel::Epsd { viscous_damping_ratio } => {
+            dispatch_cohesion(n, EpsdRolling { viscous_damping_ratio }, model, input, chunks)
+        }
+    }
+}
+
+fn dispatch_cohesion<N: NormalLaw, R: RollingLaw>(
+    n: N,
+    r: R,
+    model: &ContactModel,
+    input: &PassInput,
+    chunks: &mut [ChunkBuffers],
+) {
+    match model.cohesion {
+        CohesionModel::None => dispatch_attraction(n, r, NoCohesion, model, input, chunks),
+        CohesionModel::SimplifiedJkr => dispatch_attraction(n, r, SjkrCohesion, model, input, chunks),
+    }
+}
+
+fn dispatch_attraction<N: NormalLaw, R: RollingLaw, C: CohesionLaw>(
+    normal: N,
+    rolling: R,
+    cohesion: C,
+    model: &ContactModel,
+    input: &PassInput,
+    chunks: &mut [ChunkBuffers],
+) {
+    match model.attraction {
+        NormalAttraction::ClippedAtZero => {
+            contact_pass(&Kernel { normal, rolling, cohesion, attraction: Clipped }, input, chunks)
+        }
+        NormalAttraction::Allowed => {
+            contact_pass(&Kernel { normal, rolling, cohesion, attraction: Unclipped }, input, chunks)
+        }
+    }
+}
+
+fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
+    kernel: &Kernel<N, R, C, A>,
+    input: &PassInput,
+    chunks: &mut [ChunkBuffers],
+) {
+    let p = input.particles;
+    let n = p.len();
+    let dt = input.dt_increment_s;
+    chunks.par_iter_mut().enumerate().for_each(|(chunk_index, buf)| {
+        buf.pairs.clear();
+        buf.walls.clear();
+        let start = chunk_index * CHUNK;
+        let end = (start + CHUNK).min(n);
+        for i in start..end {
+            let xi = p.position[i];
+            let ri = p.radius[i];
+            buf.candidates.clear();
+            input.grid.candidates(i, &xi, &mut buf.candidates);
+            buf.candidates.sort_unstable();
+            for &j in &buf.candidates {
+                let rj = p.radius[j];
+                let d_vec = xi - p.position[j];
+                let dist2 = d_vec.norm_squared();
+                let r_sum = ri + rj;
+                if dist2 >= r_sum * r_sum || dist2 == 0.0 {
+                    continue;
+                }
+                let dist = dist2.sqrt();
+                let overlap = r_sum - dist;
+                let (mi, mj) = (p.mass[i], p.mass[j]);
+                let rolling_inertia = 1.0
+                    / (1.0 / (p.moment_of_inertia[i] + mi * ri * ri)
+                        + 1.0 / (p.moment_of_inertia[j] + mj * rj * rj));
+                let a_sq = (r_sum * r_sum - dist2) * (dist2 - (ri - rj) * (ri - rj)) / (4.0 * dist2);
+                let geom = ContactGeometry {
+                    normal: d_vec / dist,
+                    overlap,
+                    contact_area: std::f64::consts::PI * a_sq.max(0.0),
+                    r_eff: ri * rj / r_sum,
+                    m_eff: mi * mj / (mi + mj),
+                    lever_i: ri - 0.5 * overlap,
+                    lever_j: rj - 0.5 * overlap,
+                    rolling_inertia,
+                };
+                let kin = ContactKinematics {
+                    velocity_rel: p.velocity[i] - p.velocity[j],
+                    omega_i: p.angular_velocity[i],
+                    omega_j: p.angular_velocity[j],
+                };
+                let key = (p.id[i], p.id[j]);
+                let old = input.history.particle_pairs.binary_search_by(|e| e.0.cmp(&key));
+                let (mut cstate, is_new) = match old {
+                    Ok(k) => (input.history.particle_pairs[k].1, false),
+                    Err(_) => (ContactState::default(), true),
+                };
+                let coeff = input.materials.pair(p.material[i], p.material[j]);
+                let forces = kernel.evaluate(coeff, &geom, &kin, &mut cstate, dt);
+                buf.pairs.push(PairContact {
+                    i,
+                    j,
+                    forces,
+                    state: cstate,
+                    is_new,
+                    overlap_ratio: overlap / ri.min(rj),
+                });
+            }
+            for (w, wall) in input.walls.walls.iter().enumerate() {
+                let (d, normal) = wall.shape.distance_and_normal(&xi);
+                if d >= ri {
+                    continue;
+                }
+                let overlap = ri - d;
+                let mi = p.mass[i];
+                let geom = ContactGeometry {
+                    normal,
+                    overlap,
+                    contact_area: std::f64::consts::PI * (ri * ri - d * d).max(0.0),
+                    r_eff: ri,
+                    m_eff: mi,
+                    lever_i: ri - 0.5 * overlap,
+                    lever_j: 0.0,
+                    rolling_inertia: p.moment_of_inertia[i] + mi * ri * ri,
+                };
+                let kin = ContactKinematics {
+                    velocity_rel: p.velocity[i],
+                    omega_i: p.angular_velocity[i],
+                    omega_j: Vec3::zeros(),
+                };
+                let key = (p.id[i], w);
+                let old = input.history.particle_walls.binary_search_by(|e| e.0.cmp(&key));
+                let (mut cstate, is_new) = match old {
+                    Ok(k) => (input.history.particle_walls[k].1, false),
+                    Err(_) => (ContactState::default(), true),
+                };
+                let coeff = input.materials.pair(p.material[i], wall.material);
+                let forces = kernel.evaluate(coeff, &geom, &kin, &mut cstate, dt);
+                buf.walls.push(WallContact { i, wall: w, forces, state: cstate, is_new, overlap_ratio: overlap / ri });
+            }
+        }
+    });
+}
