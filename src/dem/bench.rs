@@ -45,8 +45,8 @@ pub fn paper_materials() -> MaterialTable {
     .expect("the paper's materials are valid")
 }
 
-/// Builds the scene, runs `warmup_steps` untimed and `steps` timed steps.
-pub fn dense_box(n: usize, warmup_steps: usize, steps: usize, seed: u64) -> Result<BenchResult, DemError> {
+/// The benchmark scene: state, walls and parameters (dt = 0.2 × min(Rayleigh, Hertz at 2 m/s)).
+pub fn dense_box_scene(n: usize, seed: u64) -> (DemState, WallSet, DemParams) {
     let density = 1525.0;
     let sizes = SizeDistribution::default();
     let mut rng = SplitMix64::new(seed);
@@ -81,7 +81,12 @@ pub fn dense_box(n: usize, warmup_steps: usize, steps: usize, seed: u64) -> Resu
         materials,
         max_speed_m_s: 50.0,
     };
-    let mut state = DemState::new(particles);
+    (DemState::new(particles), walls, params)
+}
+
+/// Builds the scene, runs `warmup_steps` untimed and `steps` timed steps.
+pub fn dense_box(n: usize, warmup_steps: usize, steps: usize, seed: u64) -> Result<BenchResult, DemError> {
+    let (mut state, walls, params) = dense_box_scene(n, seed);
     let mut pipeline = DemPipeline::new();
     for _ in 0..warmup_steps {
         pipeline.step(&mut state, &walls, &params)?;

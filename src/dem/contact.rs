@@ -17,9 +17,9 @@
 //! `β = ln e / sqrt(ln² e + π²)`, `S_n = 2 E* sqrt(R* δ)`, `S_t = 8 G* sqrt(R* δ)`,
 //! `γ_n = -2 sqrt(5/6) β sqrt(S_n m*)`, `γ_t = -2 sqrt(5/6) β sqrt(S_t m*)`,
 //! `F_n = F_el - γ_n v_n` with `v_n = (v_i - v_j)·n` (negative while approaching).
-//! For Hertz this damping `∝ δ^{1/4}` makes the restitution independent of the impact speed, but
-//! the map from input `e` to the realised one is not exact (the `sqrt(5/6)` factor comes from a
-//! linearisation); the verification tests measure the difference. For Hooke
+//! For Hertz this damping `∝ δ^{1/4}` makes the restitution independent of the impact speed, and
+//! with the attraction allowed the realised restitution equals the input to ~1e-6 (measured by
+//! integrating the dimensionless equation in the tests). For Hooke
 //! `γ_n = sqrt(4 m* k_n / (1 + (π / ln e)²))`, `γ_t = γ_n`, which is exact for a linear oscillator.
 //!
 //! Near separation the damping term can exceed the elastic one and `F_n` becomes attractive.
@@ -30,11 +30,16 @@
 //! ## Tangential force: Mindlin spring with history and Coulomb limit
 //! The tangential displacement `s` is accumulated over the contact, `s += v_t dt`, with `v_t` the
 //! tangential relative velocity of the contact points, and rotated into the current tangent plane
-//! each step (keeping its length). `F_t = -k_t s - γ_t v_t` with `k_t = S_t = 8 G* sqrt(R* δ)`. If
-//! the spring part exceeds `μ_s |F_n|` the force is set to `-μ_s |F_n| s/|s|` and the spring is
-//! shortened to match (`s = -F_t / k_t`), no damping while sliding (LIGGGHTS
-//! `tangential history`; Mindlin & Deresiewicz 1953 in its no-slip-annulus simplification of
-//! Di Renzo & Di Maio 2004).
+//! each step (keeping its length). Spring force `-k_t s` with `k_t = S_t = 8 G* sqrt(R* δ)`. If it
+//! exceeds `μ_s |F_n|` the contact slides: the force is `μ_s |F_n|` along the spring and the
+//! spring is shortened to match, `s = -F_t / k_t`, no damping (LIGGGHTS `tangential history`).
+//! Otherwise `F_t = -k_t s - γ_t v_t`, and if that total exceeds `μ_s |F_n|` it is scaled down to
+//! it with the spring left as is. LIGGGHTS omits this last cap, which lets the damper exceed the
+//! Coulomb limit at the start of a fast oblique impact (+8 % tangential impulse in the
+//! gross-sliding test). Folding the damper into the shortened spring instead (`s = -(F_t + γ_t
+//! v_t)/k_t`, LAMMPS `pair granular`) goes wrong with a stiffness that grows with δ: the stored
+//! `γ_t v_t / k_t` part turns into a driving force on the next step (-13 % in the same test).
+//! Mindlin & Deresiewicz 1953, in the no-slip simplification of Di Renzo & Di Maio 2004.//! 1953 in the no-slip simplification of Di Renzo & Di Maio 2004.
 //!
 //! ## Rolling resistance (Ai et al. 2011)
 //! `ω_r` is the relative angular velocity `ω_i - ω_j` with its component along `n` (torsion)
@@ -300,13 +305,22 @@ pub(crate) struct ContactGeometry {
     pub rolling_inertia: f64,
 }
 
-/// Velocities of the two bodies (wall: zero).
+/// Velocities of the two bodies (wall: zero), at two instants (see `pipeline`): the half-step
+/// velocities of velocity Verlet, which are exactly the mean velocities over the step and so give
+/// the increments of the springs, and the velocities predicted at the end of the step
+/// `v + F_old/m dt/2`, used wherever a force depends on a rate (damping, CDT direction). Using the
+/// half-step velocity for damping would be a first-order error in dt (2.5 % on e = 0.1 at
+/// dt = t_c/100); the prediction makes it second order.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct ContactKinematics {
-    /// `v_i - v_j` at the centres.
+    /// `v_i - v_j` at the centres, half step.
     pub velocity_rel: Vec3,
     pub omega_i: Vec3,
     pub omega_j: Vec3,
+    /// The same, predicted at the end of the step.
+    pub velocity_rel_pred: Vec3,
+    pub omega_i_pred: Vec3,
+    pub omega_j_pred: Vec3,
 }
 
 /// Result of one contact evaluation.
@@ -337,11 +351,15 @@ pub(crate) trait NormalLaw: Copy + Send + Sync {
 
 pub(crate) trait RollingLaw: Copy + Send + Sync {
     /// Rolling torque on i (j gets the opposite).
+    /// `omega_roll`: rolling part of `ω_i - ω_j` at the half step (spring increments);
+    /// `omega_roll_pred`: the same predicted at the end of the step (rates).
+    #[allow(clippy::too_many_arguments)]
     fn torque(
         &self,
         c: &PairCoefficients,
         g: &ContactGeometry,
         omega_roll: &Vec3,
+        omega_roll_pred: &Vec3,
         normal_force: f64,
         secant_stiffness: f64,
         state: &mut ContactState,
@@ -415,6 +433,7 @@ impl RollingLaw for NoRolling {
         _: &PairCoefficients,
         _: &ContactGeometry,
         _: &Vec3,
+        _: &Vec3,
         _: f64,
         _: f64,
         _: &mut ContactState,
@@ -433,6 +452,7 @@ impl RollingLaw for CdtRolling {
         &self,
         c: &PairCoefficients,
         g: &ContactGeometry,
+        _: &Vec3,
         omega_roll: &Vec3,
         normal_force: f64,
         _: f64,
@@ -460,6 +480,7 @@ impl RollingLaw for EpsdRolling {
         c: &PairCoefficients,
         g: &ContactGeometry,
         omega_roll: &Vec3,
+        omega_roll_pred: &Vec3,
         normal_force: f64,
         secant_stiffness: f64,
         state: &mut ContactState,
@@ -486,7 +507,7 @@ impl RollingLaw for EpsdRolling {
         } else {
             state.rolling_spring_torque = spring;
             let c_r = 2.0 * self.viscous_damping_ratio * (g.rolling_inertia * k_r).sqrt();
-            spring - omega_roll * c_r
+            spring - omega_roll_pred * c_r
         }
     }
 }
@@ -554,12 +575,16 @@ impl<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw> Kernel<N, R,
     ) -> ContactForces {
         let n = g.normal;
         let resp = self.normal.response(c, g);
-        let v_n = k.velocity_rel.dot(&n);
+        let v_n = k.velocity_rel_pred.dot(&n);
         let f_n = self.attraction.limit(resp.elastic_force - resp.damping_normal * v_n);
 
         // Relative velocity of the contact points: i's point at -lever_i n, j's at +lever_j n.
-        let v_c = k.velocity_rel - (k.omega_i * g.lever_i + k.omega_j * g.lever_j).cross(&n);
-        let v_t = v_c - n * v_c.dot(&n);
+        let contact_velocity = |v: &Vec3, wi: &Vec3, wj: &Vec3| {
+            let v_c = v - (wi * g.lever_i + wj * g.lever_j).cross(&n);
+            v_c - n * v_c.dot(&n)
+        };
+        let v_t = contact_velocity(&k.velocity_rel, &k.omega_i, &k.omega_j);
+        let v_t_pred = contact_velocity(&k.velocity_rel_pred, &k.omega_i_pred, &k.omega_j_pred);
 
         // Shear displacement: rotate into the tangent plane keeping its length, then increment.
         let old = state.shear_displacement;
@@ -570,15 +595,22 @@ impl<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw> Kernel<N, R,
             s *= old_len / len;
         }
         s += v_t * dt_s;
-        let mut f_t = s * (-resp.stiffness_tangential);
-        let f_t_len = f_t.norm();
+        let k_t = resp.stiffness_tangential;
         let friction_limit = c.properties.sliding_friction * f_n.abs();
-        if f_t_len > friction_limit {
-            // Gross sliding: Coulomb force along the spring, spring shortened to match.
-            f_t *= if f_t_len > 0.0 { friction_limit / f_t_len } else { 0.0 };
-            s = f_t * (-1.0 / resp.stiffness_tangential);
+        let mut f_t = s * (-k_t);
+        let spring_len = f_t.norm();
+        if spring_len > friction_limit {
+            // Gross sliding: the spring is shortened to the Coulomb force, no damping.
+            f_t *= friction_limit / spring_len;
+            s = f_t * (-1.0 / k_t);
         } else {
-            f_t -= v_t * resp.damping_tangential;
+            f_t -= v_t_pred * resp.damping_tangential;
+            // The damper must not push the total past the Coulomb limit either (the spring keeps
+            // its length).
+            let total = f_t.norm();
+            if total > friction_limit {
+                f_t *= friction_limit / total;
+            }
         }
         state.shear_displacement = s;
 
@@ -590,9 +622,22 @@ impl<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw> Kernel<N, R,
         let mut torque_i = n_cross_ft * (-g.lever_i);
         let mut torque_j = n_cross_ft * (-g.lever_j);
 
-        let omega_rel = k.omega_i - k.omega_j;
-        let omega_roll = omega_rel - n * omega_rel.dot(&n);
-        let m_r = self.rolling.torque(c, g, &omega_roll, f_n, resp.secant_stiffness, state, dt_s);
+        let roll = |wi: &Vec3, wj: &Vec3| {
+            let w = wi - wj;
+            w - n * w.dot(&n)
+        };
+        let omega_roll = roll(&k.omega_i, &k.omega_j);
+        let omega_roll_pred = roll(&k.omega_i_pred, &k.omega_j_pred);
+        let m_r = self.rolling.torque(
+            c,
+            g,
+            &omega_roll,
+            &omega_roll_pred,
+            f_n,
+            resp.secant_stiffness,
+            state,
+            dt_s,
+        );
         torque_i += m_r;
         torque_j -= m_r;
 

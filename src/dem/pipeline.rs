@@ -7,7 +7,11 @@
 //! F, T = contacts(x, v, ω) + m g         (forces at the new positions, half-step velocities)
 //! v += F/m dt/2,  ω += T/I dt/2          (second half kick)
 //! ```
-//! Orientation is not tracked (spheres). The first step after particles were added computes the
+//! Forces depend on velocities (damping, friction direction): they see the half-step velocities for
+//! the spring increments (the exact mean velocity over the drift) and the end-of-step prediction
+//! `v + F_old/m dt/2` for rates, which keeps the scheme second order for the dissipative forces
+//! (the plain half-step velocity, as in LAMMPS/LIGGGHTS, is first order: -2.5 % on e = 0.1 at
+//! dt = t_c/100). Orientation is not tracked (spheres). The first step after particles were added computes the
 //! forces once before the first half kick (LAMMPS `setup()`), with the springs not advanced.
 //!
 //! ## Neighbour search
@@ -465,6 +469,10 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
     let p = input.particles;
     let n = p.len();
     let dt = input.dt_increment_s;
+    // End-of-step prediction from the previous force (still in the set during this pass).
+    let h = 0.5 * dt;
+    let v_pred = |i: usize| p.velocity[i] + p.force[i] * (h / p.mass[i]);
+    let w_pred = |i: usize| p.angular_velocity[i] + p.torque[i] * (h / p.moment_of_inertia[i]);
     chunks.par_iter_mut().enumerate().for_each(|(chunk_index, buf)| {
         buf.pairs.clear();
         buf.walls.clear();
@@ -505,6 +513,9 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
                     velocity_rel: p.velocity[i] - p.velocity[j],
                     omega_i: p.angular_velocity[i],
                     omega_j: p.angular_velocity[j],
+                    velocity_rel_pred: v_pred(i) - v_pred(j),
+                    omega_i_pred: w_pred(i),
+                    omega_j_pred: w_pred(j),
                 };
                 let key = (p.id[i], p.id[j]);
                 let old = input.history.particle_pairs.binary_search_by(|e| e.0.cmp(&key));
@@ -544,6 +555,9 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
                     velocity_rel: p.velocity[i],
                     omega_i: p.angular_velocity[i],
                     omega_j: Vec3::zeros(),
+                    velocity_rel_pred: v_pred(i),
+                    omega_i_pred: w_pred(i),
+                    omega_j_pred: Vec3::zeros(),
                 };
                 let key = (p.id[i], w);
                 let old = input.history.particle_walls.binary_search_by(|e| e.0.cmp(&key));

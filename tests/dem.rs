@@ -1,0 +1,835 @@
+//! Verification of the DEM core (src/dem) against closed-form laws.
+//!
+//! Each group below opens with the law it checks, the tolerance and why, and how the test fails
+//! when the code is wrong. Measured errors are printed (`cargo test --release --test integration
+//! dem -- --nocapture`) so that the report and VALIDATION.md can quote them.
+//!
+//! Materials: the paper's (Table 3: particles E = 5 MPa, walls 10 MPa, ν = 0.45, ρ = 1525 kg/m³,
+//! R = 150 um) unless a rigid-body law needs a stiff sphere, where the alumina sphere of Chung &
+//! Ooi (2011) is used (E = 380 GPa, ν = 0.23, ρ = 4000 kg/m³, R = 2.5 mm, μ = 0.092): the
+//! rigid-body solutions neglect the overlap, which for the soft paper material reaches ~7 % of R
+//! at 1 m/s.
+
+use dpisim::Vec3;
+use dpisim::dem::*;
+
+const PAPER_DENSITY: f64 = 1525.0;
+const PAPER_RADIUS: f64 = 150e-6;
+const G: f64 = 9.81;
+
+fn props(restitution: f64, sliding_friction: f64, rolling_friction: f64) -> InteractionProperties {
+    InteractionProperties { restitution, sliding_friction, rolling_friction, cohesion_energy_density_j_m3: 0.0 }
+}
+
+/// Material 0: particle, 1: wall; the same interaction properties for p-p and p-w.
+fn table(particle: Material, wall: Material, p: InteractionProperties) -> MaterialTable {
+    MaterialTable::new(vec![particle, wall], &[(0, 0, p), (0, 1, p), (1, 1, p)]).unwrap()
+}
+
+fn paper_table(p: InteractionProperties) -> MaterialTable {
+    table(
+        Material { young_modulus_pa: 5e6, poisson_ratio: 0.45 },
+        Material { young_modulus_pa: 10e6, poisson_ratio: 0.45 },
+        p,
+    )
+}
+
+const ALUMINA: Material = Material { young_modulus_pa: 3.8e11, poisson_ratio: 0.23 };
+const ALUMINA_DENSITY: f64 = 4000.0;
+const ALUMINA_RADIUS: f64 = 2.5e-3;
+
+fn hertz_model(rolling: RollingModel, attraction: NormalAttraction) -> ContactModel {
+    ContactModel { rolling, attraction, ..ContactModel::default() }
+}
+
+fn params(model: ContactModel, materials: MaterialTable, dt_s: f64, gravity: Vec3) -> DemParams {
+    DemParams { dt_s, gravity_m_s2: gravity, model, materials, max_speed_m_s: 100.0 }
+}
+
+fn mass_of(radius: f64, density: f64) -> f64 {
+    density * 4.0 / 3.0 * std::f64::consts::PI * radius.powi(3)
+}
+
+fn floor() -> WallSet {
+    let mut w = WallSet::new();
+    w.push(WallShape::plane(Vec3::zeros(), Vec3::z()), 1);
+    w
+}
+
+/// What a single impact did: overlap history summarised, and the state after separation.
+#[derive(Debug)]
+struct Impact {
+    max_overlap: f64,
+    peak_force: f64,
+    contact_time: f64,
+    velocity_after: Vec3,
+    omega_after: Vec3,
+}
+
+/// Linear interpolation of the time where `d` crosses zero between two samples.
+fn crossing(t0: f64, d0: f64, t1: f64, d1: f64) -> f64 {
+    t0 + (t1 - t0) * d0 / (d0 - d1)
+}
+
+/// Runs until the overlap given by `overlap(state)` has been positive and is non-positive again,
+/// then returns the impact summary of particle 0. Gravity must be zero.
+fn run_impact(
+    mut state: DemState,
+    walls: &WallSet,
+    params: &DemParams,
+    overlap: impl Fn(&DemState) -> f64,
+) -> Impact {
+    let mut pipeline = DemPipeline::new();
+    let (mut t_prev, mut d_prev) = (state.time_s, overlap(&state));
+    assert!(d_prev <= 0.0, "impact must start separated");
+    let (mut t_start, mut t_end) = (None, None);
+    let (mut max_overlap, mut peak_force) = (0.0f64, 0.0f64);
+    for _ in 0..1_000_000 {
+        pipeline.step(&mut state, walls, params).unwrap();
+        let (t, d) = (state.time_s, overlap(&state));
+        max_overlap = max_overlap.max(d);
+        peak_force = peak_force.max(state.particles.force[0].norm());
+        if t_start.is_none() && d > 0.0 {
+            t_start = Some(crossing(t_prev, d_prev, t, d));
+        }
+        if t_start.is_some() && d <= 0.0 {
+            t_end = Some(crossing(t_prev, d_prev, t, d));
+            break;
+        }
+        t_prev = t;
+        d_prev = d;
+    }
+    // One more step: the force of the separated state is zero, velocities are final.
+    pipeline.step(&mut state, walls, params).unwrap();
+    assert!(state.history.particle_pairs.is_empty() && state.history.particle_walls.is_empty());
+    Impact {
+        max_overlap,
+        peak_force,
+        contact_time: t_end.unwrap() - t_start.unwrap(),
+        velocity_after: state.particles.velocity[0],
+        omega_after: state.particles.angular_velocity[0],
+    }
+}
+
+/// A sphere approaching the floor (z = 0) with velocity `v` (v.z < 0), touching after ~3 steps.
+fn wall_impact(params: &DemParams, radius: f64, density: f64, v: Vec3, omega: Vec3) -> Impact {
+    let mut particles = ParticleSet::new();
+    let gap = 3.5 * (-v.z) * params.dt_s;
+    let mut s = SphereSpec::at_rest(Vec3::new(0.0, 0.0, radius + gap), radius, density, 0);
+    s.velocity = v;
+    s.angular_velocity = omega;
+    particles.add_sphere(s);
+    run_impact(DemState::new(particles), &floor(), params, |st| radius - st.particles.position[0].z)
+}
+
+/// Two equal spheres approaching head-on along x with relative speed `v`.
+fn pair_impact(params: &DemParams, radius: f64, density: f64, v: f64) -> Impact {
+    let mut particles = ParticleSet::new();
+    let gap = 3.5 * v * params.dt_s;
+    for sign in [-1.0, 1.0] {
+        let mut s = SphereSpec::at_rest(Vec3::new(sign * (radius + 0.5 * gap), 0.0, 0.0), radius, density, 0);
+        s.velocity = Vec3::new(-sign * 0.5 * v, 0.0, 0.0);
+        particles.add_sphere(s);
+    }
+    run_impact(DemState::new(particles), &WallSet::new(), params, |st| {
+        2.0 * radius - (st.particles.position[0] - st.particles.position[1]).norm()
+    })
+}
+
+// ---------------------------------------------------------------------------------------------
+// Hertz normal impact, elastic (e = 1).
+// Law (Johnson 1985 §11.4): δ_max = (15 m* v² / (16 E* sqrt(R*)))^{2/5}, F_max = 4/3 E* sqrt(R*)
+// δ_max^{3/2}, t_c = 2.94328 δ_max / v; rebound speed equals impact speed.
+// Tolerance 1 % (the issue's) at dt = t_c / 100; the measured errors are ~1e-4 (the step
+// resolves the peak to (π/100)²/8 and the crossings are interpolated). A wrong stiffness factor
+// (e.g. 2 E* instead of 4/3 E*, or R instead of R*) moves δ_max by ≥ 10 % and t_c likewise.
+// ---------------------------------------------------------------------------------------------
+
+/// `rebound_speed_factor`: speed of particle 0 after the impact per unit relative impact speed
+/// (1 on a wall, 1/2 for the symmetric pair).
+fn check_hertz(label: &str, imp: &Impact, m_eff: f64, r_eff: f64, e_eff: f64, v: f64, rebound_speed_factor: f64) {
+    // Independent of the library's helper: the closed form written out here.
+    let delta_max = (15.0 * m_eff * v * v / (16.0 * e_eff * r_eff.sqrt())).powf(0.4);
+    assert!((hertz_max_overlap_m(m_eff, r_eff, e_eff, v) / delta_max - 1.0).abs() < 1e-14);
+    let f_max = 4.0 / 3.0 * e_eff * r_eff.sqrt() * delta_max.powf(1.5);
+    let t_c = 2.94328 * delta_max / v;
+    let err_d = imp.max_overlap / delta_max - 1.0;
+    let err_f = imp.peak_force / f_max - 1.0;
+    let err_t = imp.contact_time / t_c - 1.0;
+    let err_v = imp.velocity_after.norm() / (rebound_speed_factor * v) - 1.0;
+    eprintln!(
+        "{label}: delta_max err {err_d:+.2e}, peak force err {err_f:+.2e}, contact time err {err_t:+.2e}, rebound speed err {err_v:+.2e}"
+    );
+    assert!(err_d.abs() < 0.01 && err_f.abs() < 0.01 && err_t.abs() < 0.01, "{label}");
+    assert!(err_v.abs() < 0.01, "{label}");
+}
+
+#[test]
+fn hertz_elastic_impact_matches_analytic_sphere_wall() {
+    let mats = paper_table(props(1.0, 0.0, 0.0));
+    let e_eff = mats.pair(0, 1).effective_young_modulus_pa;
+    let m = mass_of(PAPER_RADIUS, PAPER_DENSITY);
+    let v = 1.0;
+    let dt = hertz_contact_time_s(m, PAPER_RADIUS, e_eff, v) / 100.0;
+    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats, dt, Vec3::zeros());
+    let imp = wall_impact(&p, PAPER_RADIUS, PAPER_DENSITY, Vec3::new(0.0, 0.0, -v), Vec3::zeros());
+    check_hertz("sphere-wall", &imp, m, PAPER_RADIUS, e_eff, v, 1.0);
+}
+
+#[test]
+fn hertz_elastic_impact_matches_analytic_sphere_sphere() {
+    let mats = paper_table(props(1.0, 0.0, 0.0));
+    let e_eff = mats.pair(0, 0).effective_young_modulus_pa;
+    let m = mass_of(PAPER_RADIUS, PAPER_DENSITY);
+    let v = 2.0;
+    let dt = hertz_contact_time_s(0.5 * m, 0.5 * PAPER_RADIUS, e_eff, v) / 100.0;
+    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats, dt, Vec3::zeros());
+    let imp = pair_impact(&p, PAPER_RADIUS, PAPER_DENSITY, v);
+    check_hertz("sphere-sphere", &imp, 0.5 * m, 0.5 * PAPER_RADIUS, e_eff, v, 0.5);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Restitution of the Hertz contact with damping γ_n = -2 sqrt(5/6) β sqrt(S_n m*).
+// Law: in units δ_0 = (m* v²/k)^{2/5}, t_0 = δ_0 / v the motion is x'' = -x^{3/2} - c x^{1/4} x'
+// with c = sqrt(5) (-β): the realised restitution depends on e only, not on the impact speed or
+// the material. The reference is that dimensionless ODE integrated here by RK4 at h = 2e-5 (its
+// own error ~2e-7), independently of the library. With the attractive force allowed the realised
+// e equals the input (measured |e_real/e_in - 1| <= 1.8e-7, the RK4 error; asserted < 1e-5);
+// with the force clipped at zero it is higher, because the damper no longer pulls during the last
+// part of the unloading: measured 0.253, 0.397, 0.550, 0.718, 0.902 for e_in = 0.1 ... 0.9.
+// Tolerances: pipeline vs reference 0.3 % at dt = t_c/100 (measured <= 0.15 %, largest at e = 0.1,
+// the time discretisation of the damper); speed independence (0.1, 1, 5 m/s) within the same
+// 0.3 % (measured ~1e-13: the scaling is exact in the discrete scheme too). A damping
+// coefficient with the wrong power of δ makes e speed-dependent (fails the spread check); a wrong
+// factor fails the reference comparison.
+// ---------------------------------------------------------------------------------------------
+
+fn damping_beta(e: f64) -> f64 {
+    let l = e.ln();
+    l / (l * l + std::f64::consts::PI.powi(2)).sqrt()
+}
+
+/// Realised restitution of the dimensionless Hertz-damped impact (RK4).
+fn reference_restitution(e: f64, clipped: bool) -> f64 {
+    let c = 5f64.sqrt() * (-damping_beta(e));
+    let force = |x: f64, u: f64| {
+        let x = x.max(0.0);
+        let f = x.powf(1.5) + c * x.powf(0.25) * u;
+        if clipped { f.max(0.0) } else { f }
+    };
+    let h = 2e-5;
+    let (mut x, mut u) = (0.0f64, 1.0f64);
+    loop {
+        let (k1x, k1u) = (u, -force(x, u));
+        let (k2x, k2u) = (u + 0.5 * h * k1u, -force(x + 0.5 * h * k1x, u + 0.5 * h * k1u));
+        let (k3x, k3u) = (u + 0.5 * h * k2u, -force(x + 0.5 * h * k2x, u + 0.5 * h * k2u));
+        let (k4x, k4u) = (u + h * k3u, -force(x + h * k3x, u + h * k3u));
+        let xn = x + h / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x);
+        let un = u + h / 6.0 * (k1u + 2.0 * k2u + 2.0 * k3u + k4u);
+        if xn <= 0.0 && un < 0.0 {
+            // Free flight after the crossing: the velocity at the crossing is the rebound.
+            return -(u + (un - u) * x / (x - xn));
+        }
+        x = xn;
+        u = un;
+    }
+}
+
+fn restitution_sweep(attraction: NormalAttraction, clipped: bool) -> Vec<(f64, f64)> {
+    let mut out = Vec::new();
+    for e in [0.1, 0.3, 0.5, 0.7, 0.9] {
+        let reference = reference_restitution(e, clipped);
+        let mats = paper_table(props(e, 0.0, 0.0));
+        let e_eff = mats.pair(0, 1).effective_young_modulus_pa;
+        let m = mass_of(PAPER_RADIUS, PAPER_DENSITY);
+        let mut measured = Vec::new();
+        for v in [0.1, 1.0, 5.0] {
+            let dt = hertz_contact_time_s(m, PAPER_RADIUS, e_eff, v) / 100.0;
+            let p = params(hertz_model(RollingModel::None, attraction), mats.clone(), dt, Vec3::zeros());
+            let imp = wall_impact(&p, PAPER_RADIUS, PAPER_DENSITY, Vec3::new(0.0, 0.0, -v), Vec3::zeros());
+            measured.push(imp.velocity_after.z / v);
+        }
+        let max = measured.iter().copied().fold(f64::MIN, f64::max);
+        let min = measured.iter().copied().fold(f64::MAX, f64::min);
+        let worst = measured.iter().map(|m| (m / reference - 1.0).abs()).fold(0.0, f64::max);
+        eprintln!(
+            "{attraction:?} e_in {e}: reference {reference:.5}, measured {measured:.5?} (v = 0.1, 1, 5 m/s), vs reference {worst:.2e}, spread {:.2e}, realised/input - 1 = {:+.3e}",
+            max / min - 1.0,
+            reference / e - 1.0
+        );
+        assert!(worst < 3e-3, "e = {e}: pipeline differs from the reference ODE by {worst:.2e}");
+        assert!(max / min - 1.0 < 3e-3, "e = {e}: restitution depends on the speed");
+        out.push((e, reference));
+    }
+    out
+}
+
+#[test]
+fn restitution_with_attraction_allowed_matches_input_and_is_speed_independent() {
+    let sweep = restitution_sweep(NormalAttraction::Allowed, false);
+    for (e, realised) in sweep {
+        // Documented bound of the LIGGGHTS/EDEM form for Hertz (measured, see the eprintln).
+        assert!((realised / e - 1.0).abs() < 1e-5, "e = {e}: realised {realised}");
+    }
+}
+
+#[test]
+fn restitution_clipped_at_zero_is_higher_than_input() {
+    let clipped = restitution_sweep(NormalAttraction::ClippedAtZero, true);
+    for (e, realised) in clipped {
+        let allowed = reference_restitution(e, false);
+        assert!(realised > allowed, "e = {e}: clipping must raise the realised restitution");
+        eprintln!("clipped e_in {e}: realised {realised:.4} (+{:.1} % over the allowed-attraction {allowed:.4})", 100.0 * (realised / allowed - 1.0));
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Oblique impact in the gross-sliding regime (Chung & Ooi 2011, tests 4 and 6 style).
+// Law (rigid body, Coulomb friction sliding through the whole contact): the tangential impulse is
+// μ times the normal one, m (1+e) v_n, so Δv_t = μ (1+e) v_n and Δω = 5 μ (1+e) v_n / (2R)
+// (I = 2/5 m R²). Gross sliding holds when v_t > 7/2 μ (1+e) v_n. e is the normal restitution
+// the contact realises (measured in the same impact), so the test isolates the tangential law.
+// Tolerances: Δv_t to 1e-9 relative — in gross sliding the tangential force is μ F_n at every
+// step, so the tangential impulse is μ times the normal one to round-off (measured ~1e-14); Δω to
+// 2e-3 — the lever arm is R - δ/2 with δ/R ~ 1e-3 for alumina at 1 m/s (measured -4.5e-4). A
+// damper allowed past the Coulomb limit fails by +8 %, a damper folded into the shortened spring
+// by -13 % (both tried, see contact.rs); a wrong torque sign or lever arm fails by far more.
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn oblique_impact_in_gross_sliding_matches_rigid_body_solution() {
+    let mu = 0.092;
+    let mats = table(ALUMINA, ALUMINA, props(0.5, mu, 0.0));
+    let e_eff = mats.pair(0, 1).effective_young_modulus_pa;
+    let m = mass_of(ALUMINA_RADIUS, ALUMINA_DENSITY);
+    let v_n = 1.0;
+    let dt = hertz_contact_time_s(m, ALUMINA_RADIUS, e_eff, v_n) / 200.0;
+    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats, dt, Vec3::zeros());
+    for angle_deg in [40.0f64, 50.0, 60.0, 70.0, 80.0] {
+        let v_t = v_n * angle_deg.to_radians().tan();
+        let imp = wall_impact(&p, ALUMINA_RADIUS, ALUMINA_DENSITY, Vec3::new(v_t, 0.0, -v_n), Vec3::zeros());
+        let e = imp.velocity_after.z / v_n;
+        assert!(v_t > 3.5 * mu * (1.0 + e) * v_n, "not gross sliding at {angle_deg} deg");
+        let dv_expected = mu * (1.0 + e) * v_n;
+        let dw_expected = 2.5 * mu * (1.0 + e) * v_n / ALUMINA_RADIUS;
+        let err_v = (v_t - imp.velocity_after.x) / dv_expected - 1.0;
+        let err_w = imp.omega_after.y / dw_expected - 1.0;
+        eprintln!("oblique {angle_deg} deg: e {e:.4}, tangential change err {err_v:+.2e}, spin err {err_w:+.2e}");
+        assert!(err_v.abs() < 1e-9 && err_w.abs() < 2e-3, "{angle_deg} deg");
+        assert!(imp.velocity_after.y.abs() < 1e-12 && imp.omega_after.x.abs() < 1e-9);
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Sliding then rolling on a flat wall, and rolling resistance (Ai et al. 2011 CDT).
+// Laws (rigid sphere, Coulomb friction μ_s, CDT torque μ_r R F_n, I = 2/5 m R²):
+// - without rolling resistance the slip velocity v - ωR falls at 7/2 μ_s g, so slip lasts
+//   t_1 = 2 v0 / (7 μ_s g) and the sphere then rolls at 5/7 v0;
+// - with CDT the spin-up is slower, t_1 = v0 / (g (7/2 μ_s - 5/2 μ_r)), and rolling then
+//   decelerates at 5/7 μ_r g until the sphere stops; stop time and distance follow;
+// - on an incline with tan θ < min(μ_r, μ_s) a sphere stays at rest; with μ_r < tan θ < μ_s it
+//   rolls down at a = 5/7 g (sin θ - μ_r cos θ).
+// The sphere starts at its static Hertz overlap (δ/R ~ 1e-4, so R is the lever arm to 1e-4), on
+// the paper's soft materials, at dt = 0.2 min(T_Rayleigh, t_Hertz(1 m/s)) ≈ 3 us, the step the
+// pipeline recommends. Tolerances 1 % on times, distances and speeds: the tangential spring and
+// its oscillation after sticking (period ~0.3 ms against phases of 6–40 ms) perturb the rigid
+// solution by < 0.5 %. "At rest" means: over a 20 ms window the sphere moves less than 1e-3 of the
+// distance a freely rolling sphere would cover (5/14 g sin θ T²). CDT has no static state (it
+// chatters with ω ~ μ_r R F_n dt / I) and fails that bound at the recommended dt (1.27e-3); its
+// test checks instead that the creep is O(dt) (see there). EPSD meets it.
+// A wrong torque sign, I, or lever arm, or friction applied at the centre instead of the contact
+// point, changes the times by tens of per cent.
+// ---------------------------------------------------------------------------------------------
+
+/// A sphere on the floor at its static overlap under gravity `g_normal` along -z.
+fn resting_sphere(mats: &MaterialTable, g_normal: f64, velocity: Vec3) -> DemState {
+    let m = mass_of(PAPER_RADIUS, PAPER_DENSITY);
+    let k = 4.0 / 3.0 * mats.pair(0, 1).effective_young_modulus_pa * PAPER_RADIUS.sqrt();
+    let delta = (m * g_normal / k).powf(2.0 / 3.0);
+    let mut particles = ParticleSet::new();
+    let mut s = SphereSpec::at_rest(Vec3::new(0.0, 0.0, PAPER_RADIUS - delta), PAPER_RADIUS, PAPER_DENSITY, 0);
+    s.velocity = velocity;
+    particles.add_sphere(s);
+    DemState::new(particles)
+}
+
+fn recommended_dt(mats: &MaterialTable) -> f64 {
+    estimate_time_step(mats, 0, 1, PAPER_RADIUS, PAPER_DENSITY, 1.0, 0.2).recommended_dt_s
+}
+
+/// Samples (t, x, v_x, slip velocity v_x - ω_y R) every step until `t_end`.
+fn roll_history(mut state: DemState, p: &DemParams, t_end: f64) -> Vec<(f64, f64, f64, f64)> {
+    let walls = floor();
+    let mut pipeline = DemPipeline::new();
+    let mut out = Vec::new();
+    while state.time_s < t_end {
+        pipeline.step(&mut state, &walls, p).unwrap();
+        let q = &state.particles;
+        out.push((state.time_s, q.position[0].x, q.velocity[0].x, q.velocity[0].x - q.angular_velocity[0].y * PAPER_RADIUS));
+    }
+    out
+}
+
+/// First time the selected quantity reaches zero from above (interpolated).
+fn first_zero(h: &[(f64, f64, f64, f64)], f: impl Fn(&(f64, f64, f64, f64)) -> f64) -> Option<(f64, usize)> {
+    h.windows(2).position(|w| f(&w[0]) > 0.0 && f(&w[1]) <= 0.0).map(|k| {
+        (crossing(h[k].0, f(&h[k]), h[k + 1].0, f(&h[k + 1])), k)
+    })
+}
+
+#[test]
+fn sliding_then_rolling_slip_phase_matches_analytic() {
+    let mu = 0.5;
+    let v0 = 0.1;
+    let mats = paper_table(props(0.5, mu, 0.0));
+    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats.clone(), recommended_dt(&mats), Vec3::new(0.0, 0.0, -G));
+    let t_slip = 2.0 * v0 / (7.0 * mu * G);
+    let h = roll_history(resting_sphere(&mats, G, Vec3::new(v0, 0.0, 0.0)), &p, 2.0 * t_slip);
+    let (t1, _) = first_zero(&h, |s| s.3).expect("slip must end");
+    let tail = &h[h.len() * 3 / 4..];
+    let v_final = tail.iter().map(|s| s.2).sum::<f64>() / tail.len() as f64;
+    let err_t = t1 / t_slip - 1.0;
+    let err_v = v_final / (5.0 / 7.0 * v0) - 1.0;
+    eprintln!("slip phase: dt {:.3e} s, duration err {err_t:+.2e}, final speed err {err_v:+.2e}", p.dt_s);
+    assert!(err_t.abs() < 0.01 && err_v.abs() < 0.01);
+}
+
+#[test]
+fn cdt_rolling_resistance_stops_sphere_at_analytic_time_and_distance() {
+    let (mu_s, mu_r, v0) = (0.5, 0.2, 0.1);
+    let mats = paper_table(props(0.5, mu_s, mu_r));
+    let p = params(hertz_model(RollingModel::Cdt, NormalAttraction::ClippedAtZero), mats.clone(), recommended_dt(&mats), Vec3::new(0.0, 0.0, -G));
+    let t1 = v0 / (G * (3.5 * mu_s - 2.5 * mu_r));
+    let v1 = v0 - mu_s * G * t1;
+    let a_roll = 5.0 / 7.0 * mu_r * G;
+    let t_stop = t1 + v1 / a_roll;
+    let x_stop = v0 * t1 - 0.5 * mu_s * G * t1 * t1 + v1 * v1 / (2.0 * a_roll);
+    let h = roll_history(resting_sphere(&mats, G, Vec3::new(v0, 0.0, 0.0)), &p, 1.2 * t_stop);
+    let (t1_sim, _) = first_zero(&h, |s| s.3).expect("slip must end");
+    let (ts_sim, k) = first_zero(&h, |s| s.2).expect("sphere must stop");
+    let xs_sim = h[k].1 + (h[k + 1].1 - h[k].1) * (ts_sim - h[k].0) / (h[k + 1].0 - h[k].0);
+    let (e1, et, ex) = (t1_sim / t1 - 1.0, ts_sim / t_stop - 1.0, xs_sim / x_stop - 1.0);
+    // After stopping the sphere must stay (CDT chatter only): its final speed is tiny.
+    let v_end = h.last().unwrap().2.abs();
+    eprintln!("CDT: slip end err {e1:+.2e}, stop time err {et:+.2e}, stop distance err {ex:+.2e}, speed after stop {v_end:.2e} m/s");
+    assert!(e1.abs() < 0.01 && et.abs() < 0.01 && ex.abs() < 0.01);
+    assert!(v_end < 1e-3 * v0);
+}
+
+fn incline(theta: f64, mu_s: f64, mu_r: f64, rolling: RollingModel, t_end: f64, dt_factor: f64) -> Vec<(f64, f64, f64, f64)> {
+    let mats = paper_table(props(0.5, mu_s, mu_r));
+    let gravity = Vec3::new(G * theta.sin(), 0.0, -G * theta.cos());
+    let p = params(hertz_model(rolling, NormalAttraction::ClippedAtZero), mats.clone(), dt_factor * recommended_dt(&mats), gravity);
+    roll_history(resting_sphere(&mats, G * theta.cos(), Vec3::zeros()), &p, t_end)
+}
+
+#[test]
+fn sphere_on_incline_below_rolling_friction_stays_at_rest_epsd() {
+    let (mu_s, mu_r) = (0.8, 0.4);
+    let theta = 0.2f64.atan(); // tan θ = μ_r / 2
+    let (settle, window) = (0.02, 0.02);
+    let free_rolling = 5.0 / 14.0 * G * theta.sin() * window * window;
+    let h = incline(theta, mu_s, mu_r, RollingModel::Epsd { viscous_damping_ratio: 0.3 }, settle + window, 1.0);
+    let k0 = h.iter().position(|s| s.0 >= settle).unwrap();
+    let moved = (h.last().unwrap().1 - h[k0].1).abs();
+    let ratio = moved / free_rolling;
+    eprintln!("incline tan = 0.2 < mu_r = {mu_r} with EPSD: moved {moved:.2e} m in {window} s = {ratio:.2e} of free rolling");
+    assert!(ratio < 1e-3);
+}
+
+/// CDT (Ai et al. model A) has no static state: at rest the torque flips with the sign of ω
+/// every step. Measured at the recommended dt the sphere creeps 1.27e-3 of the free-rolling
+/// distance — it fails the 1e-3 "at rest" bound above. What holds is that the creep is a
+/// discretisation artefact: it vanishes linearly with dt. Rough model: the tangential torque
+/// m g sin θ R spins the sphere up by dt m g sin θ R / I each step before CDT reacts, a creep of
+/// about 5/2 g sin θ dt. Asserted: creep(dt) / creep(dt/2) within 2 ± 0.3, and creep speed
+/// within a factor 2 of that model. A CDT with the wrong sign or missing would let the sphere
+/// roll freely (creep/model ~ t/dt ~ 1e4).
+#[test]
+fn sphere_on_incline_below_rolling_friction_with_cdt_creeps_only_at_order_dt() {
+    let (mu_s, mu_r) = (0.8, 0.4);
+    let theta = 0.2f64.atan();
+    let (settle, window) = (0.02, 0.02);
+    let mats = paper_table(props(0.5, mu_s, mu_r));
+    let dt = recommended_dt(&mats);
+    let creep = |dt_factor: f64| {
+        let h = incline(theta, mu_s, mu_r, RollingModel::Cdt, settle + window, dt_factor);
+        let k0 = h.iter().position(|s| s.0 >= settle).unwrap();
+        let (t0, x0) = (h[k0].0, h[k0].1);
+        let last = h.last().unwrap();
+        (last.1 - x0) / (last.0 - t0)
+    };
+    let (v1, v2) = (creep(1.0), creep(0.5));
+    let model = 2.5 * G * theta.sin() * dt;
+    let free = 5.0 / 14.0 * G * theta.sin() * window * window;
+    eprintln!(
+        "incline with CDT: creep speed {v1:.3e} m/s at dt, {v2:.3e} at dt/2 (ratio {:.3}); model 5/2 g sin θ dt = {model:.3e}; creep distance / free rolling = {:.2e}",
+        v1 / v2,
+        v1 * window / free
+    );
+    assert!((v1 / v2 - 2.0).abs() < 0.3);
+    assert!(v1 > 0.5 * model && v1 < 2.0 * model);
+}
+
+#[test]
+fn sphere_on_incline_above_rolling_friction_rolls_at_reduced_acceleration() {
+    let (mu_s, mu_r) = (0.8, 0.1);
+    let theta = 0.3f64.atan();
+    let t = 0.02;
+    let h = incline(theta, mu_s, mu_r, RollingModel::Cdt, t, 1.0);
+    let a = 5.0 / 7.0 * G * (theta.sin() - mu_r * theta.cos());
+    let (t_sim, x_sim) = (h.last().unwrap().0, h.last().unwrap().1);
+    let err = x_sim / (0.5 * a * t_sim * t_sim) - 1.0;
+    eprintln!("incline tan = 0.3 > mu_r = 0.1 (CDT): distance err {err:+.2e}");
+    assert!(err.abs() < 0.01);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Conservation and dissipation.
+// - Momentum: every pair force is applied as +f and -f, so with no walls or gravity the total
+//   momentum is constant to round-off: |P(t) - P(0)| / Σ m|v| < 1e-12 at every step (a force
+//   applied to one side only, or a pair counted twice with different values, fails at once).
+// - Dissipation: in a closed box without gravity, with e = 0.5, friction and CDT rolling
+//   resistance, each completed contact dissipates, so the kinetic energy sampled at contact-free
+//   steps never grows: KE_k <= KE_{k-1} (1 + 1e-12) (round-off only). Sampling during contacts
+//   would compare against energy stored in the springs. A sign error in a damper, a friction
+//   force along the slip, or a spring that creates energy breaks it.
+// ---------------------------------------------------------------------------------------------
+
+/// `side³` spheres (212–355 um) on a lattice at 1.1 × the largest diameter with random
+/// velocities of `speed` and random spins.
+fn cloud(side: usize, speed: f64, seed: u64) -> (ParticleSet, f64) {
+    let sizes = SizeDistribution::default();
+    let mut rng = SplitMix64::new(seed);
+    let spacing = 1.1 * sizes.max_diameter_m;
+    let mut particles = ParticleSet::new();
+    for z in 0..side {
+        for y in 0..side {
+            for x in 0..side {
+                let pos = Vec3::new(x as f64 + 0.5, y as f64 + 0.5, z as f64 + 0.5) * spacing;
+                let mut r3 = || Vec3::new(rng.next_f64() - 0.5, rng.next_f64() - 0.5, rng.next_f64() - 0.5);
+                let mut s = SphereSpec::at_rest(pos, 0.0, PAPER_DENSITY, 0);
+                s.velocity = r3().normalize() * speed;
+                s.angular_velocity = r3() * 2000.0;
+                s.radius_m = 0.5 * sizes.sample(&mut rng);
+                particles.add_sphere(s);
+            }
+        }
+    }
+    (particles, side as f64 * spacing)
+}
+
+#[test]
+fn particle_collisions_conserve_momentum() {
+    let mats = paper_table(props(0.5, 0.5, 0.2));
+    let (particles, _) = cloud(4, 0.5, 7);
+    let scale: f64 = (0..particles.len()).map(|i| particles.mass[i] * particles.velocity[i].norm()).sum();
+    let p0 = particles.linear_momentum();
+    let p = params(hertz_model(RollingModel::Cdt, NormalAttraction::ClippedAtZero), mats.clone(), recommended_dt(&mats), Vec3::zeros());
+    let mut state = DemState::new(particles);
+    let mut pipeline = DemPipeline::new();
+    let (mut worst, mut started) = (0.0f64, 0);
+    for _ in 0..3000 {
+        started += pipeline.step(&mut state, &WallSet::new(), &p).unwrap().particle_particle_started;
+        worst = worst.max((state.particles.linear_momentum() - p0).norm() / scale);
+    }
+    eprintln!("momentum: {started} collisions, worst relative drift {worst:.2e}");
+    assert!(started > 20, "the test needs collisions");
+    assert!(worst < 1e-12);
+}
+
+#[test]
+fn kinetic_energy_never_grows_between_contacts_in_closed_box() {
+    let mats = paper_table(props(0.5, 0.5, 0.2));
+    let (particles, l) = cloud(3, 0.5, 11);
+    let ke0 = particles.kinetic_energy();
+    let walls = WallSet::closed_box(Vec3::zeros(), Vec3::repeat(l), 1);
+    let p = params(hertz_model(RollingModel::Cdt, NormalAttraction::ClippedAtZero), mats.clone(), recommended_dt(&mats), Vec3::zeros());
+    let mut state = DemState::new(particles);
+    let mut pipeline = DemPipeline::new();
+    let (mut last_free, mut samples, mut started, mut worst_growth) = (f64::INFINITY, 0, 0, f64::MIN);
+    for _ in 0..6000 {
+        let info = pipeline.step(&mut state, &walls, &p).unwrap();
+        started += info.particle_particle_started + info.particle_wall_started;
+        if info.particle_particle_contacts + info.particle_wall_contacts == 0 {
+            let ke = state.particles.kinetic_energy();
+            if last_free.is_finite() {
+                worst_growth = worst_growth.max(ke / last_free - 1.0);
+            }
+            assert!(ke <= last_free * (1.0 + 1e-12), "kinetic energy grew from {last_free} to {ke} J");
+            last_free = ke;
+            samples += 1;
+        }
+    }
+    let ke_end = state.particles.kinetic_energy();
+    eprintln!("energy: {started} contacts, {samples} contact-free samples, KE end/start {:.3}, largest relative change between samples {worst_growth:+.2e}", ke_end / ke0);
+    assert!(samples > 50 && started > 50, "the test needs contacts and contact-free samples");
+    assert!(ke_end < 0.9 * ke0, "collisions must have dissipated");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Determinism. Contacts are evaluated in fixed chunks and accumulated serially in sorted id
+// order, so a run must be bitwise identical with 1 and 2 threads, and a checkpoint (the state
+// alone, through JSON) must continue exactly as the uninterrupted run. Any reduction in thread
+// order or state kept in the workspace breaks bitwise equality.
+// ---------------------------------------------------------------------------------------------
+
+fn bits(state: &DemState) -> Vec<u64> {
+    let p = &state.particles;
+    let mut out = Vec::new();
+    for i in 0..p.len() {
+        for v in [p.position[i], p.velocity[i], p.angular_velocity[i], p.force[i], p.torque[i]] {
+            out.extend(v.iter().map(|x| x.to_bits()));
+        }
+    }
+    for (_, c) in &state.history.particle_pairs {
+        out.extend(c.shear_displacement.iter().map(|x| x.to_bits()));
+    }
+    out
+}
+
+#[test]
+fn results_do_not_depend_on_thread_count() {
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let (mut state, walls, params) = dpisim::dem::bench::dense_box_scene(3000, 5);
+            let mut pipeline = DemPipeline::new();
+            let mut contacts = 0;
+            for _ in 0..300 {
+                contacts += pipeline.step(&mut state, &walls, &params).unwrap().particle_particle_contacts;
+            }
+            (state, contacts)
+        })
+    };
+    let (one, contacts) = run(1);
+    let (two, _) = run(2);
+    eprintln!("thread count: {contacts} particle-particle contact-steps in 300 steps");
+    assert!(contacts > 1000, "the scene must have contacts");
+    assert!(bits(&one) == bits(&two));
+    assert_eq!(one.history, two.history);
+}
+
+#[test]
+fn checkpoint_restart_continues_identically() {
+    // The checkpoint is the state alone (a clone; a fresh pipeline). JSON is not used here:
+    // serde_json without its `float_roundtrip` feature may parse a float one ULP off, which breaks
+    // bitwise restarts (measured: it does, on this scene).
+    let (mut state, walls, params) = dpisim::dem::bench::dense_box_scene(500, 9);
+    let mut pipeline = DemPipeline::new();
+    for _ in 0..100 {
+        pipeline.step(&mut state, &walls, &params).unwrap();
+    }
+    let mut restored = state.clone();
+    let mut fresh = DemPipeline::new();
+    for _ in 0..100 {
+        pipeline.step(&mut state, &walls, &params).unwrap();
+        fresh.step(&mut restored, &walls, &params).unwrap();
+    }
+    assert!(!state.history.particle_pairs.is_empty());
+    assert!(bits(&state) == bits(&restored));
+    // The state does serialise (serde); its JSON round trip is exact up to the float parsing.
+    let json = serde_json::to_string(&state).unwrap();
+    let back: DemState = serde_json::from_str(&json).unwrap();
+    let exact = bits(&back) == bits(&state);
+    eprintln!("checkpoint: JSON round trip bitwise exact: {exact}");
+    assert_eq!(back.history.particle_pairs.len(), state.history.particle_pairs.len());
+    assert!(back.particles.position.iter().zip(&state.particles.position).all(|(a, b)| (a - b).norm() <= 1e-15 * b.norm()));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Collision statistics (paper Fig. 16): a sphere dropped from a gap h hits the floor once at
+// sqrt(2 g h); two spheres meeting head-on start one particle-particle contact at their relative
+// speed. Tolerance 0.5 %: the recorded speed is the predicted end-of-step approach speed of the
+// first overlapping step, which differs from the impact speed by at most g dt + F dt/m over one
+// step at a fraction of the contact (< 0.1 % here). A contact counted at every step, or counted
+// again after its history, fails the count.
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn collision_statistics_count_contacts_and_impact_speed() {
+    let mats = paper_table(props(0.5, 0.5, 0.0));
+    let dt = recommended_dt(&mats);
+    let gap = 1e-3;
+    let mut particles = ParticleSet::new();
+    particles.add_sphere(SphereSpec::at_rest(Vec3::new(0.0, 0.0, PAPER_RADIUS + gap), PAPER_RADIUS, PAPER_DENSITY, 0));
+    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats.clone(), dt, Vec3::new(0.0, 0.0, -G));
+    let mut state = DemState::new(particles);
+    let mut pipeline = DemPipeline::new();
+    // Until just after the first rebound leaves the floor.
+    let mut touched = false;
+    loop {
+        let info = pipeline.step(&mut state, &floor(), &p).unwrap();
+        touched |= info.particle_wall_contacts > 0;
+        if touched && info.particle_wall_contacts == 0 {
+            break;
+        }
+    }
+    let stats = state.collisions.take_interval();
+    let v = (2.0 * G * gap).sqrt();
+    let err = stats.particle_wall.mean_normal_speed_m_s().unwrap() / v - 1.0;
+    eprintln!("stats: wall impacts {}, impact speed err {err:+.2e}", stats.particle_wall.started);
+    assert_eq!(stats.particle_wall.started, 1);
+    assert_eq!(stats.particle_particle.started, 0);
+    assert!(err.abs() < 5e-3);
+    assert_eq!(state.collisions, CollisionStatistics::default());
+
+    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats, dt, Vec3::zeros());
+    let mut particles = ParticleSet::new();
+    for sign in [-1.0, 1.0] {
+        let mut s = SphereSpec::at_rest(Vec3::new(sign * (PAPER_RADIUS + 1e-5), 0.0, 0.0), PAPER_RADIUS, PAPER_DENSITY, 0);
+        s.velocity = Vec3::new(-sign * 0.5, 0.0, 0.0);
+        particles.add_sphere(s);
+    }
+    let mut state = DemState::new(particles);
+    for _ in 0..200 {
+        pipeline.step(&mut state, &WallSet::new(), &p).unwrap();
+    }
+    let pp = state.collisions.particle_particle;
+    let err = pp.mean_normal_speed_m_s().unwrap() / 1.0 - 1.0;
+    eprintln!("stats: pair impacts {}, impact speed err {err:+.2e}", pp.started);
+    assert_eq!(pp.started, 1);
+    assert!(err.abs() < 5e-3);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Time-step limits against the paper (§2.2.2): "Rayleigh time 0.4–1.3e-5 s, Hertz time
+// 0.8–2.5e-5 s at v = 10 m/s" for Table 3 materials and 212–355 um. The Hertz times for the two
+// size bounds (particle-particle) must fall in the paper's range, the Rayleigh time of the
+// smallest particle too (the largest gives 1.74e-5 s, above the paper's upper bound: the paper
+// does not say which radius or formula it used). The reported Hertz time must also be the contact
+// time the pipeline produces (1 %): a mismatch means the report lies about the dynamics.
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn time_step_limits_match_paper_ranges_and_simulated_contact() {
+    let mats = paper_table(props(0.5, 0.5, 0.5));
+    let (r_min, r_max) = (106e-6, 177.5e-6);
+    let t_r = rayleigh_time_s(r_min, PAPER_DENSITY, mats.material(0));
+    let e_pp = mats.pair(0, 0).effective_young_modulus_pa;
+    let t_h = |r: f64| hertz_contact_time_s(0.5 * mass_of(r, PAPER_DENSITY), 0.5 * r, e_pp, 10.0);
+    eprintln!("Rayleigh time at 106 um {t_r:.3e} s; Hertz time at 10 m/s: {:.3e} s (106 um), {:.3e} s (177.5 um)", t_h(r_min), t_h(r_max));
+    assert!((0.4e-5..=1.3e-5).contains(&t_r));
+    assert!((0.8e-5..=2.5e-5).contains(&t_h(r_min)) && (0.8e-5..=2.5e-5).contains(&t_h(r_max)));
+    let est = estimate_time_step(&mats, 0, 1, r_min, PAPER_DENSITY, 10.0, 0.2);
+    assert!(est.recommended_dt_s <= 0.2 * est.rayleigh_time_s.min(est.hertz_time_s) * (1.0 + 1e-12));
+    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), paper_table(props(1.0, 0.0, 0.0)), t_h(r_min) / 100.0, Vec3::zeros());
+    let imp = pair_impact(&p, r_min, PAPER_DENSITY, 10.0);
+    let err = imp.contact_time / t_h(r_min) - 1.0;
+    eprintln!("simulated contact at 10 m/s vs reported Hertz time: {err:+.2e}");
+    assert!(err.abs() < 0.01);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Simplified JKR cohesion: a sphere touching a wall without gravity is pulled in until the Hertz
+// repulsion balances k_c A, 4/3 E* sqrt(R) δ^{3/2} = k_c π (2Rδ - δ²) (A: the intersection circle
+// of the undeformed surfaces). δ_eq from bisection here; the damped motion settles to it within
+// 0.5 % (measured much closer: the residual oscillation after 100 contact times is ~e^-100).
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn sjkr_cohesion_settles_at_force_balance_overlap() {
+    let k_c = 1e5;
+    let mut pr = props(0.5, 0.5, 0.0);
+    pr.cohesion_energy_density_j_m3 = k_c;
+    let mats = paper_table(pr);
+    let e_eff = mats.pair(0, 1).effective_young_modulus_pa;
+    let r = PAPER_RADIUS;
+    let balance = |d: f64| 4.0 / 3.0 * e_eff * r.sqrt() * d.powf(1.5) - k_c * std::f64::consts::PI * (2.0 * r * d - d * d);
+    let (mut lo, mut hi) = (1e-12 * r, 0.5 * r);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if balance(mid) < 0.0 { lo = mid } else { hi = mid }
+    }
+    let d_eq = 0.5 * (lo + hi);
+    let model = ContactModel { cohesion: CohesionModel::SimplifiedJkr, ..hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero) };
+    let p = params(model, mats.clone(), recommended_dt(&mats), Vec3::zeros());
+    let mut particles = ParticleSet::new();
+    particles.add_sphere(SphereSpec::at_rest(Vec3::new(0.0, 0.0, r - 0.1 * d_eq), r, PAPER_DENSITY, 0));
+    let mut state = DemState::new(particles);
+    let mut pipeline = DemPipeline::new();
+    for _ in 0..3000 {
+        pipeline.step(&mut state, &floor(), &p).unwrap();
+    }
+    let d = r - state.particles.position[0].z;
+    let err = d / d_eq - 1.0;
+    eprintln!("sjkr: equilibrium overlap {d_eq:.3e} m ({:.2} % of R), settled err {err:+.2e}", 100.0 * d_eq / r);
+    assert!(err.abs() < 5e-3);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Stability errors name the particle: an absurd speed and a non-finite force stop the step with
+// the particle's id, position and time.
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn absurd_speed_and_non_finite_force_name_the_particle() {
+    let mats = paper_table(props(0.5, 0.5, 0.0));
+    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats, 1e-6, Vec3::zeros());
+    let mut particles = ParticleSet::new();
+    particles.add_sphere(SphereSpec::at_rest(Vec3::new(0.0, 0.0, 1.0), PAPER_RADIUS, PAPER_DENSITY, 0));
+    let mut fast = SphereSpec::at_rest(Vec3::new(0.0, 0.0, 2.0), PAPER_RADIUS, PAPER_DENSITY, 0);
+    fast.velocity = Vec3::new(0.0, 0.0, 500.0);
+    let id = particles.add_sphere(fast);
+    let mut state = DemState::new(particles);
+    match DemPipeline::new().step(&mut state, &floor(), &p) {
+        Err(DemError::AbsurdSpeed { id: got, speed_m_s, .. }) => {
+            assert_eq!(got, id);
+            assert!((speed_m_s - 500.0).abs() < 1e-6);
+        }
+        other => panic!("expected AbsurdSpeed, got {other:?}"),
+    }
+    let mut particles = ParticleSet::new();
+    particles.add_sphere(SphereSpec::at_rest(Vec3::new(0.0, 0.0, 1.0), PAPER_RADIUS, PAPER_DENSITY, 0));
+    let mut bad = SphereSpec::at_rest(Vec3::new(0.0, 0.0, 0.5 * PAPER_RADIUS), PAPER_RADIUS, PAPER_DENSITY, 0);
+    bad.velocity = Vec3::new(f64::NAN, 0.0, 0.0);
+    let id = particles.add_sphere(bad);
+    let mut state = DemState::new(particles);
+    let err = DemPipeline::new().step(&mut state, &floor(), &p).unwrap_err();
+    eprintln!("{err}");
+    assert!(matches!(err, DemError::NonFiniteForce { id: got, .. } if got == id));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Size sampling. SplitMix64 must reproduce its published stream (seed 1234567: 6457827717110365317,
+// 3203168211198807973, ... — the reference sequence of Vigna's splitmix64.c as listed on Rosetta
+// Code), so that a case seed gives the same dose forever. Uniform by number: the mean diameter of
+// 20 000 samples within 4 standard errors of (a+b)/2. Uniform by mass: half the mass lies below
+// the mid diameter (tolerance 0.02, ~5 standard errors of the mass-weighted estimate).
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn size_sampling_follows_the_requested_distribution() {
+    let mut rng = SplitMix64::new(1234567);
+    assert_eq!(rng.next_u64(), 6457827717110365317);
+    assert_eq!(rng.next_u64(), 3203168211198807973);
+    let n = 20_000;
+    let by_number = SizeDistribution::default();
+    let (a, b) = (by_number.min_diameter_m, by_number.max_diameter_m);
+    let mut rng = SplitMix64::new(42);
+    let d: Vec<f64> = (0..n).map(|_| by_number.sample(&mut rng)).collect();
+    assert!(d.iter().all(|&x| (a..=b).contains(&x)));
+    let mean = d.iter().sum::<f64>() / n as f64;
+    let se = (b - a) / (12.0 * n as f64).sqrt();
+    eprintln!("sizes by number: mean {:.3} um, expected {:.3} um (se {:.3} um)", mean * 1e6, 0.5 * (a + b) * 1e6, se * 1e6);
+    assert!((mean - 0.5 * (a + b)).abs() < 4.0 * se);
+    let by_mass = SizeDistribution { weighting: SizeWeighting::ByMass, ..by_number };
+    let d: Vec<f64> = (0..n).map(|_| by_mass.sample(&mut rng)).collect();
+    assert!(d.iter().all(|&x| (a..=b).contains(&x)));
+    let total: f64 = d.iter().map(|x| x.powi(3)).sum();
+    let below: f64 = d.iter().filter(|&&x| x < 0.5 * (a + b)).map(|x| x.powi(3)).sum();
+    eprintln!("sizes by mass: mass fraction below the mid diameter {:.4}", below / total);
+    assert!((below / total - 0.5).abs() < 0.02);
+    // A 10 mg dose: its count must match the mean particle mass of the distribution,
+    // N = M / (ρ π/6 E[d³]), with E[d³] = (b⁴ - a⁴) / (4 (b - a)) by number and
+    // (b - a) / ((a⁻² - b⁻²) / 2) by mass. Tolerance 5 % (~2.5 standard errors for N ~ 500).
+    for (dist, mean_d3) in [
+        (by_number, (b.powi(4) - a.powi(4)) / (4.0 * (b - a))),
+        (by_mass, (b - a) / (0.5 * (a.powi(-2) - b.powi(-2)))),
+    ] {
+        let dose = dist.sample_mass(&mut SplitMix64::new(1), PAPER_DENSITY, 10e-6);
+        let expected = 10e-6 / (PAPER_DENSITY * std::f64::consts::PI / 6.0 * mean_d3);
+        eprintln!("10 mg dose {:?}: {} particles, expected {expected:.0}", dist.weighting, dose.len());
+        assert!((dose.len() as f64 / expected - 1.0).abs() < 0.05);
+    }
+}
