@@ -43,7 +43,7 @@ fn hertz_model(rolling: RollingModel, attraction: NormalAttraction) -> ContactMo
 }
 
 fn params(model: ContactModel, materials: MaterialTable, dt_s: f64, gravity: Vec3) -> DemParams {
-    DemParams { dt_s, gravity_m_s2: gravity, model, materials, max_speed_m_s: 100.0 }
+    DemParams::new(dt_s, gravity, model, materials)
 }
 
 fn mass_of(radius: f64, density: f64) -> f64 {
@@ -593,7 +593,7 @@ fn results_do_not_depend_on_thread_count() {
     let run = |threads: usize| {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
         pool.install(|| {
-            let (mut state, walls, params) = dpisim::dem::bench::dense_box_scene(3000, 5);
+            let (mut state, walls, params) = dpisim::dem::bench::gas_box_scene(3000, 5);
             let mut pipeline = DemPipeline::new();
             let mut contacts = 0;
             for _ in 0..300 {
@@ -615,7 +615,7 @@ fn checkpoint_restart_continues_identically() {
     // The checkpoint is the state alone (a clone; a fresh pipeline). JSON is not used here:
     // serde_json without its `float_roundtrip` feature may parse a float one ULP off, which breaks
     // bitwise restarts (measured: it does, on this scene).
-    let (mut state, walls, params) = dpisim::dem::bench::dense_box_scene(500, 9);
+    let (mut state, walls, params) = dpisim::dem::bench::gas_box_scene(500, 9);
     let mut pipeline = DemPipeline::new();
     for _ in 0..100 {
         pipeline.step(&mut state, &walls, &params).unwrap();
@@ -831,5 +831,31 @@ fn size_sampling_follows_the_requested_distribution() {
         let expected = 10e-6 / (PAPER_DENSITY * std::f64::consts::PI / 6.0 * mean_d3);
         eprintln!("10 mg dose {:?}: {} particles, expected {expected:.0}", dist.weighting, dose.len());
         assert!((dose.len() as f64 / expected - 1.0).abs() < 0.05);
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Throughput (not a check; ignored by default). Run:
+//   cargo test --release --test integration dem::bench_dense_box -- --ignored --nocapture
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+#[ignore]
+fn bench_dense_box_particle_steps_per_second() {
+    let n: usize = std::env::var("DEM_BENCH_N").ok().and_then(|s| s.parse().ok()).unwrap_or(10_000);
+    let steps: usize = std::env::var("DEM_BENCH_STEPS").ok().and_then(|s| s.parse().ok()).unwrap_or(1000);
+    let t0 = std::time::Instant::now();
+    let (state, walls, params) = dpisim::dem::bench::settled_bed_scene(n, 3).unwrap();
+    let vmax = state.particles.velocity.iter().map(|v| v.norm()).fold(0.0, f64::max);
+    let top = state.particles.position.iter().zip(&state.particles.radius).map(|(x, r)| x.z + r).fold(0.0, f64::max);
+    eprintln!("settling {n} particles (9000 steps) took {:.1} s; max speed after {vmax:.3e} m/s, bed top {:.3} mm", t0.elapsed().as_secs_f64(), top * 1e3);
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let mut s = state.clone();
+        let r = pool.install(|| dpisim::dem::bench::run_steps(&mut s, &walls, &params, steps)).unwrap();
+        eprintln!(
+            "settled bed N = {n}, {threads} thread(s): {:.3e} particle-steps/s ({steps} steps in {:.2} s, dt {:.2e} s, {:.2} contacts/particle)",
+            r.particle_steps_per_second, r.wall_time_s, r.dt_s, r.mean_contacts_per_particle
+        );
     }
 }

@@ -14,7 +14,7 @@ use super::walls::WallSet;
 use super::DemError;
 use crate::Vec3;
 
-/// Result of [`dense_box`].
+/// Result of [`run_steps`].
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct BenchResult {
     pub particles: usize,
@@ -45,17 +45,43 @@ pub fn paper_materials() -> MaterialTable {
     .expect("the paper's materials are valid")
 }
 
-/// The benchmark scene: state, walls and parameters (dt = 0.2 × min(Rayleigh, Hertz at 2 m/s)).
-pub fn dense_box_scene(n: usize, seed: u64) -> (DemState, WallSet, DemParams) {
+/// A granular gas: N carriers on a cubic lattice at the largest diameter (`side³` sites filled in
+/// order) in a closed box, random velocities of 0.5 m/s, gravity, the paper's materials and
+/// dt = 0.2 × min(Rayleigh, Hertz at 2 m/s). Few contacts (~0.2 per particle).
+pub fn gas_box_scene(n: usize, seed: u64) -> (DemState, WallSet, DemParams) {
+    let side = (n as f64).cbrt().ceil() as usize;
+    lattice_scene(n, [side, side, side], 0.5, seed)
+}
+
+/// A dense bed: N carriers on a lattice `m × m × 8` (layers of `m²` sites), given random
+/// velocities of 0.5 m/s and settled for 6000 steps under 20 g, then 3000 steps under 1 g, in a
+/// closed box (the box height keeps the lattice height).
+pub fn settled_bed_scene(n: usize, seed: u64) -> Result<(DemState, WallSet, DemParams), DemError> {
+    let layers = 8usize.min(n.max(1));
+    let m = ((n as f64 / layers as f64).sqrt().ceil() as usize).max(1);
+    let (mut state, walls, mut params) = lattice_scene(n, [m, m, layers], 0.5, seed);
+    let g = params.gravity_m_s2;
+    let mut pipeline = DemPipeline::new();
+    params.gravity_m_s2 = g * 20.0;
+    for _ in 0..6000 {
+        pipeline.step(&mut state, &walls, &params)?;
+    }
+    params.gravity_m_s2 = g;
+    for _ in 0..3000 {
+        pipeline.step(&mut state, &walls, &params)?;
+    }
+    Ok((state, walls, params))
+}
+
+fn lattice_scene(n: usize, sites: [usize; 3], speed_m_s: f64, seed: u64) -> (DemState, WallSet, DemParams) {
     let density = 1525.0;
     let sizes = SizeDistribution::default();
     let mut rng = SplitMix64::new(seed);
-    let side = (n as f64).cbrt().ceil() as usize;
     let spacing = sizes.max_diameter_m;
     let mut particles = ParticleSet::new();
-    'fill: for z in 0..side {
-        for y in 0..side {
-            for x in 0..side {
+    'fill: for z in 0..sites[2] {
+        for y in 0..sites[1] {
+            for x in 0..sites[0] {
                 if particles.len() == n {
                     break 'fill;
                 }
@@ -65,36 +91,28 @@ pub fn dense_box_scene(n: usize, seed: u64) -> (DemState, WallSet, DemParams) {
                     dir = Vec3::x();
                 }
                 let mut s = SphereSpec::at_rest(pos, 0.5 * sizes.sample(&mut rng), density, 0);
-                s.velocity = dir.normalize() * 0.5;
+                s.velocity = dir.normalize() * speed_m_s;
                 particles.add_sphere(s);
             }
         }
     }
-    let l = side as f64 * spacing;
-    let walls = WallSet::closed_box(Vec3::zeros(), Vec3::repeat(l), 1);
+    let hi = Vec3::new(sites[0] as f64, sites[1] as f64, sites[2] as f64) * spacing;
+    let walls = WallSet::closed_box(Vec3::zeros(), hi, 1);
     let materials = paper_materials();
     let est = estimate_time_step(&materials, 0, 1, 0.5 * sizes.min_diameter_m, density, 2.0, 0.2);
-    let params = DemParams {
-        dt_s: est.recommended_dt_s,
-        gravity_m_s2: Vec3::new(0.0, 0.0, -9.81),
-        model: ContactModel::default(),
-        materials,
-        max_speed_m_s: 50.0,
-    };
+    let mut params = DemParams::new(est.recommended_dt_s, Vec3::new(0.0, 0.0, -9.81), ContactModel::default(), materials);
+    params.max_speed_m_s = 50.0;
     (DemState::new(particles), walls, params)
 }
 
-/// Builds the scene, runs `warmup_steps` untimed and `steps` timed steps.
-pub fn dense_box(n: usize, warmup_steps: usize, steps: usize, seed: u64) -> Result<BenchResult, DemError> {
-    let (mut state, walls, params) = dense_box_scene(n, seed);
+/// Times `steps` steps of a scene (in the current rayon pool).
+pub fn run_steps(state: &mut DemState, walls: &WallSet, params: &DemParams, steps: usize) -> Result<BenchResult, DemError> {
+    let n = state.particles.len();
     let mut pipeline = DemPipeline::new();
-    for _ in 0..warmup_steps {
-        pipeline.step(&mut state, &walls, &params)?;
-    }
     let mut contacts = 0usize;
     let t0 = Instant::now();
     for _ in 0..steps {
-        contacts += pipeline.step(&mut state, &walls, &params)?.particle_particle_contacts;
+        contacts += pipeline.step(state, walls, params)?.particle_particle_contacts;
     }
     let wall = t0.elapsed().as_secs_f64();
     Ok(BenchResult {

@@ -15,9 +15,11 @@
 //! forces once before the first half kick (LAMMPS `setup()`), with the springs not advanced.
 //!
 //! ## Neighbour search
-//! A cell list with cells of the largest particle diameter over the particles' bounding box,
-//! rebuilt every step (counting sort, so each cell lists its particles in index order). Particle
-//! i tests the 27 cells around its own against particles `j > i`.
+//! A Verlet list (pairs closer than `r_i + r_j + skin`) built from a cell list with cells of the
+//! largest diameter plus the skin over the particles' bounding box (counting sort, so each cell
+//! lists its particles in index order; particle i tests the 27 cells around its own against
+//! `j > i`). The list is rebuilt when a particle has moved more than half the skin since the
+//! last build, or when particles were added or removed.
 //!
 //! ## Determinism
 //! Particles are processed in fixed chunks of [`CHUNK`] indices (the chunking does not depend on
@@ -97,6 +99,16 @@ pub struct DemParams {
     pub materials: MaterialTable,
     /// A particle faster than this stops the run with [`DemError::AbsurdSpeed`] (m/s).
     pub max_speed_m_s: f64,
+    /// Verlet skin of the neighbour list as a fraction of the largest diameter; the list is
+    /// rebuilt when a particle has moved more than half the skin.
+    pub neighbour_skin_fraction: f64,
+}
+
+impl DemParams {
+    /// Defaults: no gravity change from the given one, `max_speed_m_s` = 100, skin 0.1 diameter.
+    pub fn new(dt_s: f64, gravity_m_s2: Vec3, model: ContactModel, materials: MaterialTable) -> Self {
+        Self { dt_s, gravity_m_s2, model, materials, max_speed_m_s: 100.0, neighbour_skin_fraction: 0.1 }
+    }
 }
 
 /// What one step did.
@@ -110,6 +122,8 @@ pub struct StepInfo {
     pub particle_wall_started: usize,
     /// Largest overlap divided by the smaller radius of its contact.
     pub max_overlap_ratio: f64,
+    /// Whether the neighbour list was rebuilt in this step.
+    pub neighbour_list_rebuilt: bool,
 }
 
 #[derive(Debug, Error, PartialEq)]
@@ -150,7 +164,6 @@ struct WallContact {
 struct ChunkBuffers {
     pairs: Vec<PairContact>,
     walls: Vec<WallContact>,
-    candidates: Vec<usize>,
 }
 
 /// Cell list over the bounding box of the particles.
@@ -166,7 +179,7 @@ struct CellGrid {
 }
 
 impl CellGrid {
-    fn build(&mut self, particles: &ParticleSet) -> Result<(), DemError> {
+    fn build(&mut self, particles: &ParticleSet, cell: f64) -> Result<(), DemError> {
         let n = particles.len();
         let mut lo = Vec3::repeat(f64::INFINITY);
         let mut hi = Vec3::repeat(f64::NEG_INFINITY);
@@ -174,7 +187,6 @@ impl CellGrid {
             lo = lo.inf(p);
             hi = hi.sup(p);
         }
-        let cell = 2.0 * particles.max_radius();
         let cell = if cell > 0.0 { cell } else { 1.0 };
         self.origin = lo;
         self.inv_cell = 1.0 / cell;
@@ -247,10 +259,94 @@ impl CellGrid {
     }
 }
 
-/// Scratch of the DEM step (no state: a checkpoint does not need it).
+/// Verlet neighbour list: for each particle i the indices `j > i` (sorted) within
+/// `r_i + r_j + skin` when it was built; valid while no particle has moved more than skin/2.
+#[derive(Default)]
+struct NeighbourList {
+    grid: CellGrid,
+    /// `offsets[i]..offsets[i+1]` indexes `neighbours`.
+    offsets: Vec<usize>,
+    neighbours: Vec<usize>,
+    reference_positions: Vec<Vec3>,
+    ids: Vec<ParticleId>,
+    skin_m: f64,
+    chunk_lists: Vec<(Vec<usize>, Vec<usize>)>,
+    builds: u64,
+}
+
+impl NeighbourList {
+    fn is_valid(&self, particles: &ParticleSet, skin_m: f64) -> bool {
+        if self.ids != particles.id || self.skin_m != skin_m || self.builds == 0 {
+            return false;
+        }
+        let limit = 0.25 * skin_m * skin_m;
+        let max_disp2 = particles
+            .position
+            .par_iter()
+            .zip(self.reference_positions.par_iter())
+            .map(|(x, x0)| (x - x0).norm_squared())
+            .reduce(|| 0.0, f64::max);
+        max_disp2 < limit
+    }
+
+    fn build(&mut self, particles: &ParticleSet, skin_m: f64) -> Result<(), DemError> {
+        let n = particles.len();
+        self.grid.build(particles, 2.0 * particles.max_radius() + skin_m)?;
+        let n_chunks = n.div_ceil(CHUNK);
+        if self.chunk_lists.len() < n_chunks {
+            self.chunk_lists.resize_with(n_chunks, Default::default);
+        }
+        let grid = &self.grid;
+        self.chunk_lists[..n_chunks].par_iter_mut().enumerate().for_each(|(c, (counts, list))| {
+            counts.clear();
+            list.clear();
+            let mut candidates = Vec::new();
+            for i in c * CHUNK..((c + 1) * CHUNK).min(n) {
+                let xi = particles.position[i];
+                let ri = particles.radius[i];
+                candidates.clear();
+                grid.candidates(i, &xi, &mut candidates);
+                candidates.sort_unstable();
+                let before = list.len();
+                for &j in &candidates {
+                    let reach = ri + particles.radius[j] + skin_m;
+                    if (xi - particles.position[j]).norm_squared() < reach * reach {
+                        list.push(j);
+                    }
+                }
+                counts.push(list.len() - before);
+            }
+        });
+        self.offsets.clear();
+        self.offsets.push(0);
+        self.neighbours.clear();
+        for (counts, list) in &self.chunk_lists[..n_chunks] {
+            for &k in counts {
+                let last = *self.offsets.last().unwrap_or(&0);
+                self.offsets.push(last + k);
+            }
+            self.neighbours.extend_from_slice(list);
+        }
+        self.reference_positions.clear();
+        self.reference_positions.extend_from_slice(&particles.position);
+        self.ids.clear();
+        self.ids.extend_from_slice(&particles.id);
+        self.skin_m = skin_m;
+        self.builds += 1;
+        Ok(())
+    }
+
+    #[inline]
+    fn of(&self, i: usize) -> &[usize] {
+        &self.neighbours[self.offsets[i]..self.offsets[i + 1]]
+    }
+}
+
+/// Scratch of the DEM step (no state: a checkpoint does not need it; a fresh pipeline rebuilds
+/// its neighbour list and gives bitwise the same results, since the list only bounds the search).
 #[derive(Default)]
 pub struct DemPipeline {
-    grid: CellGrid,
+    neighbours: NeighbourList,
     chunks: Vec<ChunkBuffers>,
     new_pairs: Vec<((ParticleId, ParticleId), ContactState)>,
     new_walls: Vec<((ParticleId, usize), ContactState)>,
@@ -261,7 +357,7 @@ struct PassInput<'a> {
     history: &'a ContactHistory,
     walls: &'a WallSet,
     materials: &'a MaterialTable,
-    grid: &'a CellGrid,
+    neighbours: &'a NeighbourList,
     dt_increment_s: f64,
 }
 
@@ -323,8 +419,11 @@ impl DemPipeline {
         record: bool,
     ) -> Result<StepInfo, DemError> {
         let n = state.particles.len();
-        if n > 0 {
-            self.grid.build(&state.particles)?;
+        let skin_m = params.neighbour_skin_fraction * 2.0 * state.particles.max_radius();
+        let mut rebuilt = false;
+        if n > 0 && !self.neighbours.is_valid(&state.particles, skin_m) {
+            self.neighbours.build(&state.particles, skin_m)?;
+            rebuilt = true;
         }
         let n_chunks = n.div_ceil(CHUNK);
         if self.chunks.len() < n_chunks {
@@ -335,7 +434,7 @@ impl DemPipeline {
             history: &state.history,
             walls,
             materials: &params.materials,
-            grid: &self.grid,
+            neighbours: &self.neighbours,
             dt_increment_s,
         };
         dispatch(&params.model, &input, &mut self.chunks[..n_chunks]);
@@ -349,7 +448,7 @@ impl DemPipeline {
         }
         self.new_pairs.clear();
         self.new_walls.clear();
-        let mut info = StepInfo::default();
+        let mut info = StepInfo { neighbour_list_rebuilt: rebuilt, ..StepInfo::default() };
         for chunk in &self.chunks[..n_chunks] {
             for c in &chunk.pairs {
                 p.force[c.i] += c.forces.force_i;
@@ -481,10 +580,7 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
         for i in start..end {
             let xi = p.position[i];
             let ri = p.radius[i];
-            buf.candidates.clear();
-            input.grid.candidates(i, &xi, &mut buf.candidates);
-            buf.candidates.sort_unstable();
-            for &j in &buf.candidates {
+            for &j in input.neighbours.of(i) {
                 let rj = p.radius[j];
                 let d_vec = xi - p.position[j];
                 let dist2 = d_vec.norm_squared();
