@@ -859,3 +859,144 @@ fn bench_dense_box_particle_steps_per_second() {
         );
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Walls from a signed-distance function. (1) A plane given as a closure SDF behaves bitwise like
+// the built-in plane (same arithmetic; a sign or normal convention error would differ at once).
+// (2) Law: a sphere of radius r rolling without slipping at the bottom of a spherical bowl of
+// radius R_b oscillates with period T = 2π sqrt(7 (R_b - r) / (5 g)) at small amplitude
+// (rigid body; the 7/5 is 1 + I/(m r²)). Amplitude 0.04 rad (period correction ~θ²/16 = 1e-4),
+// μ_s = 0.8 (no slip), no rolling resistance. Tolerance 1 %; the overlap (δ/r ~ 1e-4) and the
+// tangential spring compliance perturb the period by far less. A wrong normal orientation ejects
+// the sphere; sliding instead of rolling gives the 2π sqrt((R_b - r)/g) pendulum, 18 % shorter.
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn sdf_plane_wall_matches_builtin_plane_bitwise() {
+    let mats = paper_table(props(0.5, 0.5, 0.2));
+    let n = Vec3::new(0.3, 0.0, 1.0).normalize();
+    let mut builtin = WallSet::new();
+    // The variant directly: `WallShape::plane` would normalise n again (last-bit changes).
+    builtin.push(WallShape::Plane { point: Vec3::zeros(), normal: n }, 1);
+    let mut sdf = WallSet::new();
+    sdf.push(WallShape::Sdf(std::sync::Arc::new(move |p: &Vec3| (p.dot(&n), n))), 1);
+    let p = params(hertz_model(RollingModel::Cdt, NormalAttraction::ClippedAtZero), mats.clone(), recommended_dt(&mats), Vec3::new(0.0, 0.0, -G));
+    let run = |walls: &WallSet| {
+        let mut particles = ParticleSet::new();
+        let mut s = SphereSpec::at_rest(Vec3::new(0.0, 0.0, 2.0 * PAPER_RADIUS), PAPER_RADIUS, PAPER_DENSITY, 0);
+        s.velocity = Vec3::new(0.2, 0.1, -0.05);
+        particles.add_sphere(s);
+        let mut state = DemState::new(particles);
+        let mut pipeline = DemPipeline::new();
+        let mut wall_contacts = 0;
+        for _ in 0..10000 {
+            wall_contacts += pipeline.step(&mut state, walls, &p).unwrap().particle_wall_contacts;
+        }
+        (state, wall_contacts)
+    };
+    let (a, contacts) = run(&builtin);
+    let (b, _) = run(&sdf);
+    eprintln!("sdf plane: {contacts} wall contact-steps");
+    assert!(contacts > 1000);
+    assert!(bits(&a) == bits(&b));
+}
+
+#[test]
+fn sphere_rolling_in_spherical_bowl_has_rolling_pendulum_period() {
+    let mats = paper_table(props(0.5, 0.8, 0.0));
+    let (bowl, r) = (5e-3, PAPER_RADIUS);
+    let centre = Vec3::new(0.0, 0.0, bowl);
+    let mut walls = WallSet::new();
+    walls.push(
+        WallShape::Sdf(std::sync::Arc::new(move |p: &Vec3| {
+            let d = centre - p;
+            let len = d.norm();
+            (bowl - len, d / len)
+        })),
+        1,
+    );
+    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats.clone(), recommended_dt(&mats), Vec3::new(0.0, 0.0, -G));
+    let m = mass_of(r, PAPER_DENSITY);
+    let k = 4.0 / 3.0 * mats.pair(0, 1).effective_young_modulus_pa * r.sqrt();
+    let delta = (m * G / k).powf(2.0 / 3.0);
+    let theta0: f64 = 0.04;
+    let arm = bowl - r + delta;
+    let mut particles = ParticleSet::new();
+    particles.add_sphere(SphereSpec::at_rest(centre + Vec3::new(arm * theta0.sin(), 0.0, -arm * theta0.cos()), r, PAPER_DENSITY, 0));
+    let mut state = DemState::new(particles);
+    let mut pipeline = DemPipeline::new();
+    let period = 2.0 * std::f64::consts::PI * (7.0 * (bowl - r) / (5.0 * G)).sqrt();
+    let mut crossings = Vec::new();
+    let (mut t_prev, mut x_prev) = (0.0, state.particles.position[0].x);
+    while state.time_s < 2.3 * period {
+        pipeline.step(&mut state, &walls, &p).unwrap();
+        let x = state.particles.position[0].x;
+        if (x_prev > 0.0) != (x > 0.0) {
+            crossings.push(crossing(t_prev, x_prev, state.time_s, x));
+        }
+        t_prev = state.time_s;
+        x_prev = x;
+    }
+    assert!(crossings.len() >= 4, "the sphere must oscillate");
+    let measured = crossings[3] - crossings[1];
+    let err = measured / period - 1.0;
+    eprintln!("bowl: rolling pendulum period {measured:.5} s, analytic {period:.5} s, err {err:+.2e}");
+    assert!(err.abs() < 0.01);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Linear (Hooke) contact, LIGGGHTS form: k_n = 16/15 sqrt(R*) E* (15 m* V² / (16 sqrt(R*) E*))^{1/5},
+// γ_n = sqrt(4 m* k_n / (1 + (π / ln e)²)). Law: a damped linear oscillator; with the attraction
+// allowed the restitution is exactly e and the contact lasts π / sqrt(k_n/m* - (γ_n / 2m*)²).
+// Tolerance 0.3 % on e and 1 % on the contact time at dt = t_c/100 (second-order scheme;
+// measured ~1e-4). A wrong γ formula (e.g. the Hertz one) moves e by > 10 %.
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn hooke_contact_restitution_and_duration_match_linear_oscillator() {
+    let v_char = 1.0;
+    for e in [0.2, 0.5, 0.8] {
+        let mats = paper_table(props(e, 0.0, 0.0));
+        let e_eff = mats.pair(0, 1).effective_young_modulus_pa;
+        let m = mass_of(PAPER_RADIUS, PAPER_DENSITY);
+        let sr = PAPER_RADIUS.sqrt();
+        let k = 16.0 / 15.0 * sr * e_eff * (15.0 * m * v_char * v_char / (16.0 * sr * e_eff)).powf(0.2);
+        let ln_e = e.ln();
+        let gamma = (4.0 * m * k / (1.0 + (std::f64::consts::PI / ln_e).powi(2))).sqrt();
+        let t_c = std::f64::consts::PI / (k / m - (gamma / (2.0 * m)).powi(2)).sqrt();
+        let model = ContactModel {
+            normal: NormalModel::Hooke { characteristic_speed_m_s: v_char },
+            ..hertz_model(RollingModel::None, NormalAttraction::Allowed)
+        };
+        let p = params(model, mats, t_c / 100.0, Vec3::zeros());
+        let imp = wall_impact(&p, PAPER_RADIUS, PAPER_DENSITY, Vec3::new(0.0, 0.0, -0.7), Vec3::zeros());
+        let err_e = imp.velocity_after.z / 0.7 / e - 1.0;
+        let err_t = imp.contact_time / t_c - 1.0;
+        eprintln!("hooke e {e}: restitution err {err_e:+.2e}, contact time err {err_t:+.2e}");
+        assert!(err_e.abs() < 3e-3 && err_t.abs() < 0.01);
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Time-step check of a scene: the paper's dt_DEM = 0.2 us passes for Table 3 carriers at
+// 10 m/s; 10 us (near the Rayleigh time) is refused with the Rayleigh time in the message.
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn time_step_check_refuses_too_large_step_with_rayleigh_time() {
+    let mats = paper_table(props(0.5, 0.8, 0.8));
+    let mut particles = ParticleSet::new();
+    for (k, d) in [212e-6, 355e-6].into_iter().enumerate() {
+        particles.add_sphere(SphereSpec::at_rest(Vec3::new(k as f64 * 1e-3, 0.0, 1e-3), 0.5 * d, PAPER_DENSITY, 0));
+    }
+    let mut p = params(ContactModel::default(), mats, 0.2e-6, Vec3::new(0.0, 0.0, -G));
+    let est = check_time_step(&particles, &floor(), &p, 10.0, 0.2).unwrap();
+    eprintln!("paper scene: Rayleigh {:.3e} s, Hertz {:.3e} s at 10 m/s, recommended {:.3e} s", est.rayleigh_time_s, est.hertz_time_s, est.recommended_dt_s);
+    assert!((est.rayleigh_time_s / rayleigh_time_s(106e-6, PAPER_DENSITY, p.materials.material(0)) - 1.0).abs() < 1e-12);
+    p.dt_s = 10e-6;
+    let err = check_time_step(&particles, &floor(), &p, 10.0, 0.2).unwrap_err();
+    let msg = err.to_string();
+    eprintln!("{msg}");
+    assert!(matches!(err, DemError::TimeStepTooLarge { .. }));
+    assert!(msg.contains(&format!("{:.3e}", est.rayleigh_time_s)));
+}

@@ -132,6 +132,8 @@ pub enum DemError {
     NonFiniteForce { id: ParticleId, position: Vec3, time_s: f64 },
     #[error("particle {id} at ({:.6e}, {:.6e}, {:.6e}) m moves at {speed_m_s:.3e} m/s (limit {limit_m_s} m/s), t = {time_s:.9e} s", position.x, position.y, position.z)]
     AbsurdSpeed { id: ParticleId, position: Vec3, speed_m_s: f64, limit_m_s: f64, time_s: f64 },
+    #[error("time step {dt_s:.3e} s is too large for the materials: Rayleigh time {rayleigh_time_s:.3e} s, Hertz time {hertz_time_s:.3e} s, allowed {max_fraction} of the smaller")]
+    TimeStepTooLarge { dt_s: f64, rayleigh_time_s: f64, hertz_time_s: f64, max_fraction: f64 },
     #[error("time step must be positive and finite, found {dt_s} s")]
     InvalidTimeStep { dt_s: f64 },
     #[error("particle {id} has material {material}, the table has {materials} materials")]

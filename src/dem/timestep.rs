@@ -13,6 +13,9 @@
 use std::f64::consts::PI;
 
 use super::contact::{Material, MaterialTable};
+use super::particles::ParticleSet;
+use super::pipeline::{DemError, DemParams};
+use super::walls::WallSet;
 
 /// Rayleigh time of a sphere of radius `radius_m` (s).
 pub fn rayleigh_time_s(radius_m: f64, density_kg_m3: f64, material: &Material) -> f64 {
@@ -61,4 +64,48 @@ pub fn estimate_time_step(
     let t_pw = hertz_contact_time_s(mass, min_radius_m, pw, max_speed_m_s);
     let t_h = t_pp.min(t_pw);
     TimeStepEstimate { rayleigh_time_s: t_r, hertz_time_s: t_h, recommended_dt_s: safety_fraction * t_r.min(t_h) }
+}
+
+/// Time-step limits of an actual scene: the Rayleigh time of every particle (its own radius,
+/// density from mass and radius, material) and the Hertz time at `max_speed_m_s` of every particle
+/// against an equal particle and against every wall material; the smallest of each is reported.
+/// `params.dt_s` above `max_fraction × min(T_R, t_H)` is refused with both times in the message
+/// (the check a case gets before it runs; the paper's rule is 0.2).
+pub fn check_time_step(
+    particles: &ParticleSet,
+    walls: &WallSet,
+    params: &DemParams,
+    max_speed_m_s: f64,
+    max_fraction: f64,
+) -> Result<TimeStepEstimate, DemError> {
+    let materials = &params.materials;
+    let (mut t_r, mut t_h) = (f64::INFINITY, f64::INFINITY);
+    for i in 0..particles.len() {
+        let (r, m, mat) = (particles.radius[i], particles.mass[i], particles.material[i]);
+        if mat >= materials.len() {
+            return Err(DemError::UnknownMaterial { id: particles.id[i], material: mat, materials: materials.len() });
+        }
+        let density = m / (4.0 / 3.0 * PI * r.powi(3));
+        t_r = t_r.min(rayleigh_time_s(r, density, materials.material(mat)));
+        let e_pp = materials.pair(mat, mat).effective_young_modulus_pa;
+        t_h = t_h.min(hertz_contact_time_s(0.5 * m, 0.5 * r, e_pp, max_speed_m_s));
+        for w in &walls.walls {
+            let e_pw = materials.pair(mat, w.material).effective_young_modulus_pa;
+            t_h = t_h.min(hertz_contact_time_s(m, r, e_pw, max_speed_m_s));
+        }
+    }
+    let estimate = TimeStepEstimate {
+        rayleigh_time_s: t_r,
+        hertz_time_s: t_h,
+        recommended_dt_s: 0.2 * t_r.min(t_h),
+    };
+    if !(params.dt_s <= max_fraction * t_r.min(t_h)) {
+        return Err(DemError::TimeStepTooLarge {
+            dt_s: params.dt_s,
+            rayleigh_time_s: t_r,
+            hertz_time_s: t_h,
+            max_fraction,
+        });
+    }
+    Ok(estimate)
 }

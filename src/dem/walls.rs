@@ -16,6 +16,17 @@ pub trait WallSdf: Send + Sync {
     fn distance_and_normal(&self, p: &Vec3) -> (f64, Vec3);
 }
 
+/// Any closure `|p| (distance, normal)` is a wall (so the geometry module's SDF plugs in as
+/// `WallShape::Sdf(Arc::new(move |p: &Vec3| sdf.distance_and_normal(p)))`).
+impl<F> WallSdf for F
+where
+    F: Fn(&Vec3) -> (f64, Vec3) + Send + Sync,
+{
+    fn distance_and_normal(&self, p: &Vec3) -> (f64, Vec3) {
+        self(p)
+    }
+}
+
 /// Wall geometry: the closed set of shapes the kernels know, plus any SDF.
 #[derive(Clone)]
 pub enum WallShape {
