@@ -125,6 +125,8 @@ impl ParticleSet {
         filter(&mut self.mass, &flags);
         filter(&mut self.moment_of_inertia, &flags);
         filter(&mut self.material, &flags);
+        // The forces still hold the pushes of removed neighbours.
+        self.forces_stale = true;
     }
 
     /// Storage index of a particle id (binary search: ids are sorted).

@@ -31,7 +31,8 @@
 //!
 //! ## Contact history
 //! Keyed by sorted id pairs `(id_i, id_j)`, `id_i < id_j`, and by `(id, wall index)` for walls;
-//! stored as sorted vectors, looked up by binary search, rebuilt every step with the contacts that
+//! stored as sorted vectors, read by a merge cursor per chunk (the contacts of a chunk come in
+//! key order), rebuilt every step with the contacts that
 //! have positive overlap (a contact that opens forgets its springs).
 
 use rayon::prelude::*;
@@ -579,6 +580,16 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
         buf.walls.clear();
         let start = chunk_index * CHUNK;
         let end = (start + CHUNK).min(n);
+        if start >= end {
+            return;
+        }
+        // The chunk's contacts come in increasing key order, like the old history: one binary
+        // search per chunk, then a merge cursor.
+        let old_pairs = &input.history.particle_pairs;
+        let old_walls = &input.history.particle_walls;
+        let first = p.id[start];
+        let mut pair_cursor = old_pairs.partition_point(|e| e.0 < (first, 0));
+        let mut wall_cursor = old_walls.partition_point(|e| e.0 < (first, 0));
         for i in start..end {
             let xi = p.position[i];
             let ri = p.radius[i];
@@ -616,10 +627,12 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
                     omega_j_pred: w_pred(j),
                 };
                 let key = (p.id[i], p.id[j]);
-                let old = input.history.particle_pairs.binary_search_by(|e| e.0.cmp(&key));
-                let (mut cstate, is_new) = match old {
-                    Ok(k) => (input.history.particle_pairs[k].1, false),
-                    Err(_) => (ContactState::default(), true),
+                while pair_cursor < old_pairs.len() && old_pairs[pair_cursor].0 < key {
+                    pair_cursor += 1;
+                }
+                let (mut cstate, is_new) = match old_pairs.get(pair_cursor) {
+                    Some(e) if e.0 == key => (e.1, false),
+                    _ => (ContactState::default(), true),
                 };
                 let coeff = input.materials.pair(p.material[i], p.material[j]);
                 let forces = kernel.evaluate(coeff, &geom, &kin, &mut cstate, dt);
@@ -658,10 +671,12 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
                     omega_j_pred: Vec3::zeros(),
                 };
                 let key = (p.id[i], w);
-                let old = input.history.particle_walls.binary_search_by(|e| e.0.cmp(&key));
-                let (mut cstate, is_new) = match old {
-                    Ok(k) => (input.history.particle_walls[k].1, false),
-                    Err(_) => (ContactState::default(), true),
+                while wall_cursor < old_walls.len() && old_walls[wall_cursor].0 < key {
+                    wall_cursor += 1;
+                }
+                let (mut cstate, is_new) = match old_walls.get(wall_cursor) {
+                    Some(e) if e.0 == key => (e.1, false),
+                    _ => (ContactState::default(), true),
                 };
                 let coeff = input.materials.pair(p.material[i], wall.material);
                 let forces = kernel.evaluate(coeff, &geom, &kin, &mut cstate, dt);
