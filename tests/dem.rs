@@ -188,6 +188,42 @@ fn hertz_elastic_impact_matches_analytic_sphere_sphere() {
     check_hertz("sphere-sphere", &imp, 0.5 * m, 0.5 * PAPER_RADIUS, e_eff, v, 0.5);
 }
 
+/// Unequal spheres of different materials: checks the R*, m* and E* combinations, which equal
+/// spheres of one material cannot tell apart from wrong ones (e.g. R* = (R1+R2)/4).
+#[test]
+fn hertz_elastic_impact_matches_analytic_unequal_spheres_of_two_materials() {
+    let p_props = props(1.0, 0.0, 0.0);
+    let mats = MaterialTable::new(
+        vec![
+            Material { young_modulus_pa: 5e6, poisson_ratio: 0.45 },
+            Material { young_modulus_pa: 10e6, poisson_ratio: 0.45 },
+            Material { young_modulus_pa: 2e7, poisson_ratio: 0.3 },
+        ],
+        &[(0, 0, p_props), (0, 1, p_props), (1, 1, p_props), (0, 2, p_props), (1, 2, p_props), (2, 2, p_props)],
+    )
+    .unwrap();
+    let (r1, r2, rho1, rho2, v) = (106e-6, 177.5e-6, PAPER_DENSITY, 2500.0, 1.5);
+    let e_eff = 1.0 / ((1.0 - 0.45f64.powi(2)) / 5e6 + (1.0 - 0.3f64.powi(2)) / 2e7);
+    assert!((mats.pair(0, 2).effective_young_modulus_pa / e_eff - 1.0).abs() < 1e-14);
+    let (m1, m2) = (mass_of(r1, rho1), mass_of(r2, rho2));
+    let (m_eff, r_eff) = (m1 * m2 / (m1 + m2), r1 * r2 / (r1 + r2));
+    let dt = hertz_contact_time_s(m_eff, r_eff, e_eff, v) / 100.0;
+    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats, dt, Vec3::zeros());
+    let mut particles = ParticleSet::new();
+    let gap = 3.5 * v * dt;
+    // Centre-of-mass frame: velocities -v m2/(m1+m2) and +v m1/(m1+m2) along x.
+    let mut a = SphereSpec::at_rest(Vec3::new(-(r1 + 0.5 * gap), 0.0, 0.0), r1, rho1, 0);
+    a.velocity = Vec3::new(v * m2 / (m1 + m2), 0.0, 0.0);
+    let mut b = SphereSpec::at_rest(Vec3::new(r2 + 0.5 * gap, 0.0, 0.0), r2, rho2, 2);
+    b.velocity = Vec3::new(-v * m1 / (m1 + m2), 0.0, 0.0);
+    particles.add_sphere(a);
+    particles.add_sphere(b);
+    let imp = run_impact(DemState::new(particles), &WallSet::new(), &p, |st| {
+        r1 + r2 - (st.particles.position[0] - st.particles.position[1]).norm()
+    });
+    check_hertz("unequal spheres", &imp, m_eff, r_eff, e_eff, v, m2 / (m1 + m2));
+}
+
 // ---------------------------------------------------------------------------------------------
 // Restitution of the Hertz contact with damping γ_n = -2 sqrt(5/6) β sqrt(S_n m*).
 // Law: in units δ_0 = (m* v²/k)^{2/5}, t_0 = δ_0 / v the motion is x'' = -x^{3/2} - c x^{1/4} x'
@@ -999,4 +1035,47 @@ fn time_step_check_refuses_too_large_step_with_rayleigh_time() {
     eprintln!("{msg}");
     assert!(matches!(err, DemError::TimeStepTooLarge { .. }));
     assert!(msg.contains(&format!("{:.3e}", est.rayleigh_time_s)));
+}
+
+// ---------------------------------------------------------------------------------------------
+// Removing particles (e.g. those leaving through the outlet) keeps the ids and the contact
+// history of the others: after removing a particle that touched nobody, the others continue
+// bitwise as in a run that kept it (their storage indices shift by one). Fails if the history
+// were keyed by storage index or the neighbour list were not rebuilt.
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn removing_particles_keeps_history_of_the_others() {
+    let mats = paper_table(props(0.5, 0.5, 0.0));
+    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats.clone(), recommended_dt(&mats), Vec3::new(0.3, 0.0, -G));
+    // A lone sphere far away (id 0), then a column of two spheres on the floor (ids 1, 2) pressed
+    // by gravity, which has a small x component so that the pair carries a tangential spring.
+    let scene = || {
+        let mut particles = ParticleSet::new();
+        particles.add_sphere(SphereSpec::at_rest(Vec3::new(-3e-3, 0.0, PAPER_RADIUS), PAPER_RADIUS, PAPER_DENSITY, 0));
+        for z in [PAPER_RADIUS, 3.0 * PAPER_RADIUS] {
+            particles.add_sphere(SphereSpec::at_rest(Vec3::new(0.0, 0.0, z), PAPER_RADIUS, PAPER_DENSITY, 0));
+        }
+        DemState::new(particles)
+    };
+    let (mut a, mut b) = (scene(), scene());
+    let (mut pa, mut pb) = (DemPipeline::new(), DemPipeline::new());
+    for _ in 0..2000 {
+        pa.step(&mut a, &floor(), &p).unwrap();
+        pb.step(&mut b, &floor(), &p).unwrap();
+    }
+    assert!(a.history.particle_pair(1, 2).expect("1 and 2 touch").shear_displacement.norm() > 0.0);
+    a.particles.retain(|i| i != 0);
+    assert_eq!(a.particles.id, vec![1, 2]);
+    assert_eq!(a.particles.index_of(2), Some(1));
+    for _ in 0..500 {
+        pa.step(&mut a, &floor(), &p).unwrap();
+        pb.step(&mut b, &floor(), &p).unwrap();
+    }
+    assert_eq!(a.history.particle_pair(1, 2), b.history.particle_pair(1, 2));
+    for id in [1, 2] {
+        let (ia, ib) = (a.particles.index_of(id).unwrap(), b.particles.index_of(id).unwrap());
+        assert_eq!(a.particles.position[ia], b.particles.position[ib]);
+        assert_eq!(a.particles.angular_velocity[ia], b.particles.angular_velocity[ib]);
+    }
 }

@@ -125,8 +125,10 @@ impl ParticleSet {
         filter(&mut self.mass, &flags);
         filter(&mut self.moment_of_inertia, &flags);
         filter(&mut self.material, &flags);
-        // The forces still hold the pushes of removed neighbours.
-        self.forces_stale = true;
+        // The forces are not recomputed: a removed particle's push on a neighbour it touched is
+        // still in that neighbour's force for the next half kick (an O(dt) impulse, once). A
+        // recomputation would instead break the bitwise continuity with a run that never held
+        // the particle.
     }
 
     /// Storage index of a particle id (binary search: ids are sorted).
