@@ -18,7 +18,12 @@ const PAPER_RADIUS: f64 = 150e-6;
 const G: f64 = 9.81;
 
 fn props(restitution: f64, sliding_friction: f64, rolling_friction: f64) -> InteractionProperties {
-    InteractionProperties { restitution, sliding_friction, rolling_friction, cohesion_energy_density_j_m3: 0.0 }
+    InteractionProperties {
+        restitution,
+        sliding_friction,
+        rolling_friction,
+        cohesion_energy_density_j_m3: 0.0,
+    }
 }
 
 /// Material 0: particle, 1: wall; the same interaction properties for p-p and p-w.
@@ -28,18 +33,31 @@ fn table(particle: Material, wall: Material, p: InteractionProperties) -> Materi
 
 fn paper_table(p: InteractionProperties) -> MaterialTable {
     table(
-        Material { young_modulus_pa: 5e6, poisson_ratio: 0.45 },
-        Material { young_modulus_pa: 10e6, poisson_ratio: 0.45 },
+        Material {
+            young_modulus_pa: 5e6,
+            poisson_ratio: 0.45,
+        },
+        Material {
+            young_modulus_pa: 10e6,
+            poisson_ratio: 0.45,
+        },
         p,
     )
 }
 
-const ALUMINA: Material = Material { young_modulus_pa: 3.8e11, poisson_ratio: 0.23 };
+const ALUMINA: Material = Material {
+    young_modulus_pa: 3.8e11,
+    poisson_ratio: 0.23,
+};
 const ALUMINA_DENSITY: f64 = 4000.0;
 const ALUMINA_RADIUS: f64 = 2.5e-3;
 
 fn hertz_model(rolling: RollingModel, attraction: NormalAttraction) -> ContactModel {
-    ContactModel { rolling, attraction, ..ContactModel::default() }
+    ContactModel {
+        rolling,
+        attraction,
+        ..ContactModel::default()
+    }
 }
 
 fn params(model: ContactModel, materials: MaterialTable, dt_s: f64, gravity: Vec3) -> DemParams {
@@ -119,7 +137,9 @@ fn wall_impact(params: &DemParams, radius: f64, density: f64, v: Vec3, omega: Ve
     s.velocity = v;
     s.angular_velocity = omega;
     particles.add_sphere(s);
-    run_impact(DemState::new(particles), &floor(), params, |st| radius - st.particles.position[0].z)
+    run_impact(DemState::new(particles), &floor(), params, |st| {
+        radius - st.particles.position[0].z
+    })
 }
 
 /// Two equal spheres approaching head-on along x with relative speed `v`.
@@ -127,7 +147,12 @@ fn pair_impact(params: &DemParams, radius: f64, density: f64, v: f64) -> Impact 
     let mut particles = ParticleSet::new();
     let gap = 3.5 * v * params.dt_s;
     for sign in [-1.0, 1.0] {
-        let mut s = SphereSpec::at_rest(Vec3::new(sign * (radius + 0.5 * gap), 0.0, 0.0), radius, density, 0);
+        let mut s = SphereSpec::at_rest(
+            Vec3::new(sign * (radius + 0.5 * gap), 0.0, 0.0),
+            radius,
+            density,
+            0,
+        );
         s.velocity = Vec3::new(-sign * 0.5 * v, 0.0, 0.0);
         particles.add_sphere(s);
     }
@@ -147,7 +172,15 @@ fn pair_impact(params: &DemParams, radius: f64, density: f64, v: f64) -> Impact 
 
 /// `rebound_speed_factor`: speed of particle 0 after the impact per unit relative impact speed
 /// (1 on a wall, 1/2 for the symmetric pair).
-fn check_hertz(label: &str, imp: &Impact, m_eff: f64, r_eff: f64, e_eff: f64, v: f64, rebound_speed_factor: f64) {
+fn check_hertz(
+    label: &str,
+    imp: &Impact,
+    m_eff: f64,
+    r_eff: f64,
+    e_eff: f64,
+    v: f64,
+    rebound_speed_factor: f64,
+) {
     // Independent of the library's helper: the closed form written out here.
     let delta_max = (15.0 * m_eff * v * v / (16.0 * e_eff * r_eff.sqrt())).powf(0.4);
     assert!((hertz_max_overlap_m(m_eff, r_eff, e_eff, v) / delta_max - 1.0).abs() < 1e-14);
@@ -160,7 +193,10 @@ fn check_hertz(label: &str, imp: &Impact, m_eff: f64, r_eff: f64, e_eff: f64, v:
     eprintln!(
         "{label}: delta_max err {err_d:+.2e}, peak force err {err_f:+.2e}, contact time err {err_t:+.2e}, rebound speed err {err_v:+.2e}"
     );
-    assert!(err_d.abs() < 0.01 && err_f.abs() < 0.01 && err_t.abs() < 0.01, "{label}");
+    assert!(
+        err_d.abs() < 0.01 && err_f.abs() < 0.01 && err_t.abs() < 0.01,
+        "{label}"
+    );
     assert!(err_v.abs() < 0.01, "{label}");
 }
 
@@ -171,8 +207,19 @@ fn hertz_elastic_impact_matches_analytic_sphere_wall() {
     let m = mass_of(PAPER_RADIUS, PAPER_DENSITY);
     let v = 1.0;
     let dt = hertz_contact_time_s(m, PAPER_RADIUS, e_eff, v) / 100.0;
-    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats, dt, Vec3::zeros());
-    let imp = wall_impact(&p, PAPER_RADIUS, PAPER_DENSITY, Vec3::new(0.0, 0.0, -v), Vec3::zeros());
+    let p = params(
+        hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero),
+        mats,
+        dt,
+        Vec3::zeros(),
+    );
+    let imp = wall_impact(
+        &p,
+        PAPER_RADIUS,
+        PAPER_DENSITY,
+        Vec3::new(0.0, 0.0, -v),
+        Vec3::zeros(),
+    );
     check_hertz("sphere-wall", &imp, m, PAPER_RADIUS, e_eff, v, 1.0);
 }
 
@@ -183,9 +230,22 @@ fn hertz_elastic_impact_matches_analytic_sphere_sphere() {
     let m = mass_of(PAPER_RADIUS, PAPER_DENSITY);
     let v = 2.0;
     let dt = hertz_contact_time_s(0.5 * m, 0.5 * PAPER_RADIUS, e_eff, v) / 100.0;
-    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats, dt, Vec3::zeros());
+    let p = params(
+        hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero),
+        mats,
+        dt,
+        Vec3::zeros(),
+    );
     let imp = pair_impact(&p, PAPER_RADIUS, PAPER_DENSITY, v);
-    check_hertz("sphere-sphere", &imp, 0.5 * m, 0.5 * PAPER_RADIUS, e_eff, v, 0.5);
+    check_hertz(
+        "sphere-sphere",
+        &imp,
+        0.5 * m,
+        0.5 * PAPER_RADIUS,
+        e_eff,
+        v,
+        0.5,
+    );
 }
 
 /// Unequal spheres of different materials: checks the R*, m* and E* combinations, which equal
@@ -195,11 +255,27 @@ fn hertz_elastic_impact_matches_analytic_unequal_spheres_of_two_materials() {
     let p_props = props(1.0, 0.0, 0.0);
     let mats = MaterialTable::new(
         vec![
-            Material { young_modulus_pa: 5e6, poisson_ratio: 0.45 },
-            Material { young_modulus_pa: 10e6, poisson_ratio: 0.45 },
-            Material { young_modulus_pa: 2e7, poisson_ratio: 0.3 },
+            Material {
+                young_modulus_pa: 5e6,
+                poisson_ratio: 0.45,
+            },
+            Material {
+                young_modulus_pa: 10e6,
+                poisson_ratio: 0.45,
+            },
+            Material {
+                young_modulus_pa: 2e7,
+                poisson_ratio: 0.3,
+            },
         ],
-        &[(0, 0, p_props), (0, 1, p_props), (1, 1, p_props), (0, 2, p_props), (1, 2, p_props), (2, 2, p_props)],
+        &[
+            (0, 0, p_props),
+            (0, 1, p_props),
+            (1, 1, p_props),
+            (0, 2, p_props),
+            (1, 2, p_props),
+            (2, 2, p_props),
+        ],
     )
     .unwrap();
     let (r1, r2, rho1, rho2, v) = (106e-6, 177.5e-6, PAPER_DENSITY, 2500.0, 1.5);
@@ -208,7 +284,12 @@ fn hertz_elastic_impact_matches_analytic_unequal_spheres_of_two_materials() {
     let (m1, m2) = (mass_of(r1, rho1), mass_of(r2, rho2));
     let (m_eff, r_eff) = (m1 * m2 / (m1 + m2), r1 * r2 / (r1 + r2));
     let dt = hertz_contact_time_s(m_eff, r_eff, e_eff, v) / 100.0;
-    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats, dt, Vec3::zeros());
+    let p = params(
+        hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero),
+        mats,
+        dt,
+        Vec3::zeros(),
+    );
     let mut particles = ParticleSet::new();
     let gap = 3.5 * v * dt;
     // Centre-of-mass frame: velocities -v m2/(m1+m2) and +v m1/(m1+m2) along x.
@@ -221,7 +302,15 @@ fn hertz_elastic_impact_matches_analytic_unequal_spheres_of_two_materials() {
     let imp = run_impact(DemState::new(particles), &WallSet::new(), &p, |st| {
         r1 + r2 - (st.particles.position[0] - st.particles.position[1]).norm()
     });
-    check_hertz("unequal spheres", &imp, m_eff, r_eff, e_eff, v, m2 / (m1 + m2));
+    check_hertz(
+        "unequal spheres",
+        &imp,
+        m_eff,
+        r_eff,
+        e_eff,
+        v,
+        m2 / (m1 + m2),
+    );
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -257,8 +346,14 @@ fn reference_restitution(e: f64, clipped: bool) -> f64 {
     let (mut x, mut u) = (0.0f64, 1.0f64);
     loop {
         let (k1x, k1u) = (u, -force(x, u));
-        let (k2x, k2u) = (u + 0.5 * h * k1u, -force(x + 0.5 * h * k1x, u + 0.5 * h * k1u));
-        let (k3x, k3u) = (u + 0.5 * h * k2u, -force(x + 0.5 * h * k2x, u + 0.5 * h * k2u));
+        let (k2x, k2u) = (
+            u + 0.5 * h * k1u,
+            -force(x + 0.5 * h * k1x, u + 0.5 * h * k1u),
+        );
+        let (k3x, k3u) = (
+            u + 0.5 * h * k2u,
+            -force(x + 0.5 * h * k2x, u + 0.5 * h * k2u),
+        );
         let (k4x, k4u) = (u + h * k3u, -force(x + h * k3x, u + h * k3u));
         let xn = x + h / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x);
         let un = u + h / 6.0 * (k1u + 2.0 * k2u + 2.0 * k3u + k4u);
@@ -281,20 +376,40 @@ fn restitution_sweep(attraction: NormalAttraction, clipped: bool) -> Vec<(f64, f
         let mut measured = Vec::new();
         for v in [0.1, 1.0, 5.0] {
             let dt = hertz_contact_time_s(m, PAPER_RADIUS, e_eff, v) / 100.0;
-            let p = params(hertz_model(RollingModel::None, attraction), mats.clone(), dt, Vec3::zeros());
-            let imp = wall_impact(&p, PAPER_RADIUS, PAPER_DENSITY, Vec3::new(0.0, 0.0, -v), Vec3::zeros());
+            let p = params(
+                hertz_model(RollingModel::None, attraction),
+                mats.clone(),
+                dt,
+                Vec3::zeros(),
+            );
+            let imp = wall_impact(
+                &p,
+                PAPER_RADIUS,
+                PAPER_DENSITY,
+                Vec3::new(0.0, 0.0, -v),
+                Vec3::zeros(),
+            );
             measured.push(imp.velocity_after.z / v);
         }
         let max = measured.iter().copied().fold(f64::MIN, f64::max);
         let min = measured.iter().copied().fold(f64::MAX, f64::min);
-        let worst = measured.iter().map(|m| (m / reference - 1.0).abs()).fold(0.0, f64::max);
+        let worst = measured
+            .iter()
+            .map(|m| (m / reference - 1.0).abs())
+            .fold(0.0, f64::max);
         eprintln!(
             "{attraction:?} e_in {e}: reference {reference:.5}, measured {measured:.5?} (v = 0.1, 1, 5 m/s), vs reference {worst:.2e}, spread {:.2e}, realised/input - 1 = {:+.3e}",
             max / min - 1.0,
             reference / e - 1.0
         );
-        assert!(worst < 3e-3, "e = {e}: pipeline differs from the reference ODE by {worst:.2e}");
-        assert!(max / min - 1.0 < 3e-3, "e = {e}: restitution depends on the speed");
+        assert!(
+            worst < 3e-3,
+            "e = {e}: pipeline differs from the reference ODE by {worst:.2e}"
+        );
+        assert!(
+            max / min - 1.0 < 3e-3,
+            "e = {e}: restitution depends on the speed"
+        );
         out.push((e, reference));
     }
     out
@@ -305,7 +420,10 @@ fn restitution_with_attraction_allowed_matches_input_and_is_speed_independent() 
     let sweep = restitution_sweep(NormalAttraction::Allowed, false);
     for (e, realised) in sweep {
         // Documented bound of the LIGGGHTS/EDEM form for Hertz (measured, see the eprintln).
-        assert!((realised / e - 1.0).abs() < 1e-5, "e = {e}: realised {realised}");
+        assert!(
+            (realised / e - 1.0).abs() < 1e-5,
+            "e = {e}: realised {realised}"
+        );
     }
 }
 
@@ -314,8 +432,14 @@ fn restitution_clipped_at_zero_is_higher_than_input() {
     let clipped = restitution_sweep(NormalAttraction::ClippedAtZero, true);
     for (e, realised) in clipped {
         let allowed = reference_restitution(e, false);
-        assert!(realised > allowed, "e = {e}: clipping must raise the realised restitution");
-        eprintln!("clipped e_in {e}: realised {realised:.4} (+{:.1} % over the allowed-attraction {allowed:.4})", 100.0 * (realised / allowed - 1.0));
+        assert!(
+            realised > allowed,
+            "e = {e}: clipping must raise the realised restitution"
+        );
+        eprintln!(
+            "clipped e_in {e}: realised {realised:.4} (+{:.1} % over the allowed-attraction {allowed:.4})",
+            100.0 * (realised / allowed - 1.0)
+        );
     }
 }
 
@@ -340,17 +464,33 @@ fn oblique_impact_in_gross_sliding_matches_rigid_body_solution() {
     let m = mass_of(ALUMINA_RADIUS, ALUMINA_DENSITY);
     let v_n = 1.0;
     let dt = hertz_contact_time_s(m, ALUMINA_RADIUS, e_eff, v_n) / 200.0;
-    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats, dt, Vec3::zeros());
+    let p = params(
+        hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero),
+        mats,
+        dt,
+        Vec3::zeros(),
+    );
     for angle_deg in [40.0f64, 50.0, 60.0, 70.0, 80.0] {
         let v_t = v_n * angle_deg.to_radians().tan();
-        let imp = wall_impact(&p, ALUMINA_RADIUS, ALUMINA_DENSITY, Vec3::new(v_t, 0.0, -v_n), Vec3::zeros());
+        let imp = wall_impact(
+            &p,
+            ALUMINA_RADIUS,
+            ALUMINA_DENSITY,
+            Vec3::new(v_t, 0.0, -v_n),
+            Vec3::zeros(),
+        );
         let e = imp.velocity_after.z / v_n;
-        assert!(v_t > 3.5 * mu * (1.0 + e) * v_n, "not gross sliding at {angle_deg} deg");
+        assert!(
+            v_t > 3.5 * mu * (1.0 + e) * v_n,
+            "not gross sliding at {angle_deg} deg"
+        );
         let dv_expected = mu * (1.0 + e) * v_n;
         let dw_expected = 2.5 * mu * (1.0 + e) * v_n / ALUMINA_RADIUS;
         let err_v = (v_t - imp.velocity_after.x) / dv_expected - 1.0;
         let err_w = imp.omega_after.y / dw_expected - 1.0;
-        eprintln!("oblique {angle_deg} deg: e {e:.4}, tangential change err {err_v:+.2e}, spin err {err_w:+.2e}");
+        eprintln!(
+            "oblique {angle_deg} deg: e {e:.4}, tangential change err {err_v:+.2e}, spin err {err_w:+.2e}"
+        );
         assert!(err_v.abs() < 1e-9 && err_w.abs() < 2e-3, "{angle_deg} deg");
         assert!(imp.velocity_after.y.abs() < 1e-12 && imp.omega_after.x.abs() < 1e-9);
     }
@@ -383,7 +523,12 @@ fn resting_sphere(mats: &MaterialTable, g_normal: f64, velocity: Vec3) -> DemSta
     let k = 4.0 / 3.0 * mats.pair(0, 1).effective_young_modulus_pa * PAPER_RADIUS.sqrt();
     let delta = (m * g_normal / k).powf(2.0 / 3.0);
     let mut particles = ParticleSet::new();
-    let mut s = SphereSpec::at_rest(Vec3::new(0.0, 0.0, PAPER_RADIUS - delta), PAPER_RADIUS, PAPER_DENSITY, 0);
+    let mut s = SphereSpec::at_rest(
+        Vec3::new(0.0, 0.0, PAPER_RADIUS - delta),
+        PAPER_RADIUS,
+        PAPER_DENSITY,
+        0,
+    );
     s.velocity = velocity;
     particles.add_sphere(s);
     DemState::new(particles)
@@ -401,16 +546,24 @@ fn roll_history(mut state: DemState, p: &DemParams, t_end: f64) -> Vec<(f64, f64
     while state.time_s < t_end {
         pipeline.step(&mut state, &walls, p).unwrap();
         let q = &state.particles;
-        out.push((state.time_s, q.position[0].x, q.velocity[0].x, q.velocity[0].x - q.angular_velocity[0].y * PAPER_RADIUS));
+        out.push((
+            state.time_s,
+            q.position[0].x,
+            q.velocity[0].x,
+            q.velocity[0].x - q.angular_velocity[0].y * PAPER_RADIUS,
+        ));
     }
     out
 }
 
 /// First time the selected quantity reaches zero from above (interpolated).
-fn first_zero(h: &[(f64, f64, f64, f64)], f: impl Fn(&(f64, f64, f64, f64)) -> f64) -> Option<(f64, usize)> {
-    h.windows(2).position(|w| f(&w[0]) > 0.0 && f(&w[1]) <= 0.0).map(|k| {
-        (crossing(h[k].0, f(&h[k]), h[k + 1].0, f(&h[k + 1])), k)
-    })
+fn first_zero(
+    h: &[(f64, f64, f64, f64)],
+    f: impl Fn(&(f64, f64, f64, f64)) -> f64,
+) -> Option<(f64, usize)> {
+    h.windows(2)
+        .position(|w| f(&w[0]) > 0.0 && f(&w[1]) <= 0.0)
+        .map(|k| (crossing(h[k].0, f(&h[k]), h[k + 1].0, f(&h[k + 1])), k))
 }
 
 #[test]
@@ -418,15 +571,27 @@ fn sliding_then_rolling_slip_phase_matches_analytic() {
     let mu = 0.5;
     let v0 = 0.1;
     let mats = paper_table(props(0.5, mu, 0.0));
-    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats.clone(), recommended_dt(&mats), Vec3::new(0.0, 0.0, -G));
+    let p = params(
+        hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero),
+        mats.clone(),
+        recommended_dt(&mats),
+        Vec3::new(0.0, 0.0, -G),
+    );
     let t_slip = 2.0 * v0 / (7.0 * mu * G);
-    let h = roll_history(resting_sphere(&mats, G, Vec3::new(v0, 0.0, 0.0)), &p, 2.0 * t_slip);
+    let h = roll_history(
+        resting_sphere(&mats, G, Vec3::new(v0, 0.0, 0.0)),
+        &p,
+        2.0 * t_slip,
+    );
     let (t1, _) = first_zero(&h, |s| s.3).expect("slip must end");
     let tail = &h[h.len() * 3 / 4..];
     let v_final = tail.iter().map(|s| s.2).sum::<f64>() / tail.len() as f64;
     let err_t = t1 / t_slip - 1.0;
     let err_v = v_final / (5.0 / 7.0 * v0) - 1.0;
-    eprintln!("slip phase: dt {:.3e} s, duration err {err_t:+.2e}, final speed err {err_v:+.2e}", p.dt_s);
+    eprintln!(
+        "slip phase: dt {:.3e} s, duration err {err_t:+.2e}, final speed err {err_v:+.2e}",
+        p.dt_s
+    );
     assert!(err_t.abs() < 0.01 && err_v.abs() < 0.01);
 }
 
@@ -434,29 +599,60 @@ fn sliding_then_rolling_slip_phase_matches_analytic() {
 fn cdt_rolling_resistance_stops_sphere_at_analytic_time_and_distance() {
     let (mu_s, mu_r, v0) = (0.5, 0.2, 0.1);
     let mats = paper_table(props(0.5, mu_s, mu_r));
-    let p = params(hertz_model(RollingModel::Cdt, NormalAttraction::ClippedAtZero), mats.clone(), recommended_dt(&mats), Vec3::new(0.0, 0.0, -G));
+    let p = params(
+        hertz_model(RollingModel::Cdt, NormalAttraction::ClippedAtZero),
+        mats.clone(),
+        recommended_dt(&mats),
+        Vec3::new(0.0, 0.0, -G),
+    );
     let t1 = v0 / (G * (3.5 * mu_s - 2.5 * mu_r));
     let v1 = v0 - mu_s * G * t1;
     let a_roll = 5.0 / 7.0 * mu_r * G;
     let t_stop = t1 + v1 / a_roll;
     let x_stop = v0 * t1 - 0.5 * mu_s * G * t1 * t1 + v1 * v1 / (2.0 * a_roll);
-    let h = roll_history(resting_sphere(&mats, G, Vec3::new(v0, 0.0, 0.0)), &p, 1.2 * t_stop);
+    let h = roll_history(
+        resting_sphere(&mats, G, Vec3::new(v0, 0.0, 0.0)),
+        &p,
+        1.2 * t_stop,
+    );
     let (t1_sim, _) = first_zero(&h, |s| s.3).expect("slip must end");
     let (ts_sim, k) = first_zero(&h, |s| s.2).expect("sphere must stop");
     let xs_sim = h[k].1 + (h[k + 1].1 - h[k].1) * (ts_sim - h[k].0) / (h[k + 1].0 - h[k].0);
-    let (e1, et, ex) = (t1_sim / t1 - 1.0, ts_sim / t_stop - 1.0, xs_sim / x_stop - 1.0);
+    let (e1, et, ex) = (
+        t1_sim / t1 - 1.0,
+        ts_sim / t_stop - 1.0,
+        xs_sim / x_stop - 1.0,
+    );
     // After stopping the sphere must stay (CDT chatter only): its final speed is tiny.
     let v_end = h.last().unwrap().2.abs();
-    eprintln!("CDT: slip end err {e1:+.2e}, stop time err {et:+.2e}, stop distance err {ex:+.2e}, speed after stop {v_end:.2e} m/s");
+    eprintln!(
+        "CDT: slip end err {e1:+.2e}, stop time err {et:+.2e}, stop distance err {ex:+.2e}, speed after stop {v_end:.2e} m/s"
+    );
     assert!(e1.abs() < 0.01 && et.abs() < 0.01 && ex.abs() < 0.01);
     assert!(v_end < 1e-3 * v0);
 }
 
-fn incline(theta: f64, mu_s: f64, mu_r: f64, rolling: RollingModel, t_end: f64, dt_factor: f64) -> Vec<(f64, f64, f64, f64)> {
+fn incline(
+    theta: f64,
+    mu_s: f64,
+    mu_r: f64,
+    rolling: RollingModel,
+    t_end: f64,
+    dt_factor: f64,
+) -> Vec<(f64, f64, f64, f64)> {
     let mats = paper_table(props(0.5, mu_s, mu_r));
     let gravity = Vec3::new(G * theta.sin(), 0.0, -G * theta.cos());
-    let p = params(hertz_model(rolling, NormalAttraction::ClippedAtZero), mats.clone(), dt_factor * recommended_dt(&mats), gravity);
-    roll_history(resting_sphere(&mats, G * theta.cos(), Vec3::zeros()), &p, t_end)
+    let p = params(
+        hertz_model(rolling, NormalAttraction::ClippedAtZero),
+        mats.clone(),
+        dt_factor * recommended_dt(&mats),
+        gravity,
+    );
+    roll_history(
+        resting_sphere(&mats, G * theta.cos(), Vec3::zeros()),
+        &p,
+        t_end,
+    )
 }
 
 #[test]
@@ -465,11 +661,22 @@ fn sphere_on_incline_below_rolling_friction_stays_at_rest_epsd() {
     let theta = 0.2f64.atan(); // tan θ = μ_r / 2
     let (settle, window) = (0.02, 0.02);
     let free_rolling = 5.0 / 14.0 * G * theta.sin() * window * window;
-    let h = incline(theta, mu_s, mu_r, RollingModel::Epsd { viscous_damping_ratio: 0.3 }, settle + window, 1.0);
+    let h = incline(
+        theta,
+        mu_s,
+        mu_r,
+        RollingModel::Epsd {
+            viscous_damping_ratio: 0.3,
+        },
+        settle + window,
+        1.0,
+    );
     let k0 = h.iter().position(|s| s.0 >= settle).unwrap();
     let moved = (h.last().unwrap().1 - h[k0].1).abs();
     let ratio = moved / free_rolling;
-    eprintln!("incline tan = 0.2 < mu_r = {mu_r} with EPSD: moved {moved:.2e} m in {window} s = {ratio:.2e} of free rolling");
+    eprintln!(
+        "incline tan = 0.2 < mu_r = {mu_r} with EPSD: moved {moved:.2e} m in {window} s = {ratio:.2e} of free rolling"
+    );
     assert!(ratio < 1e-3);
 }
 
@@ -489,7 +696,14 @@ fn sphere_on_incline_below_rolling_friction_with_cdt_creeps_only_at_order_dt() {
     let mats = paper_table(props(0.5, mu_s, mu_r));
     let dt = recommended_dt(&mats);
     let creep = |dt_factor: f64| {
-        let h = incline(theta, mu_s, mu_r, RollingModel::Cdt, settle + window, dt_factor);
+        let h = incline(
+            theta,
+            mu_s,
+            mu_r,
+            RollingModel::Cdt,
+            settle + window,
+            dt_factor,
+        );
         let k0 = h.iter().position(|s| s.0 >= settle).unwrap();
         let (t0, x0) = (h[k0].0, h[k0].1);
         let last = h.last().unwrap();
@@ -543,7 +757,13 @@ fn cloud(side: usize, speed: f64, seed: u64) -> (ParticleSet, f64) {
         for y in 0..side {
             for x in 0..side {
                 let pos = Vec3::new(x as f64 + 0.5, y as f64 + 0.5, z as f64 + 0.5) * spacing;
-                let mut r3 = || Vec3::new(rng.next_f64() - 0.5, rng.next_f64() - 0.5, rng.next_f64() - 0.5);
+                let mut r3 = || {
+                    Vec3::new(
+                        rng.next_f64() - 0.5,
+                        rng.next_f64() - 0.5,
+                        rng.next_f64() - 0.5,
+                    )
+                };
                 let mut s = SphereSpec::at_rest(pos, 0.0, PAPER_DENSITY, 0);
                 s.velocity = r3().normalize() * speed;
                 s.angular_velocity = r3() * 2000.0;
@@ -559,14 +779,24 @@ fn cloud(side: usize, speed: f64, seed: u64) -> (ParticleSet, f64) {
 fn particle_collisions_conserve_momentum() {
     let mats = paper_table(props(0.5, 0.5, 0.2));
     let (particles, _) = cloud(4, 0.5, 7);
-    let scale: f64 = (0..particles.len()).map(|i| particles.mass[i] * particles.velocity[i].norm()).sum();
+    let scale: f64 = (0..particles.len())
+        .map(|i| particles.mass[i] * particles.velocity[i].norm())
+        .sum();
     let p0 = particles.linear_momentum();
-    let p = params(hertz_model(RollingModel::Cdt, NormalAttraction::ClippedAtZero), mats.clone(), recommended_dt(&mats), Vec3::zeros());
+    let p = params(
+        hertz_model(RollingModel::Cdt, NormalAttraction::ClippedAtZero),
+        mats.clone(),
+        recommended_dt(&mats),
+        Vec3::zeros(),
+    );
     let mut state = DemState::new(particles);
     let mut pipeline = DemPipeline::new();
     let (mut worst, mut started) = (0.0f64, 0);
     for _ in 0..3000 {
-        started += pipeline.step(&mut state, &WallSet::new(), &p).unwrap().particle_particle_started;
+        started += pipeline
+            .step(&mut state, &WallSet::new(), &p)
+            .unwrap()
+            .particle_particle_started;
         worst = worst.max((state.particles.linear_momentum() - p0).norm() / scale);
     }
     eprintln!("momentum: {started} collisions, worst relative drift {worst:.2e}");
@@ -580,10 +810,16 @@ fn kinetic_energy_never_grows_between_contacts_in_closed_box() {
     let (particles, l) = cloud(3, 0.5, 11);
     let ke0 = particles.kinetic_energy();
     let walls = WallSet::closed_box(Vec3::zeros(), Vec3::repeat(l), 1);
-    let p = params(hertz_model(RollingModel::Cdt, NormalAttraction::ClippedAtZero), mats.clone(), recommended_dt(&mats), Vec3::zeros());
+    let p = params(
+        hertz_model(RollingModel::Cdt, NormalAttraction::ClippedAtZero),
+        mats.clone(),
+        recommended_dt(&mats),
+        Vec3::zeros(),
+    );
     let mut state = DemState::new(particles);
     let mut pipeline = DemPipeline::new();
-    let (mut last_free, mut samples, mut started, mut worst_growth) = (f64::INFINITY, 0, 0, f64::MIN);
+    let (mut last_free, mut samples, mut started, mut worst_growth) =
+        (f64::INFINITY, 0, 0, f64::MIN);
     for _ in 0..6000 {
         let info = pipeline.step(&mut state, &walls, &p).unwrap();
         started += info.particle_particle_started + info.particle_wall_started;
@@ -592,14 +828,23 @@ fn kinetic_energy_never_grows_between_contacts_in_closed_box() {
             if last_free.is_finite() {
                 worst_growth = worst_growth.max(ke / last_free - 1.0);
             }
-            assert!(ke <= last_free * (1.0 + 1e-12), "kinetic energy grew from {last_free} to {ke} J");
+            assert!(
+                ke <= last_free * (1.0 + 1e-12),
+                "kinetic energy grew from {last_free} to {ke} J"
+            );
             last_free = ke;
             samples += 1;
         }
     }
     let ke_end = state.particles.kinetic_energy();
-    eprintln!("energy: {started} contacts, {samples} contact-free samples, KE end/start {:.3}, largest relative change between samples {worst_growth:+.2e}", ke_end / ke0);
-    assert!(samples > 50 && started > 50, "the test needs contacts and contact-free samples");
+    eprintln!(
+        "energy: {started} contacts, {samples} contact-free samples, KE end/start {:.3}, largest relative change between samples {worst_growth:+.2e}",
+        ke_end / ke0
+    );
+    assert!(
+        samples > 50 && started > 50,
+        "the test needs contacts and contact-free samples"
+    );
     assert!(ke_end < 0.9 * ke0, "collisions must have dissipated");
 }
 
@@ -614,7 +859,13 @@ fn bits(state: &DemState) -> Vec<u64> {
     let p = &state.particles;
     let mut out = Vec::new();
     for i in 0..p.len() {
-        for v in [p.position[i], p.velocity[i], p.angular_velocity[i], p.force[i], p.torque[i]] {
+        for v in [
+            p.position[i],
+            p.velocity[i],
+            p.angular_velocity[i],
+            p.force[i],
+            p.torque[i],
+        ] {
             out.extend(v.iter().map(|x| x.to_bits()));
         }
     }
@@ -627,13 +878,19 @@ fn bits(state: &DemState) -> Vec<u64> {
 #[test]
 fn results_do_not_depend_on_thread_count() {
     let run = |threads: usize| {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
         pool.install(|| {
             let (mut state, walls, params) = dpisim::dem::bench::gas_box_scene(3000, 5);
             let mut pipeline = DemPipeline::new();
             let mut contacts = 0;
             for _ in 0..300 {
-                contacts += pipeline.step(&mut state, &walls, &params).unwrap().particle_particle_contacts;
+                contacts += pipeline
+                    .step(&mut state, &walls, &params)
+                    .unwrap()
+                    .particle_particle_contacts;
             }
             (state, contacts)
         })
@@ -669,8 +926,17 @@ fn checkpoint_restart_continues_identically() {
     let back: DemState = serde_json::from_str(&json).unwrap();
     let exact = bits(&back) == bits(&state);
     eprintln!("checkpoint: JSON round trip bitwise exact: {exact}");
-    assert_eq!(back.history.particle_pairs.len(), state.history.particle_pairs.len());
-    assert!(back.particles.position.iter().zip(&state.particles.position).all(|(a, b)| (a - b).norm() <= 1e-15 * b.norm()));
+    assert_eq!(
+        back.history.particle_pairs.len(),
+        state.history.particle_pairs.len()
+    );
+    assert!(
+        back.particles
+            .position
+            .iter()
+            .zip(&state.particles.position)
+            .all(|(a, b)| (a - b).norm() <= 1e-15 * b.norm())
+    );
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -688,8 +954,18 @@ fn collision_statistics_count_contacts_and_impact_speed() {
     let dt = recommended_dt(&mats);
     let gap = 1e-3;
     let mut particles = ParticleSet::new();
-    particles.add_sphere(SphereSpec::at_rest(Vec3::new(0.0, 0.0, PAPER_RADIUS + gap), PAPER_RADIUS, PAPER_DENSITY, 0));
-    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats.clone(), dt, Vec3::new(0.0, 0.0, -G));
+    particles.add_sphere(SphereSpec::at_rest(
+        Vec3::new(0.0, 0.0, PAPER_RADIUS + gap),
+        PAPER_RADIUS,
+        PAPER_DENSITY,
+        0,
+    ));
+    let p = params(
+        hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero),
+        mats.clone(),
+        dt,
+        Vec3::new(0.0, 0.0, -G),
+    );
     let mut state = DemState::new(particles);
     let mut pipeline = DemPipeline::new();
     // Until just after the first rebound leaves the floor.
@@ -704,16 +980,29 @@ fn collision_statistics_count_contacts_and_impact_speed() {
     let stats = state.collisions.take_interval();
     let v = (2.0 * G * gap).sqrt();
     let err = stats.particle_wall.mean_normal_speed_m_s().unwrap() / v - 1.0;
-    eprintln!("stats: wall impacts {}, impact speed err {err:+.2e}", stats.particle_wall.started);
+    eprintln!(
+        "stats: wall impacts {}, impact speed err {err:+.2e}",
+        stats.particle_wall.started
+    );
     assert_eq!(stats.particle_wall.started, 1);
     assert_eq!(stats.particle_particle.started, 0);
     assert!(err.abs() < 5e-3);
     assert_eq!(state.collisions, CollisionStatistics::default());
 
-    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats, dt, Vec3::zeros());
+    let p = params(
+        hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero),
+        mats,
+        dt,
+        Vec3::zeros(),
+    );
     let mut particles = ParticleSet::new();
     for sign in [-1.0, 1.0] {
-        let mut s = SphereSpec::at_rest(Vec3::new(sign * (PAPER_RADIUS + 1e-5), 0.0, 0.0), PAPER_RADIUS, PAPER_DENSITY, 0);
+        let mut s = SphereSpec::at_rest(
+            Vec3::new(sign * (PAPER_RADIUS + 1e-5), 0.0, 0.0),
+            PAPER_RADIUS,
+            PAPER_DENSITY,
+            0,
+        );
         s.velocity = Vec3::new(-sign * 0.5, 0.0, 0.0);
         particles.add_sphere(s);
     }
@@ -723,7 +1012,10 @@ fn collision_statistics_count_contacts_and_impact_speed() {
     }
     let pp = state.collisions.particle_particle;
     let err = pp.mean_normal_speed_m_s().unwrap() / 1.0 - 1.0;
-    eprintln!("stats: pair impacts {}, impact speed err {err:+.2e}", pp.started);
+    eprintln!(
+        "stats: pair impacts {}, impact speed err {err:+.2e}",
+        pp.started
+    );
     assert_eq!(pp.started, 1);
     assert!(err.abs() < 5e-3);
 }
@@ -744,12 +1036,23 @@ fn time_step_limits_match_paper_ranges_and_simulated_contact() {
     let t_r = rayleigh_time_s(r_min, PAPER_DENSITY, mats.material(0));
     let e_pp = mats.pair(0, 0).effective_young_modulus_pa;
     let t_h = |r: f64| hertz_contact_time_s(0.5 * mass_of(r, PAPER_DENSITY), 0.5 * r, e_pp, 10.0);
-    eprintln!("Rayleigh time at 106 um {t_r:.3e} s; Hertz time at 10 m/s: {:.3e} s (106 um), {:.3e} s (177.5 um)", t_h(r_min), t_h(r_max));
+    eprintln!(
+        "Rayleigh time at 106 um {t_r:.3e} s; Hertz time at 10 m/s: {:.3e} s (106 um), {:.3e} s (177.5 um)",
+        t_h(r_min),
+        t_h(r_max)
+    );
     assert!((0.4e-5..=1.3e-5).contains(&t_r));
     assert!((0.8e-5..=2.5e-5).contains(&t_h(r_min)) && (0.8e-5..=2.5e-5).contains(&t_h(r_max)));
     let est = estimate_time_step(&mats, 0, 1, r_min, PAPER_DENSITY, 10.0, 0.2);
-    assert!(est.recommended_dt_s <= 0.2 * est.rayleigh_time_s.min(est.hertz_time_s) * (1.0 + 1e-12));
-    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), paper_table(props(1.0, 0.0, 0.0)), t_h(r_min) / 100.0, Vec3::zeros());
+    assert!(
+        est.recommended_dt_s <= 0.2 * est.rayleigh_time_s.min(est.hertz_time_s) * (1.0 + 1e-12)
+    );
+    let p = params(
+        hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero),
+        paper_table(props(1.0, 0.0, 0.0)),
+        t_h(r_min) / 100.0,
+        Vec3::zeros(),
+    );
     let imp = pair_impact(&p, r_min, PAPER_DENSITY, 10.0);
     let err = imp.contact_time / t_h(r_min) - 1.0;
     eprintln!("simulated contact at 10 m/s vs reported Hertz time: {err:+.2e}");
@@ -771,17 +1074,32 @@ fn sjkr_cohesion_settles_at_force_balance_overlap() {
     let mats = paper_table(pr);
     let e_eff = mats.pair(0, 1).effective_young_modulus_pa;
     let r = PAPER_RADIUS;
-    let balance = |d: f64| 4.0 / 3.0 * e_eff * r.sqrt() * d.powf(1.5) - k_c * std::f64::consts::PI * (2.0 * r * d - d * d);
+    let balance = |d: f64| {
+        4.0 / 3.0 * e_eff * r.sqrt() * d.powf(1.5)
+            - k_c * std::f64::consts::PI * (2.0 * r * d - d * d)
+    };
     let (mut lo, mut hi) = (1e-12 * r, 0.5 * r);
     for _ in 0..200 {
         let mid = 0.5 * (lo + hi);
-        if balance(mid) < 0.0 { lo = mid } else { hi = mid }
+        if balance(mid) < 0.0 {
+            lo = mid
+        } else {
+            hi = mid
+        }
     }
     let d_eq = 0.5 * (lo + hi);
-    let model = ContactModel { cohesion: CohesionModel::SimplifiedJkr, ..hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero) };
+    let model = ContactModel {
+        cohesion: CohesionModel::SimplifiedJkr,
+        ..hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero)
+    };
     let p = params(model, mats.clone(), recommended_dt(&mats), Vec3::zeros());
     let mut particles = ParticleSet::new();
-    particles.add_sphere(SphereSpec::at_rest(Vec3::new(0.0, 0.0, r - 0.1 * d_eq), r, PAPER_DENSITY, 0));
+    particles.add_sphere(SphereSpec::at_rest(
+        Vec3::new(0.0, 0.0, r - 0.1 * d_eq),
+        r,
+        PAPER_DENSITY,
+        0,
+    ));
     let mut state = DemState::new(particles);
     let mut pipeline = DemPipeline::new();
     for _ in 0..3000 {
@@ -789,7 +1107,10 @@ fn sjkr_cohesion_settles_at_force_balance_overlap() {
     }
     let d = r - state.particles.position[0].z;
     let err = d / d_eq - 1.0;
-    eprintln!("sjkr: equilibrium overlap {d_eq:.3e} m ({:.2} % of R), settled err {err:+.2e}", 100.0 * d_eq / r);
+    eprintln!(
+        "sjkr: equilibrium overlap {d_eq:.3e} m ({:.2} % of R), settled err {err:+.2e}",
+        100.0 * d_eq / r
+    );
     assert!(err.abs() < 5e-3);
 }
 
@@ -801,27 +1122,51 @@ fn sjkr_cohesion_settles_at_force_balance_overlap() {
 #[test]
 fn absurd_speed_and_non_finite_force_name_the_particle() {
     let mats = paper_table(props(0.5, 0.5, 0.0));
-    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats, 1e-6, Vec3::zeros());
+    let p = params(
+        hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero),
+        mats,
+        1e-6,
+        Vec3::zeros(),
+    );
     let mut particles = ParticleSet::new();
-    particles.add_sphere(SphereSpec::at_rest(Vec3::new(0.0, 0.0, 1.0), PAPER_RADIUS, PAPER_DENSITY, 0));
+    particles.add_sphere(SphereSpec::at_rest(
+        Vec3::new(0.0, 0.0, 1.0),
+        PAPER_RADIUS,
+        PAPER_DENSITY,
+        0,
+    ));
     let mut fast = SphereSpec::at_rest(Vec3::new(0.0, 0.0, 2.0), PAPER_RADIUS, PAPER_DENSITY, 0);
     fast.velocity = Vec3::new(0.0, 0.0, 500.0);
     let id = particles.add_sphere(fast);
     let mut state = DemState::new(particles);
     match DemPipeline::new().step(&mut state, &floor(), &p) {
-        Err(DemError::AbsurdSpeed { id: got, speed_m_s, .. }) => {
+        Err(DemError::AbsurdSpeed {
+            id: got, speed_m_s, ..
+        }) => {
             assert_eq!(got, id);
             assert!((speed_m_s - 500.0).abs() < 1e-6);
         }
         other => panic!("expected AbsurdSpeed, got {other:?}"),
     }
     let mut particles = ParticleSet::new();
-    particles.add_sphere(SphereSpec::at_rest(Vec3::new(0.0, 0.0, 1.0), PAPER_RADIUS, PAPER_DENSITY, 0));
-    let mut bad = SphereSpec::at_rest(Vec3::new(0.0, 0.0, 0.5 * PAPER_RADIUS), PAPER_RADIUS, PAPER_DENSITY, 0);
+    particles.add_sphere(SphereSpec::at_rest(
+        Vec3::new(0.0, 0.0, 1.0),
+        PAPER_RADIUS,
+        PAPER_DENSITY,
+        0,
+    ));
+    let mut bad = SphereSpec::at_rest(
+        Vec3::new(0.0, 0.0, 0.5 * PAPER_RADIUS),
+        PAPER_RADIUS,
+        PAPER_DENSITY,
+        0,
+    );
     bad.velocity = Vec3::new(f64::NAN, 0.0, 0.0);
     let id = particles.add_sphere(bad);
     let mut state = DemState::new(particles);
-    let err = DemPipeline::new().step(&mut state, &floor(), &p).unwrap_err();
+    let err = DemPipeline::new()
+        .step(&mut state, &floor(), &p)
+        .unwrap_err();
     eprintln!("{err}");
     assert!(matches!(err, DemError::NonFiniteForce { id: got, .. } if got == id));
 }
@@ -847,14 +1192,29 @@ fn size_sampling_follows_the_requested_distribution() {
     assert!(d.iter().all(|&x| (a..=b).contains(&x)));
     let mean = d.iter().sum::<f64>() / n as f64;
     let se = (b - a) / (12.0 * n as f64).sqrt();
-    eprintln!("sizes by number: mean {:.3} um, expected {:.3} um (se {:.3} um)", mean * 1e6, 0.5 * (a + b) * 1e6, se * 1e6);
+    eprintln!(
+        "sizes by number: mean {:.3} um, expected {:.3} um (se {:.3} um)",
+        mean * 1e6,
+        0.5 * (a + b) * 1e6,
+        se * 1e6
+    );
     assert!((mean - 0.5 * (a + b)).abs() < 4.0 * se);
-    let by_mass = SizeDistribution { weighting: SizeWeighting::ByMass, ..by_number };
+    let by_mass = SizeDistribution {
+        weighting: SizeWeighting::ByMass,
+        ..by_number
+    };
     let d: Vec<f64> = (0..n).map(|_| by_mass.sample(&mut rng)).collect();
     assert!(d.iter().all(|&x| (a..=b).contains(&x)));
     let total: f64 = d.iter().map(|x| x.powi(3)).sum();
-    let below: f64 = d.iter().filter(|&&x| x < 0.5 * (a + b)).map(|x| x.powi(3)).sum();
-    eprintln!("sizes by mass: mass fraction below the mid diameter {:.4}", below / total);
+    let below: f64 = d
+        .iter()
+        .filter(|&&x| x < 0.5 * (a + b))
+        .map(|x| x.powi(3))
+        .sum();
+    eprintln!(
+        "sizes by mass: mass fraction below the mid diameter {:.4}",
+        below / total
+    );
     assert!((below / total - 0.5).abs() < 0.02);
     // A 10 mg dose: its count must match the mean particle mass of the distribution,
     // N = M / (ρ π/6 E[d³]), with E[d³] = (b⁴ - a⁴) / (4 (b - a)) by number and
@@ -865,7 +1225,11 @@ fn size_sampling_follows_the_requested_distribution() {
     ] {
         let dose = dist.sample_mass(&mut SplitMix64::new(1), PAPER_DENSITY, 10e-6);
         let expected = 10e-6 / (PAPER_DENSITY * std::f64::consts::PI / 6.0 * mean_d3);
-        eprintln!("10 mg dose {:?}: {} particles, expected {expected:.0}", dist.weighting, dose.len());
+        eprintln!(
+            "10 mg dose {:?}: {} particles, expected {expected:.0}",
+            dist.weighting,
+            dose.len()
+        );
         assert!((dose.len() as f64 / expected - 1.0).abs() < 0.05);
     }
 }
@@ -878,17 +1242,43 @@ fn size_sampling_follows_the_requested_distribution() {
 #[test]
 #[ignore]
 fn bench_dense_box_particle_steps_per_second() {
-    let n: usize = std::env::var("DEM_BENCH_N").ok().and_then(|s| s.parse().ok()).unwrap_or(10_000);
-    let steps: usize = std::env::var("DEM_BENCH_STEPS").ok().and_then(|s| s.parse().ok()).unwrap_or(1000);
+    let n: usize = std::env::var("DEM_BENCH_N")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(10_000);
+    let steps: usize = std::env::var("DEM_BENCH_STEPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1000);
     let t0 = std::time::Instant::now();
     let (state, walls, params) = dpisim::dem::bench::settled_bed_scene(n, 3).unwrap();
-    let vmax = state.particles.velocity.iter().map(|v| v.norm()).fold(0.0, f64::max);
-    let top = state.particles.position.iter().zip(&state.particles.radius).map(|(x, r)| x.z + r).fold(0.0, f64::max);
-    eprintln!("settling {n} particles (9000 steps) took {:.1} s; max speed after {vmax:.3e} m/s, bed top {:.3} mm", t0.elapsed().as_secs_f64(), top * 1e3);
+    let vmax = state
+        .particles
+        .velocity
+        .iter()
+        .map(|v| v.norm())
+        .fold(0.0, f64::max);
+    let top = state
+        .particles
+        .position
+        .iter()
+        .zip(&state.particles.radius)
+        .map(|(x, r)| x.z + r)
+        .fold(0.0, f64::max);
+    eprintln!(
+        "settling {n} particles (9000 steps) took {:.1} s; max speed after {vmax:.3e} m/s, bed top {:.3} mm",
+        t0.elapsed().as_secs_f64(),
+        top * 1e3
+    );
     for threads in [1, 2] {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
         let mut s = state.clone();
-        let r = pool.install(|| dpisim::dem::bench::run_steps(&mut s, &walls, &params, steps)).unwrap();
+        let r = pool
+            .install(|| dpisim::dem::bench::run_steps(&mut s, &walls, &params, steps))
+            .unwrap();
         eprintln!(
             "settled bed N = {n}, {threads} thread(s): {:.3e} particle-steps/s ({steps} steps in {:.2} s, dt {:.2e} s, {:.2} contacts/particle)",
             r.particle_steps_per_second, r.wall_time_s, r.dt_s, r.mean_contacts_per_particle
@@ -913,20 +1303,42 @@ fn sdf_plane_wall_matches_builtin_plane_bitwise() {
     let n = Vec3::new(0.3, 0.0, 1.0).normalize();
     let mut builtin = WallSet::new();
     // The variant directly: `WallShape::plane` would normalise n again (last-bit changes).
-    builtin.push(WallShape::Plane { point: Vec3::zeros(), normal: n }, 1);
+    builtin.push(
+        WallShape::Plane {
+            point: Vec3::zeros(),
+            normal: n,
+        },
+        1,
+    );
     let mut sdf = WallSet::new();
-    sdf.push(WallShape::Sdf(std::sync::Arc::new(move |p: &Vec3| (p.dot(&n), n))), 1);
-    let p = params(hertz_model(RollingModel::Cdt, NormalAttraction::ClippedAtZero), mats.clone(), recommended_dt(&mats), Vec3::new(0.0, 0.0, -G));
+    sdf.push(
+        WallShape::Sdf(std::sync::Arc::new(move |p: &Vec3| (p.dot(&n), n))),
+        1,
+    );
+    let p = params(
+        hertz_model(RollingModel::Cdt, NormalAttraction::ClippedAtZero),
+        mats.clone(),
+        recommended_dt(&mats),
+        Vec3::new(0.0, 0.0, -G),
+    );
     let run = |walls: &WallSet| {
         let mut particles = ParticleSet::new();
-        let mut s = SphereSpec::at_rest(Vec3::new(0.0, 0.0, 2.0 * PAPER_RADIUS), PAPER_RADIUS, PAPER_DENSITY, 0);
+        let mut s = SphereSpec::at_rest(
+            Vec3::new(0.0, 0.0, 2.0 * PAPER_RADIUS),
+            PAPER_RADIUS,
+            PAPER_DENSITY,
+            0,
+        );
         s.velocity = Vec3::new(0.2, 0.1, -0.05);
         particles.add_sphere(s);
         let mut state = DemState::new(particles);
         let mut pipeline = DemPipeline::new();
         let mut wall_contacts = 0;
         for _ in 0..10000 {
-            wall_contacts += pipeline.step(&mut state, walls, &p).unwrap().particle_wall_contacts;
+            wall_contacts += pipeline
+                .step(&mut state, walls, &p)
+                .unwrap()
+                .particle_wall_contacts;
         }
         (state, wall_contacts)
     };
@@ -951,14 +1363,24 @@ fn sphere_rolling_in_spherical_bowl_has_rolling_pendulum_period() {
         })),
         1,
     );
-    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats.clone(), recommended_dt(&mats), Vec3::new(0.0, 0.0, -G));
+    let p = params(
+        hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero),
+        mats.clone(),
+        recommended_dt(&mats),
+        Vec3::new(0.0, 0.0, -G),
+    );
     let m = mass_of(r, PAPER_DENSITY);
     let k = 4.0 / 3.0 * mats.pair(0, 1).effective_young_modulus_pa * r.sqrt();
     let delta = (m * G / k).powf(2.0 / 3.0);
     let theta0: f64 = 0.04;
     let arm = bowl - r + delta;
     let mut particles = ParticleSet::new();
-    particles.add_sphere(SphereSpec::at_rest(centre + Vec3::new(arm * theta0.sin(), 0.0, -arm * theta0.cos()), r, PAPER_DENSITY, 0));
+    particles.add_sphere(SphereSpec::at_rest(
+        centre + Vec3::new(arm * theta0.sin(), 0.0, -arm * theta0.cos()),
+        r,
+        PAPER_DENSITY,
+        0,
+    ));
     let mut state = DemState::new(particles);
     let mut pipeline = DemPipeline::new();
     let period = 2.0 * std::f64::consts::PI * (7.0 * (bowl - r) / (5.0 * G)).sqrt();
@@ -976,7 +1398,9 @@ fn sphere_rolling_in_spherical_bowl_has_rolling_pendulum_period() {
     assert!(crossings.len() >= 4, "the sphere must oscillate");
     let measured = crossings[3] - crossings[1];
     let err = measured / period - 1.0;
-    eprintln!("bowl: rolling pendulum period {measured:.5} s, analytic {period:.5} s, err {err:+.2e}");
+    eprintln!(
+        "bowl: rolling pendulum period {measured:.5} s, analytic {period:.5} s, err {err:+.2e}"
+    );
     assert!(err.abs() < 0.01);
 }
 
@@ -996,16 +1420,25 @@ fn hooke_contact_restitution_and_duration_match_linear_oscillator() {
         let e_eff = mats.pair(0, 1).effective_young_modulus_pa;
         let m = mass_of(PAPER_RADIUS, PAPER_DENSITY);
         let sr = PAPER_RADIUS.sqrt();
-        let k = 16.0 / 15.0 * sr * e_eff * (15.0 * m * v_char * v_char / (16.0 * sr * e_eff)).powf(0.2);
+        let k =
+            16.0 / 15.0 * sr * e_eff * (15.0 * m * v_char * v_char / (16.0 * sr * e_eff)).powf(0.2);
         let ln_e = e.ln();
         let gamma = (4.0 * m * k / (1.0 + (std::f64::consts::PI / ln_e).powi(2))).sqrt();
         let t_c = std::f64::consts::PI / (k / m - (gamma / (2.0 * m)).powi(2)).sqrt();
         let model = ContactModel {
-            normal: NormalModel::Hooke { characteristic_speed_m_s: v_char },
+            normal: NormalModel::Hooke {
+                characteristic_speed_m_s: v_char,
+            },
             ..hertz_model(RollingModel::None, NormalAttraction::Allowed)
         };
         let p = params(model, mats, t_c / 100.0, Vec3::zeros());
-        let imp = wall_impact(&p, PAPER_RADIUS, PAPER_DENSITY, Vec3::new(0.0, 0.0, -0.7), Vec3::zeros());
+        let imp = wall_impact(
+            &p,
+            PAPER_RADIUS,
+            PAPER_DENSITY,
+            Vec3::new(0.0, 0.0, -0.7),
+            Vec3::zeros(),
+        );
         let err_e = imp.velocity_after.z / 0.7 / e - 1.0;
         let err_t = imp.contact_time / t_c - 1.0;
         eprintln!("hooke e {e}: restitution err {err_e:+.2e}, contact time err {err_t:+.2e}");
@@ -1023,12 +1456,30 @@ fn time_step_check_refuses_too_large_step_with_rayleigh_time() {
     let mats = paper_table(props(0.5, 0.8, 0.8));
     let mut particles = ParticleSet::new();
     for (k, d) in [212e-6, 355e-6].into_iter().enumerate() {
-        particles.add_sphere(SphereSpec::at_rest(Vec3::new(k as f64 * 1e-3, 0.0, 1e-3), 0.5 * d, PAPER_DENSITY, 0));
+        particles.add_sphere(SphereSpec::at_rest(
+            Vec3::new(k as f64 * 1e-3, 0.0, 1e-3),
+            0.5 * d,
+            PAPER_DENSITY,
+            0,
+        ));
     }
-    let mut p = params(ContactModel::default(), mats, 0.2e-6, Vec3::new(0.0, 0.0, -G));
+    let mut p = params(
+        ContactModel::default(),
+        mats,
+        0.2e-6,
+        Vec3::new(0.0, 0.0, -G),
+    );
     let est = check_time_step(&particles, &floor(), &p, 10.0, 0.2).unwrap();
-    eprintln!("paper scene: Rayleigh {:.3e} s, Hertz {:.3e} s at 10 m/s, recommended {:.3e} s", est.rayleigh_time_s, est.hertz_time_s, est.recommended_dt_s);
-    assert!((est.rayleigh_time_s / rayleigh_time_s(106e-6, PAPER_DENSITY, p.materials.material(0)) - 1.0).abs() < 1e-12);
+    eprintln!(
+        "paper scene: Rayleigh {:.3e} s, Hertz {:.3e} s at 10 m/s, recommended {:.3e} s",
+        est.rayleigh_time_s, est.hertz_time_s, est.recommended_dt_s
+    );
+    assert!(
+        (est.rayleigh_time_s / rayleigh_time_s(106e-6, PAPER_DENSITY, p.materials.material(0))
+            - 1.0)
+            .abs()
+            < 1e-12
+    );
     p.dt_s = 10e-6;
     let err = check_time_step(&particles, &floor(), &p, 10.0, 0.2).unwrap_err();
     let msg = err.to_string();
@@ -1047,14 +1498,29 @@ fn time_step_check_refuses_too_large_step_with_rayleigh_time() {
 #[test]
 fn removing_particles_keeps_history_of_the_others() {
     let mats = paper_table(props(0.5, 0.5, 0.0));
-    let p = params(hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero), mats.clone(), recommended_dt(&mats), Vec3::new(0.3, 0.0, -G));
+    let p = params(
+        hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero),
+        mats.clone(),
+        recommended_dt(&mats),
+        Vec3::new(0.3, 0.0, -G),
+    );
     // A lone sphere far away (id 0), then a column of two spheres on the floor (ids 1, 2) pressed
     // by gravity, which has a small x component so that the pair carries a tangential spring.
     let scene = || {
         let mut particles = ParticleSet::new();
-        particles.add_sphere(SphereSpec::at_rest(Vec3::new(-3e-3, 0.0, PAPER_RADIUS), PAPER_RADIUS, PAPER_DENSITY, 0));
+        particles.add_sphere(SphereSpec::at_rest(
+            Vec3::new(-3e-3, 0.0, PAPER_RADIUS),
+            PAPER_RADIUS,
+            PAPER_DENSITY,
+            0,
+        ));
         for z in [PAPER_RADIUS, 3.0 * PAPER_RADIUS] {
-            particles.add_sphere(SphereSpec::at_rest(Vec3::new(0.0, 0.0, z), PAPER_RADIUS, PAPER_DENSITY, 0));
+            particles.add_sphere(SphereSpec::at_rest(
+                Vec3::new(0.0, 0.0, z),
+                PAPER_RADIUS,
+                PAPER_DENSITY,
+                0,
+            ));
         }
         DemState::new(particles)
     };
@@ -1064,7 +1530,14 @@ fn removing_particles_keeps_history_of_the_others() {
         pa.step(&mut a, &floor(), &p).unwrap();
         pb.step(&mut b, &floor(), &p).unwrap();
     }
-    assert!(a.history.particle_pair(1, 2).expect("1 and 2 touch").shear_displacement.norm() > 0.0);
+    assert!(
+        a.history
+            .particle_pair(1, 2)
+            .expect("1 and 2 touch")
+            .shear_displacement
+            .norm()
+            > 0.0
+    );
     a.particles.retain(|i| i != 0);
     assert_eq!(a.particles.id, vec![1, 2]);
     assert_eq!(a.particles.index_of(2), Some(1));
@@ -1074,8 +1547,14 @@ fn removing_particles_keeps_history_of_the_others() {
     }
     assert_eq!(a.history.particle_pair(1, 2), b.history.particle_pair(1, 2));
     for id in [1, 2] {
-        let (ia, ib) = (a.particles.index_of(id).unwrap(), b.particles.index_of(id).unwrap());
+        let (ia, ib) = (
+            a.particles.index_of(id).unwrap(),
+            b.particles.index_of(id).unwrap(),
+        );
         assert_eq!(a.particles.position[ia], b.particles.position[ib]);
-        assert_eq!(a.particles.angular_velocity[ia], b.particles.angular_velocity[ib]);
+        assert_eq!(
+            a.particles.angular_velocity[ia],
+            b.particles.angular_velocity[ib]
+        );
     }
 }

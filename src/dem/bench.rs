@@ -5,13 +5,13 @@
 
 use std::time::Instant;
 
+use super::DemError;
 use super::contact::*;
 use super::particles::{ParticleSet, SphereSpec};
 use super::pipeline::{DemParams, DemPipeline, DemState};
 use super::sizes::{SizeDistribution, SplitMix64};
 use super::timestep::estimate_time_step;
 use super::walls::WallSet;
-use super::DemError;
 use crate::Vec3;
 
 /// Result of [`run_steps`].
@@ -37,8 +37,14 @@ pub fn paper_materials() -> MaterialTable {
     };
     MaterialTable::new(
         vec![
-            Material { young_modulus_pa: 5e6, poisson_ratio: 0.45 },
-            Material { young_modulus_pa: 10e6, poisson_ratio: 0.45 },
+            Material {
+                young_modulus_pa: 5e6,
+                poisson_ratio: 0.45,
+            },
+            Material {
+                young_modulus_pa: 10e6,
+                poisson_ratio: 0.45,
+            },
         ],
         &[(0, 0, props), (0, 1, props), (1, 1, props)],
     )
@@ -73,7 +79,12 @@ pub fn settled_bed_scene(n: usize, seed: u64) -> Result<(DemState, WallSet, DemP
     Ok((state, walls, params))
 }
 
-fn lattice_scene(n: usize, sites: [usize; 3], speed_m_s: f64, seed: u64) -> (DemState, WallSet, DemParams) {
+fn lattice_scene(
+    n: usize,
+    sites: [usize; 3],
+    speed_m_s: f64,
+    seed: u64,
+) -> (DemState, WallSet, DemParams) {
     let density = 1525.0;
     let sizes = SizeDistribution::default();
     let mut rng = SplitMix64::new(seed);
@@ -86,7 +97,11 @@ fn lattice_scene(n: usize, sites: [usize; 3], speed_m_s: f64, seed: u64) -> (Dem
                     break 'fill;
                 }
                 let pos = Vec3::new(x as f64 + 0.5, y as f64 + 0.5, z as f64 + 0.5) * spacing;
-                let mut dir = Vec3::new(rng.next_f64() - 0.5, rng.next_f64() - 0.5, rng.next_f64() - 0.5);
+                let mut dir = Vec3::new(
+                    rng.next_f64() - 0.5,
+                    rng.next_f64() - 0.5,
+                    rng.next_f64() - 0.5,
+                );
                 if dir.norm() == 0.0 {
                     dir = Vec3::x();
                 }
@@ -99,20 +114,40 @@ fn lattice_scene(n: usize, sites: [usize; 3], speed_m_s: f64, seed: u64) -> (Dem
     let hi = Vec3::new(sites[0] as f64, sites[1] as f64, sites[2] as f64) * spacing;
     let walls = WallSet::closed_box(Vec3::zeros(), hi, 1);
     let materials = paper_materials();
-    let est = estimate_time_step(&materials, 0, 1, 0.5 * sizes.min_diameter_m, density, 2.0, 0.2);
-    let mut params = DemParams::new(est.recommended_dt_s, Vec3::new(0.0, 0.0, -9.81), ContactModel::default(), materials);
+    let est = estimate_time_step(
+        &materials,
+        0,
+        1,
+        0.5 * sizes.min_diameter_m,
+        density,
+        2.0,
+        0.2,
+    );
+    let mut params = DemParams::new(
+        est.recommended_dt_s,
+        Vec3::new(0.0, 0.0, -9.81),
+        ContactModel::default(),
+        materials,
+    );
     params.max_speed_m_s = 50.0;
     (DemState::new(particles), walls, params)
 }
 
 /// Times `steps` steps of a scene (in the current rayon pool).
-pub fn run_steps(state: &mut DemState, walls: &WallSet, params: &DemParams, steps: usize) -> Result<BenchResult, DemError> {
+pub fn run_steps(
+    state: &mut DemState,
+    walls: &WallSet,
+    params: &DemParams,
+    steps: usize,
+) -> Result<BenchResult, DemError> {
     let n = state.particles.len();
     let mut pipeline = DemPipeline::new();
     let mut contacts = 0usize;
     let t0 = Instant::now();
     for _ in 0..steps {
-        contacts += pipeline.step(state, walls, params)?.particle_particle_contacts;
+        contacts += pipeline
+            .step(state, walls, params)?
+            .particle_particle_contacts;
     }
     let wall = t0.elapsed().as_secs_f64();
     Ok(BenchResult {

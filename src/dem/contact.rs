@@ -101,7 +101,12 @@ pub enum MaterialError {
     #[error("materials ({a}, {b}): restitution must lie in [0, 1], found {value}")]
     Restitution { a: usize, b: usize, value: f64 },
     #[error("materials ({a}, {b}): {what} must be finite and non-negative, found {value}")]
-    Negative { a: usize, b: usize, what: &'static str, value: f64 },
+    Negative {
+        a: usize,
+        b: usize,
+        what: &'static str,
+        value: f64,
+    },
     #[error("materials ({a}, {b}): no interaction properties given for this pair")]
     MissingPair { a: usize, b: usize },
 }
@@ -125,10 +130,16 @@ impl MaterialTable {
     ) -> Result<Self, MaterialError> {
         for (index, m) in materials.iter().enumerate() {
             if !(m.young_modulus_pa.is_finite() && m.young_modulus_pa > 0.0) {
-                return Err(MaterialError::YoungModulus { index, value: m.young_modulus_pa });
+                return Err(MaterialError::YoungModulus {
+                    index,
+                    value: m.young_modulus_pa,
+                });
             }
             if !(m.poisson_ratio > -1.0 && m.poisson_ratio <= 0.5) {
-                return Err(MaterialError::PoissonRatio { index, value: m.poisson_ratio });
+                return Err(MaterialError::PoissonRatio {
+                    index,
+                    value: m.poisson_ratio,
+                });
             }
         }
         let n = materials.len();
@@ -138,12 +149,19 @@ impl MaterialTable {
                 return Err(MaterialError::MissingPair { a, b });
             }
             if !(0.0..=1.0).contains(&p.restitution) {
-                return Err(MaterialError::Restitution { a, b, value: p.restitution });
+                return Err(MaterialError::Restitution {
+                    a,
+                    b,
+                    value: p.restitution,
+                });
             }
             for (what, value) in [
                 ("sliding_friction", p.sliding_friction),
                 ("rolling_friction", p.rolling_friction),
-                ("cohesion_energy_density_j_m3", p.cohesion_energy_density_j_m3),
+                (
+                    "cohesion_energy_density_j_m3",
+                    p.cohesion_energy_density_j_m3,
+                ),
             ] {
                 if !(value.is_finite() && value >= 0.0) {
                     return Err(MaterialError::Negative { a, b, what, value });
@@ -152,7 +170,8 @@ impl MaterialTable {
             let (ma, mb) = (materials[a], materials[b]);
             let inv_e = (1.0 - ma.poisson_ratio.powi(2)) / ma.young_modulus_pa
                 + (1.0 - mb.poisson_ratio.powi(2)) / mb.young_modulus_pa;
-            let inv_g = 2.0 * (2.0 - ma.poisson_ratio) * (1.0 + ma.poisson_ratio) / ma.young_modulus_pa
+            let inv_g = 2.0 * (2.0 - ma.poisson_ratio) * (1.0 + ma.poisson_ratio)
+                / ma.young_modulus_pa
                 + 2.0 * (2.0 - mb.poisson_ratio) * (1.0 + mb.poisson_ratio) / mb.young_modulus_pa;
             let ln_e = p.restitution.ln();
             let (beta, pi_ln_sq) = if p.restitution <= 0.0 {
@@ -179,7 +198,10 @@ impl MaterialTable {
                 full.push(pairs[a * n + b].ok_or(MaterialError::MissingPair { a, b })?);
             }
         }
-        Ok(Self { materials, pairs: full })
+        Ok(Self {
+            materials,
+            pairs: full,
+        })
     }
 
     pub fn len(&self) -> usize {
@@ -205,7 +227,9 @@ impl MaterialTable {
 pub enum NormalModel {
     Hertz,
     /// Linear spring; stiffness from a characteristic impact speed (LIGGGHTS `hooke`).
-    Hooke { characteristic_speed_m_s: f64 },
+    Hooke {
+        characteristic_speed_m_s: f64,
+    },
 }
 
 /// Normal and tangential damping. One law for now (the slot exists so that the case file names it).
@@ -410,7 +434,9 @@ impl NormalLaw for HookeLaw {
         let e_star = c.effective_young_modulus_pa;
         let sqrt_r = g.r_eff.sqrt();
         let v = self.characteristic_speed_m_s;
-        let k_n = 16.0 / 15.0 * sqrt_r * e_star
+        let k_n = 16.0 / 15.0
+            * sqrt_r
+            * e_star
             * (15.0 * g.m_eff * v * v / (16.0 * sqrt_r * e_star)).powf(0.2);
         let gamma = (4.0 * g.m_eff * k_n / (1.0 + c.hooke_pi_over_ln_e_sq)).sqrt();
         NormalResponse {
@@ -501,7 +527,11 @@ impl RollingLaw for EpsdRolling {
         let limit = mu_r * g.r_eff * normal_force.abs();
         let spring_len = spring.norm();
         if spring_len > limit {
-            spring *= if spring_len > 0.0 { limit / spring_len } else { 0.0 };
+            spring *= if spring_len > 0.0 {
+                limit / spring_len
+            } else {
+                0.0
+            };
             state.rolling_spring_torque = spring;
             spring
         } else {
@@ -576,7 +606,9 @@ impl<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw> Kernel<N, R,
         let n = g.normal;
         let resp = self.normal.response(c, g);
         let v_n = k.velocity_rel_pred.dot(&n);
-        let f_n = self.attraction.limit(resp.elastic_force - resp.damping_normal * v_n);
+        let f_n = self
+            .attraction
+            .limit(resp.elastic_force - resp.damping_normal * v_n);
 
         // Relative velocity of the contact points: i's point at -lever_i n, j's at +lever_j n.
         let contact_velocity = |v: &Vec3, wi: &Vec3, wj: &Vec3| {
@@ -641,6 +673,11 @@ impl<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw> Kernel<N, R,
         torque_i += m_r;
         torque_j -= m_r;
 
-        ContactForces { force_i, torque_i, torque_j, approach_speed: -v_n }
+        ContactForces {
+            force_i,
+            torque_i,
+            torque_j,
+            approach_speed: -v_n,
+        }
     }
 }

@@ -41,5 +41,8 @@ pub use particles::{ParticleId, ParticleSet, SphereSpec};
 pub use pipeline::{ContactHistory, DemError, DemParams, DemPipeline, DemState, StepInfo};
 pub use sizes::{SizeDistribution, SizeWeighting, SplitMix64};
 pub use stats::{CollisionStatistics, ImpactTally};
-pub use timestep::{check_time_step, estimate_time_step, hertz_contact_time_s, hertz_max_overlap_m, rayleigh_time_s, TimeStepEstimate};
+pub use timestep::{
+    TimeStepEstimate, check_time_step, estimate_time_step, hertz_contact_time_s,
+    hertz_max_overlap_m, rayleigh_time_s,
+};
 pub use walls::{Wall, WallSdf, WallSet, WallShape};

@@ -97,7 +97,8 @@ impl ParticleSet {
         self.torque.push(Vec3::zeros());
         self.radius.push(spec.radius_m);
         self.mass.push(mass);
-        self.moment_of_inertia.push(0.4 * mass * spec.radius_m * spec.radius_m);
+        self.moment_of_inertia
+            .push(0.4 * mass * spec.radius_m * spec.radius_m);
         self.material.push(spec.material);
         self.forces_stale = true;
         id

@@ -87,7 +87,10 @@ pub struct DemState {
 
 impl DemState {
     pub fn new(particles: ParticleSet) -> Self {
-        Self { particles, ..Self::default() }
+        Self {
+            particles,
+            ..Self::default()
+        }
     }
 }
 
@@ -107,8 +110,20 @@ pub struct DemParams {
 
 impl DemParams {
     /// Defaults: no gravity change from the given one, `max_speed_m_s` = 100, skin 0.1 diameter.
-    pub fn new(dt_s: f64, gravity_m_s2: Vec3, model: ContactModel, materials: MaterialTable) -> Self {
-        Self { dt_s, gravity_m_s2, model, materials, max_speed_m_s: 100.0, neighbour_skin_fraction: 0.1 }
+    pub fn new(
+        dt_s: f64,
+        gravity_m_s2: Vec3,
+        model: ContactModel,
+        materials: MaterialTable,
+    ) -> Self {
+        Self {
+            dt_s,
+            gravity_m_s2,
+            model,
+            materials,
+            max_speed_m_s: 100.0,
+            neighbour_skin_fraction: 0.1,
+        }
     }
 }
 
@@ -130,17 +145,44 @@ pub struct StepInfo {
 #[derive(Debug, Error, PartialEq)]
 pub enum DemError {
     #[error("non-finite force or torque on particle {id} at ({:.6e}, {:.6e}, {:.6e}) m, t = {time_s:.9e} s", position.x, position.y, position.z)]
-    NonFiniteForce { id: ParticleId, position: Vec3, time_s: f64 },
+    NonFiniteForce {
+        id: ParticleId,
+        position: Vec3,
+        time_s: f64,
+    },
     #[error("particle {id} at ({:.6e}, {:.6e}, {:.6e}) m moves at {speed_m_s:.3e} m/s (limit {limit_m_s} m/s), t = {time_s:.9e} s", position.x, position.y, position.z)]
-    AbsurdSpeed { id: ParticleId, position: Vec3, speed_m_s: f64, limit_m_s: f64, time_s: f64 },
-    #[error("time step {dt_s:.3e} s is too large for the materials: Rayleigh time {rayleigh_time_s:.3e} s, Hertz time {hertz_time_s:.3e} s, allowed {max_fraction} of the smaller")]
-    TimeStepTooLarge { dt_s: f64, rayleigh_time_s: f64, hertz_time_s: f64, max_fraction: f64 },
+    AbsurdSpeed {
+        id: ParticleId,
+        position: Vec3,
+        speed_m_s: f64,
+        limit_m_s: f64,
+        time_s: f64,
+    },
+    #[error(
+        "time step {dt_s:.3e} s is too large for the materials: Rayleigh time {rayleigh_time_s:.3e} s, Hertz time {hertz_time_s:.3e} s, allowed {max_fraction} of the smaller"
+    )]
+    TimeStepTooLarge {
+        dt_s: f64,
+        rayleigh_time_s: f64,
+        hertz_time_s: f64,
+        max_fraction: f64,
+    },
     #[error("time step must be positive and finite, found {dt_s} s")]
     InvalidTimeStep { dt_s: f64 },
     #[error("particle {id} has material {material}, the table has {materials} materials")]
-    UnknownMaterial { id: ParticleId, material: usize, materials: usize },
-    #[error("particles spread over {extent_m:?} m need {cells} neighbour cells (limit {limit}); a particle has escaped the domain")]
-    DomainTooLarge { extent_m: [f64; 3], cells: usize, limit: usize },
+    UnknownMaterial {
+        id: ParticleId,
+        material: usize,
+        materials: usize,
+    },
+    #[error(
+        "particles spread over {extent_m:?} m need {cells} neighbour cells (limit {limit}); a particle has escaped the domain"
+    )]
+    DomainTooLarge {
+        extent_m: [f64; 3],
+        cells: usize,
+        limit: usize,
+    },
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -198,12 +240,20 @@ impl CellGrid {
         let limit = 64 * n + (1 << 22);
         for a in 0..3 {
             let d = (extent[a] * self.inv_cell).floor();
-            let d = if d.is_finite() && d < 1e12 { d as usize + 1 } else { usize::MAX / 4 };
+            let d = if d.is_finite() && d < 1e12 {
+                d as usize + 1
+            } else {
+                usize::MAX / 4
+            };
             self.dims[a] = d;
             total = total.saturating_mul(d);
         }
         if total > limit {
-            return Err(DemError::DomainTooLarge { extent_m: [extent.x, extent.y, extent.z], cells: total, limit });
+            return Err(DemError::DomainTooLarge {
+                extent_m: [extent.x, extent.y, extent.z],
+                cells: total,
+                limit,
+            });
         }
         self.cell_start.clear();
         self.cell_start.resize(total + 1, 0);
@@ -294,32 +344,36 @@ impl NeighbourList {
 
     fn build(&mut self, particles: &ParticleSet, skin_m: f64) -> Result<(), DemError> {
         let n = particles.len();
-        self.grid.build(particles, 2.0 * particles.max_radius() + skin_m)?;
+        self.grid
+            .build(particles, 2.0 * particles.max_radius() + skin_m)?;
         let n_chunks = n.div_ceil(CHUNK);
         if self.chunk_lists.len() < n_chunks {
             self.chunk_lists.resize_with(n_chunks, Default::default);
         }
         let grid = &self.grid;
-        self.chunk_lists[..n_chunks].par_iter_mut().enumerate().for_each(|(c, (counts, list))| {
-            counts.clear();
-            list.clear();
-            let mut candidates = Vec::new();
-            for i in c * CHUNK..((c + 1) * CHUNK).min(n) {
-                let xi = particles.position[i];
-                let ri = particles.radius[i];
-                candidates.clear();
-                grid.candidates(i, &xi, &mut candidates);
-                candidates.sort_unstable();
-                let before = list.len();
-                for &j in &candidates {
-                    let reach = ri + particles.radius[j] + skin_m;
-                    if (xi - particles.position[j]).norm_squared() < reach * reach {
-                        list.push(j);
+        self.chunk_lists[..n_chunks]
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(c, (counts, list))| {
+                counts.clear();
+                list.clear();
+                let mut candidates = Vec::new();
+                for i in c * CHUNK..((c + 1) * CHUNK).min(n) {
+                    let xi = particles.position[i];
+                    let ri = particles.radius[i];
+                    candidates.clear();
+                    grid.candidates(i, &xi, &mut candidates);
+                    candidates.sort_unstable();
+                    let before = list.len();
+                    for &j in &candidates {
+                        let reach = ri + particles.radius[j] + skin_m;
+                        if (xi - particles.position[j]).norm_squared() < reach * reach {
+                            list.push(j);
+                        }
                     }
+                    counts.push(list.len() - before);
                 }
-                counts.push(list.len() - before);
-            }
-        });
+            });
         self.offsets.clear();
         self.offsets.push(0);
         self.neighbours.clear();
@@ -331,7 +385,8 @@ impl NeighbourList {
             self.neighbours.extend_from_slice(list);
         }
         self.reference_positions.clear();
-        self.reference_positions.extend_from_slice(&particles.position);
+        self.reference_positions
+            .extend_from_slice(&particles.position);
         self.ids.clear();
         self.ids.extend_from_slice(&particles.id);
         self.skin_m = skin_m;
@@ -371,12 +426,22 @@ impl DemPipeline {
 
     /// Advances the state by `params.dt_s`. On error the state is left as it was at the failing
     /// evaluation, for inspection.
-    pub fn step(&mut self, state: &mut DemState, walls: &WallSet, params: &DemParams) -> Result<StepInfo, DemError> {
+    pub fn step(
+        &mut self,
+        state: &mut DemState,
+        walls: &WallSet,
+        params: &DemParams,
+    ) -> Result<StepInfo, DemError> {
         let dt = params.dt_s;
         if !(dt.is_finite() && dt > 0.0) {
             return Err(DemError::InvalidTimeStep { dt_s: dt });
         }
-        if let Some(i) = state.particles.material.iter().position(|&m| m >= params.materials.len()) {
+        if let Some(i) = state
+            .particles
+            .material
+            .iter()
+            .position(|&m| m >= params.materials.len())
+        {
             return Err(DemError::UnknownMaterial {
                 id: state.particles.id[i],
                 material: state.particles.material[i],
@@ -390,7 +455,10 @@ impl DemPipeline {
         half_kick(&mut state.particles, dt);
         {
             let p = &mut state.particles;
-            p.position.par_iter_mut().zip(p.velocity.par_iter()).for_each(|(x, v)| *x += v * dt);
+            p.position
+                .par_iter_mut()
+                .zip(p.velocity.par_iter())
+                .for_each(|(x, v)| *x += v * dt);
         }
         let mut info = self.compute_forces(state, walls, params, dt, true)?;
         half_kick(&mut state.particles, dt);
@@ -399,7 +467,10 @@ impl DemPipeline {
         info.time_s = state.time_s;
         let p = &state.particles;
         let limit2 = params.max_speed_m_s * params.max_speed_m_s;
-        if let Some(i) = p.velocity.iter().position(|v| !(v.norm_squared() <= limit2)) {
+        if let Some(i) = p.velocity.iter().position(|v| {
+            let s = v.norm_squared();
+            s.is_nan() || s > limit2
+        }) {
             return Err(DemError::AbsurdSpeed {
                 id: p.id[i],
                 position: p.position[i],
@@ -451,7 +522,10 @@ impl DemPipeline {
         }
         self.new_pairs.clear();
         self.new_walls.clear();
-        let mut info = StepInfo { neighbour_list_rebuilt: rebuilt, ..StepInfo::default() };
+        let mut info = StepInfo {
+            neighbour_list_rebuilt: rebuilt,
+            ..StepInfo::default()
+        };
         for chunk in &self.chunks[..n_chunks] {
             for c in &chunk.pairs {
                 p.force[c.i] += c.forces.force_i;
@@ -463,7 +537,10 @@ impl DemPipeline {
                 if c.is_new {
                     info.particle_particle_started += 1;
                     if record {
-                        state.collisions.particle_particle.record(c.forces.approach_speed);
+                        state
+                            .collisions
+                            .particle_particle
+                            .record(c.forces.approach_speed);
                     }
                 }
             }
@@ -475,7 +552,10 @@ impl DemPipeline {
                 if c.is_new {
                     info.particle_wall_started += 1;
                     if record {
-                        state.collisions.particle_wall.record(c.forces.approach_speed);
+                        state
+                            .collisions
+                            .particle_wall
+                            .record(c.forces.approach_speed);
                     }
                 }
             }
@@ -516,19 +596,39 @@ fn half_kick(p: &mut ParticleSet, dt: f64) {
 fn dispatch(model: &ContactModel, input: &PassInput, chunks: &mut [ChunkBuffers]) {
     match model.normal {
         NormalModel::Hertz => dispatch_rolling(HertzLaw, model, input, chunks),
-        NormalModel::Hooke { characteristic_speed_m_s } => {
-            dispatch_rolling(HookeLaw { characteristic_speed_m_s }, model, input, chunks)
-        }
+        NormalModel::Hooke {
+            characteristic_speed_m_s,
+        } => dispatch_rolling(
+            HookeLaw {
+                characteristic_speed_m_s,
+            },
+            model,
+            input,
+            chunks,
+        ),
     }
 }
 
-fn dispatch_rolling<N: NormalLaw>(n: N, model: &ContactModel, input: &PassInput, chunks: &mut [ChunkBuffers]) {
+fn dispatch_rolling<N: NormalLaw>(
+    n: N,
+    model: &ContactModel,
+    input: &PassInput,
+    chunks: &mut [ChunkBuffers],
+) {
     match model.rolling {
         RollingModel::None => dispatch_cohesion(n, NoRolling, model, input, chunks),
         RollingModel::Cdt => dispatch_cohesion(n, CdtRolling, model, input, chunks),
-        RollingModel::Epsd { viscous_damping_ratio } => {
-            dispatch_cohesion(n, EpsdRolling { viscous_damping_ratio }, model, input, chunks)
-        }
+        RollingModel::Epsd {
+            viscous_damping_ratio,
+        } => dispatch_cohesion(
+            n,
+            EpsdRolling {
+                viscous_damping_ratio,
+            },
+            model,
+            input,
+            chunks,
+        ),
     }
 }
 
@@ -541,7 +641,9 @@ fn dispatch_cohesion<N: NormalLaw, R: RollingLaw>(
 ) {
     match model.cohesion {
         CohesionModel::None => dispatch_attraction(n, r, NoCohesion, model, input, chunks),
-        CohesionModel::SimplifiedJkr => dispatch_attraction(n, r, SjkrCohesion, model, input, chunks),
+        CohesionModel::SimplifiedJkr => {
+            dispatch_attraction(n, r, SjkrCohesion, model, input, chunks)
+        }
     }
 }
 
@@ -554,12 +656,26 @@ fn dispatch_attraction<N: NormalLaw, R: RollingLaw, C: CohesionLaw>(
     chunks: &mut [ChunkBuffers],
 ) {
     match model.attraction {
-        NormalAttraction::ClippedAtZero => {
-            contact_pass(&Kernel { normal, rolling, cohesion, attraction: Clipped }, input, chunks)
-        }
-        NormalAttraction::Allowed => {
-            contact_pass(&Kernel { normal, rolling, cohesion, attraction: Unclipped }, input, chunks)
-        }
+        NormalAttraction::ClippedAtZero => contact_pass(
+            &Kernel {
+                normal,
+                rolling,
+                cohesion,
+                attraction: Clipped,
+            },
+            input,
+            chunks,
+        ),
+        NormalAttraction::Allowed => contact_pass(
+            &Kernel {
+                normal,
+                rolling,
+                cohesion,
+                attraction: Unclipped,
+            },
+            input,
+            chunks,
+        ),
     }
 }
 
@@ -575,113 +691,124 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
     let h = 0.5 * dt;
     let v_pred = |i: usize| p.velocity[i] + p.force[i] * (h / p.mass[i]);
     let w_pred = |i: usize| p.angular_velocity[i] + p.torque[i] * (h / p.moment_of_inertia[i]);
-    chunks.par_iter_mut().enumerate().for_each(|(chunk_index, buf)| {
-        buf.pairs.clear();
-        buf.walls.clear();
-        let start = chunk_index * CHUNK;
-        let end = (start + CHUNK).min(n);
-        if start >= end {
-            return;
-        }
-        // The chunk's contacts come in increasing key order, like the old history: one binary
-        // search per chunk, then a merge cursor.
-        let old_pairs = &input.history.particle_pairs;
-        let old_walls = &input.history.particle_walls;
-        let first = p.id[start];
-        let mut pair_cursor = old_pairs.partition_point(|e| e.0 < (first, 0));
-        let mut wall_cursor = old_walls.partition_point(|e| e.0 < (first, 0));
-        for i in start..end {
-            let xi = p.position[i];
-            let ri = p.radius[i];
-            for &j in input.neighbours.of(i) {
-                let rj = p.radius[j];
-                let d_vec = xi - p.position[j];
-                let dist2 = d_vec.norm_squared();
-                let r_sum = ri + rj;
-                if dist2 >= r_sum * r_sum || dist2 == 0.0 {
-                    continue;
-                }
-                let dist = dist2.sqrt();
-                let overlap = r_sum - dist;
-                let (mi, mj) = (p.mass[i], p.mass[j]);
-                let rolling_inertia = 1.0
-                    / (1.0 / (p.moment_of_inertia[i] + mi * ri * ri)
-                        + 1.0 / (p.moment_of_inertia[j] + mj * rj * rj));
-                let a_sq = (r_sum * r_sum - dist2) * (dist2 - (ri - rj) * (ri - rj)) / (4.0 * dist2);
-                let geom = ContactGeometry {
-                    normal: d_vec / dist,
-                    overlap,
-                    contact_area: std::f64::consts::PI * a_sq.max(0.0),
-                    r_eff: ri * rj / r_sum,
-                    m_eff: mi * mj / (mi + mj),
-                    lever_i: ri - 0.5 * overlap,
-                    lever_j: rj - 0.5 * overlap,
-                    rolling_inertia,
-                };
-                let kin = ContactKinematics {
-                    velocity_rel: p.velocity[i] - p.velocity[j],
-                    omega_i: p.angular_velocity[i],
-                    omega_j: p.angular_velocity[j],
-                    velocity_rel_pred: v_pred(i) - v_pred(j),
-                    omega_i_pred: w_pred(i),
-                    omega_j_pred: w_pred(j),
-                };
-                let key = (p.id[i], p.id[j]);
-                while pair_cursor < old_pairs.len() && old_pairs[pair_cursor].0 < key {
-                    pair_cursor += 1;
-                }
-                let (mut cstate, is_new) = match old_pairs.get(pair_cursor) {
-                    Some(e) if e.0 == key => (e.1, false),
-                    _ => (ContactState::default(), true),
-                };
-                let coeff = input.materials.pair(p.material[i], p.material[j]);
-                let forces = kernel.evaluate(coeff, &geom, &kin, &mut cstate, dt);
-                buf.pairs.push(PairContact {
-                    i,
-                    j,
-                    forces,
-                    state: cstate,
-                    is_new,
-                    overlap_ratio: overlap / ri.min(rj),
-                });
+    chunks
+        .par_iter_mut()
+        .enumerate()
+        .for_each(|(chunk_index, buf)| {
+            buf.pairs.clear();
+            buf.walls.clear();
+            let start = chunk_index * CHUNK;
+            let end = (start + CHUNK).min(n);
+            if start >= end {
+                return;
             }
-            for (w, wall) in input.walls.walls.iter().enumerate() {
-                let (d, normal) = wall.shape.distance_and_normal(&xi);
-                if d >= ri {
-                    continue;
+            // The chunk's contacts come in increasing key order, like the old history: one binary
+            // search per chunk, then a merge cursor.
+            let old_pairs = &input.history.particle_pairs;
+            let old_walls = &input.history.particle_walls;
+            let first = p.id[start];
+            let mut pair_cursor = old_pairs.partition_point(|e| e.0 < (first, 0));
+            let mut wall_cursor = old_walls.partition_point(|e| e.0 < (first, 0));
+            for i in start..end {
+                let xi = p.position[i];
+                let ri = p.radius[i];
+                for &j in input.neighbours.of(i) {
+                    let rj = p.radius[j];
+                    let d_vec = xi - p.position[j];
+                    let dist2 = d_vec.norm_squared();
+                    let r_sum = ri + rj;
+                    if dist2 >= r_sum * r_sum || dist2 == 0.0 {
+                        continue;
+                    }
+                    let dist = dist2.sqrt();
+                    let overlap = r_sum - dist;
+                    let (mi, mj) = (p.mass[i], p.mass[j]);
+                    let rolling_inertia = 1.0
+                        / (1.0 / (p.moment_of_inertia[i] + mi * ri * ri)
+                            + 1.0 / (p.moment_of_inertia[j] + mj * rj * rj));
+                    let a_sq =
+                        (r_sum * r_sum - dist2) * (dist2 - (ri - rj) * (ri - rj)) / (4.0 * dist2);
+                    let geom = ContactGeometry {
+                        normal: d_vec / dist,
+                        overlap,
+                        contact_area: std::f64::consts::PI * a_sq.max(0.0),
+                        r_eff: ri * rj / r_sum,
+                        m_eff: mi * mj / (mi + mj),
+                        lever_i: ri - 0.5 * overlap,
+                        lever_j: rj - 0.5 * overlap,
+                        rolling_inertia,
+                    };
+                    let kin = ContactKinematics {
+                        velocity_rel: p.velocity[i] - p.velocity[j],
+                        omega_i: p.angular_velocity[i],
+                        omega_j: p.angular_velocity[j],
+                        velocity_rel_pred: v_pred(i) - v_pred(j),
+                        omega_i_pred: w_pred(i),
+                        omega_j_pred: w_pred(j),
+                    };
+                    let key = (p.id[i], p.id[j]);
+                    while pair_cursor < old_pairs.len() && old_pairs[pair_cursor].0 < key {
+                        pair_cursor += 1;
+                    }
+                    let (mut cstate, is_new) = match old_pairs.get(pair_cursor) {
+                        Some(e) if e.0 == key => (e.1, false),
+                        _ => (ContactState::default(), true),
+                    };
+                    let coeff = input.materials.pair(p.material[i], p.material[j]);
+                    let forces = kernel.evaluate(coeff, &geom, &kin, &mut cstate, dt);
+                    buf.pairs.push(PairContact {
+                        i,
+                        j,
+                        forces,
+                        state: cstate,
+                        is_new,
+                        overlap_ratio: overlap / ri.min(rj),
+                    });
                 }
-                let overlap = ri - d;
-                let mi = p.mass[i];
-                let geom = ContactGeometry {
-                    normal,
-                    overlap,
-                    contact_area: std::f64::consts::PI * (ri * ri - d * d).max(0.0),
-                    r_eff: ri,
-                    m_eff: mi,
-                    lever_i: ri - 0.5 * overlap,
-                    lever_j: 0.0,
-                    rolling_inertia: p.moment_of_inertia[i] + mi * ri * ri,
-                };
-                let kin = ContactKinematics {
-                    velocity_rel: p.velocity[i],
-                    omega_i: p.angular_velocity[i],
-                    omega_j: Vec3::zeros(),
-                    velocity_rel_pred: v_pred(i),
-                    omega_i_pred: w_pred(i),
-                    omega_j_pred: Vec3::zeros(),
-                };
-                let key = (p.id[i], w);
-                while wall_cursor < old_walls.len() && old_walls[wall_cursor].0 < key {
-                    wall_cursor += 1;
+                for (w, wall) in input.walls.walls.iter().enumerate() {
+                    let (d, normal) = wall.shape.distance_and_normal(&xi);
+                    if d >= ri {
+                        continue;
+                    }
+                    let overlap = ri - d;
+                    let mi = p.mass[i];
+                    let geom = ContactGeometry {
+                        normal,
+                        overlap,
+                        contact_area: std::f64::consts::PI * (ri * ri - d * d).max(0.0),
+                        r_eff: ri,
+                        m_eff: mi,
+                        lever_i: ri - 0.5 * overlap,
+                        lever_j: 0.0,
+                        rolling_inertia: p.moment_of_inertia[i] + mi * ri * ri,
+                    };
+                    let kin = ContactKinematics {
+                        velocity_rel: p.velocity[i],
+                        omega_i: p.angular_velocity[i],
+                        omega_j: Vec3::zeros(),
+                        velocity_rel_pred: v_pred(i),
+                        omega_i_pred: w_pred(i),
+                        omega_j_pred: Vec3::zeros(),
+                    };
+                    let key = (p.id[i], w);
+                    while wall_cursor < old_walls.len() && old_walls[wall_cursor].0 < key {
+                        wall_cursor += 1;
+                    }
+                    let (mut cstate, is_new) = match old_walls.get(wall_cursor) {
+                        Some(e) if e.0 == key => (e.1, false),
+                        _ => (ContactState::default(), true),
+                    };
+                    let coeff = input.materials.pair(p.material[i], wall.material);
+                    let forces = kernel.evaluate(coeff, &geom, &kin, &mut cstate, dt);
+                    buf.walls.push(WallContact {
+                        i,
+                        wall: w,
+                        forces,
+                        state: cstate,
+                        is_new,
+                        overlap_ratio: overlap / ri,
+                    });
                 }
-                let (mut cstate, is_new) = match old_walls.get(wall_cursor) {
-                    Some(e) if e.0 == key => (e.1, false),
-                    _ => (ContactState::default(), true),
-                };
-                let coeff = input.materials.pair(p.material[i], wall.material);
-                let forces = kernel.evaluate(coeff, &geom, &kin, &mut cstate, dt);
-                buf.walls.push(WallContact { i, wall: w, forces, state: cstate, is_new, overlap_ratio: overlap / ri });
             }
-        }
-    });
+        });
 }

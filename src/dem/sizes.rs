@@ -56,7 +56,11 @@ pub struct SizeDistribution {
 impl Default for SizeDistribution {
     /// The paper's carriers: 212–355 um, uniform by number.
     fn default() -> Self {
-        Self { min_diameter_m: 212e-6, max_diameter_m: 355e-6, weighting: SizeWeighting::ByNumber }
+        Self {
+            min_diameter_m: 212e-6,
+            max_diameter_m: 355e-6,
+            weighting: SizeWeighting::ByNumber,
+        }
     }
 }
 
@@ -75,7 +79,12 @@ impl SizeDistribution {
     }
 
     /// Diameters until their total mass at `density_kg_m3` first reaches `total_mass_kg`.
-    pub fn sample_mass(&self, rng: &mut SplitMix64, density_kg_m3: f64, total_mass_kg: f64) -> Vec<f64> {
+    pub fn sample_mass(
+        &self,
+        rng: &mut SplitMix64,
+        density_kg_m3: f64,
+        total_mass_kg: f64,
+    ) -> Vec<f64> {
         let mut out = Vec::new();
         let mut mass = 0.0;
         while mass < total_mass_kg {

@@ -25,15 +25,32 @@ pub fn rayleigh_time_s(radius_m: f64, density_kg_m3: f64, material: &Material) -
 }
 
 /// Hertz maximum overlap (m) of an elastic impact at normal speed `speed_m_s`.
-pub fn hertz_max_overlap_m(effective_mass_kg: f64, effective_radius_m: f64, effective_young_modulus_pa: f64, speed_m_s: f64) -> f64 {
+pub fn hertz_max_overlap_m(
+    effective_mass_kg: f64,
+    effective_radius_m: f64,
+    effective_young_modulus_pa: f64,
+    speed_m_s: f64,
+) -> f64 {
     (15.0 * effective_mass_kg * speed_m_s * speed_m_s
         / (16.0 * effective_young_modulus_pa * effective_radius_m.sqrt()))
     .powf(0.4)
 }
 
 /// Hertz contact duration (s) of an elastic impact at normal speed `speed_m_s`.
-pub fn hertz_contact_time_s(effective_mass_kg: f64, effective_radius_m: f64, effective_young_modulus_pa: f64, speed_m_s: f64) -> f64 {
-    2.94328 * hertz_max_overlap_m(effective_mass_kg, effective_radius_m, effective_young_modulus_pa, speed_m_s) / speed_m_s
+pub fn hertz_contact_time_s(
+    effective_mass_kg: f64,
+    effective_radius_m: f64,
+    effective_young_modulus_pa: f64,
+    speed_m_s: f64,
+) -> f64 {
+    2.94328
+        * hertz_max_overlap_m(
+            effective_mass_kg,
+            effective_radius_m,
+            effective_young_modulus_pa,
+            speed_m_s,
+        )
+        / speed_m_s
 }
 
 /// Both limits and the recommended step.
@@ -56,14 +73,26 @@ pub fn estimate_time_step(
     max_speed_m_s: f64,
     safety_fraction: f64,
 ) -> TimeStepEstimate {
-    let t_r = rayleigh_time_s(min_radius_m, density_kg_m3, materials.material(particle_material));
+    let t_r = rayleigh_time_s(
+        min_radius_m,
+        density_kg_m3,
+        materials.material(particle_material),
+    );
     let mass = density_kg_m3 * 4.0 / 3.0 * PI * min_radius_m.powi(3);
-    let pp = materials.pair(particle_material, particle_material).effective_young_modulus_pa;
-    let pw = materials.pair(particle_material, wall_material).effective_young_modulus_pa;
+    let pp = materials
+        .pair(particle_material, particle_material)
+        .effective_young_modulus_pa;
+    let pw = materials
+        .pair(particle_material, wall_material)
+        .effective_young_modulus_pa;
     let t_pp = hertz_contact_time_s(mass / 2.0, min_radius_m / 2.0, pp, max_speed_m_s);
     let t_pw = hertz_contact_time_s(mass, min_radius_m, pw, max_speed_m_s);
     let t_h = t_pp.min(t_pw);
-    TimeStepEstimate { rayleigh_time_s: t_r, hertz_time_s: t_h, recommended_dt_s: safety_fraction * t_r.min(t_h) }
+    TimeStepEstimate {
+        rayleigh_time_s: t_r,
+        hertz_time_s: t_h,
+        recommended_dt_s: safety_fraction * t_r.min(t_h),
+    }
 }
 
 /// Time-step limits of an actual scene: the Rayleigh time of every particle (its own radius,
@@ -81,9 +110,17 @@ pub fn check_time_step(
     let materials = &params.materials;
     let (mut t_r, mut t_h) = (f64::INFINITY, f64::INFINITY);
     for i in 0..particles.len() {
-        let (r, m, mat) = (particles.radius[i], particles.mass[i], particles.material[i]);
+        let (r, m, mat) = (
+            particles.radius[i],
+            particles.mass[i],
+            particles.material[i],
+        );
         if mat >= materials.len() {
-            return Err(DemError::UnknownMaterial { id: particles.id[i], material: mat, materials: materials.len() });
+            return Err(DemError::UnknownMaterial {
+                id: particles.id[i],
+                material: mat,
+                materials: materials.len(),
+            });
         }
         let density = m / (4.0 / 3.0 * PI * r.powi(3));
         t_r = t_r.min(rayleigh_time_s(r, density, materials.material(mat)));
@@ -99,7 +136,8 @@ pub fn check_time_step(
         hertz_time_s: t_h,
         recommended_dt_s: 0.2 * t_r.min(t_h),
     };
-    if !(params.dt_s <= max_fraction * t_r.min(t_h)) {
+    let limit = max_fraction * t_r.min(t_h);
+    if params.dt_s.is_nan() || params.dt_s > limit {
         return Err(DemError::TimeStepTooLarge {
             dt_s: params.dt_s,
             rayleigh_time_s: t_r,

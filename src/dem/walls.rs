@@ -39,9 +39,11 @@ pub enum WallShape {
 impl fmt::Debug for WallShape {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            WallShape::Plane { point, normal } => {
-                f.debug_struct("Plane").field("point", point).field("normal", normal).finish()
-            }
+            WallShape::Plane { point, normal } => f
+                .debug_struct("Plane")
+                .field("point", point)
+                .field("normal", normal)
+                .finish(),
             WallShape::Sdf(_) => f.write_str("Sdf(..)"),
         }
     }
@@ -50,7 +52,10 @@ impl fmt::Debug for WallShape {
 impl WallShape {
     /// A plane; `normal` is normalised here.
     pub fn plane(point: Vec3, normal: Vec3) -> Self {
-        WallShape::Plane { point, normal: normal.normalize() }
+        WallShape::Plane {
+            point,
+            normal: normal.normalize(),
+        }
     }
 
     #[inline]
