@@ -1558,3 +1558,101 @@ fn removing_particles_keeps_history_of_the_others() {
         );
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Filling (a stand-in cup until the geometry module's cup exists): a 10 mg dose of 212–355 um
+// carriers (uniform by number, the paper's materials and e = 0.5, μ_s = μ_r = 0.8, CDT) inserted
+// without overlaps in an upright cylinder of radius 1.5 mm, settled under gravity on its floor
+// until the kinetic energy is below 1e-4 Σ m g d. Asserted: the whole dose is inserted (mass
+// ≥ 10 mg and less than one largest particle above it), the bed settles within the step budget, all particles stay inside the cup, the largest
+// overlap is below 1 % of the diameter (the bound; the static Hertz overlap under a
+// ~2 mm bed is ~0.05 %), and the core solid fraction lies in (0.45, 0.66): above the
+// random-close-packing limit (~0.64) means overlaps or escapes, far below random loose packing
+// (~0.55, lower with high friction and rolling resistance) means an unsettled or exploded bed. The
+// bed is only ~6 diameters deep and walled, so the number is compared with LIGGGHTS on the same
+// cup later, not with bulk values.
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn dose_of_10_mg_settles_in_cylindrical_cup() {
+    let mats = paper_table(props(0.5, 0.8, 0.8));
+    let cup_radius = 1.5e-3;
+    let mut walls = floor();
+    walls.push(
+        WallShape::Sdf(std::sync::Arc::new(move |p: &Vec3| {
+            let rho = (p.x * p.x + p.y * p.y).sqrt().max(1e-300);
+            (cup_radius - rho, Vec3::new(-p.x / rho, -p.y / rho, 0.0))
+        })),
+        1,
+    );
+    let insertion = Insertion {
+        region: InsertionRegion::Cylinder {
+            base_centre: Vec3::zeros(),
+            radius_m: cup_radius,
+            height_m: 6e-3,
+        },
+        sizes: SizeDistribution::default(),
+        amount: DoseAmount::Mass { kilograms: 10e-6 },
+        density_kg_m3: PAPER_DENSITY,
+        material: 0,
+        seed: 2021,
+        max_attempts_per_particle: 10_000,
+    };
+    let mut particles = ParticleSet::new();
+    let inserted = insert_without_overlap(&mut particles, &insertion).unwrap();
+    let est = estimate_time_step(&mats, 0, 1, 106e-6, PAPER_DENSITY, 1.0, 0.2);
+    let p = params(
+        ContactModel::default(),
+        mats,
+        est.recommended_dt_s,
+        Vec3::new(0.0, 0.0, -G),
+    );
+    let mut state = DemState::new(particles);
+    let mut pipeline = DemPipeline::new();
+    let t0 = std::time::Instant::now();
+    let settled = settle(
+        &mut pipeline,
+        &mut state,
+        &walls,
+        &p,
+        &SettleCriterion {
+            max_steps: 200_000,
+            ..SettleCriterion::default()
+        },
+    )
+    .unwrap();
+    let bed = bed_report(
+        &state,
+        0.0,
+        std::f64::consts::PI * cup_radius * cup_radius,
+        &settled.last_step,
+    );
+    eprintln!(
+        "fill: {inserted} particles ({:.3} mg), settled in {} steps ({:.1} ms simulated, {:.1} s wall), fill height {:.3} mm, solid fraction {:.3} (below fill height), {:?} (core), max overlap {:.2e} d, coordination {:.2}",
+        bed.mass_kg * 1e6,
+        settled.steps,
+        state.time_s * 1e3,
+        t0.elapsed().as_secs_f64(),
+        bed.fill_height_m * 1e3,
+        bed.solid_fraction_below_fill_height,
+        bed.solid_fraction_core,
+        bed.max_overlap_over_diameter,
+        bed.coordination_number
+    );
+    assert!(
+        bed.mass_kg >= 10e-6
+            && bed.mass_kg < 10e-6 + PAPER_DENSITY * std::f64::consts::PI / 6.0 * 355e-6f64.powi(3)
+    );
+    assert!(
+        state
+            .particles
+            .position
+            .iter()
+            .all(|x| x.z > 0.0 && (x.x * x.x + x.y * x.y).sqrt() < cup_radius)
+    );
+    assert!(bed.max_overlap_over_diameter < 0.01);
+    let core = bed
+        .solid_fraction_core
+        .expect("bed deep enough for a core slab");
+    assert!(core > 0.45 && core < 0.66, "core solid fraction {core}");
+}

@@ -25,6 +25,7 @@
 
 pub mod bench;
 pub mod contact;
+pub mod fill;
 pub mod particles;
 pub mod pipeline;
 pub mod sizes;
@@ -36,6 +37,10 @@ pub use contact::{
     CohesionModel, ContactModel, ContactState, DampingModel, InteractionProperties, Material,
     MaterialError, MaterialTable, NormalAttraction, NormalModel, PairCoefficients, RollingModel,
     TangentialModel,
+};
+pub use fill::{
+    BedReport, DoseAmount, FillError, Insertion, InsertionRegion, SettleCriterion, SettleReport,
+    bed_report, insert_without_overlap, settle,
 };
 pub use particles::{ParticleId, ParticleSet, SphereSpec};
 pub use pipeline::{ContactHistory, DemError, DemParams, DemPipeline, DemState, StepInfo};
