@@ -1656,3 +1656,36 @@ fn dose_of_10_mg_settles_in_cylindrical_cup() {
         .expect("bed deep enough for a core slab");
     assert!(core > 0.45 && core < 0.66, "core solid fraction {core}");
 }
+
+// ---------------------------------------------------------------------------------------------
+// External force (the coupling's drag, held over the DEM sub-steps) and gravity: velocity Verlet
+// integrates a constant force exactly, x = x0 + v0 t + (F/m + g) t²/2, to round-off (1e-12
+// relative to the distance travelled). A force applied at the wrong half step or twice fails by
+// O(dt/t) or 100 %.
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn constant_external_force_and_gravity_integrate_exactly() {
+    let mats = paper_table(props(0.5, 0.5, 0.0));
+    let dt = 1e-6;
+    let gravity = Vec3::new(0.0, 0.0, -G);
+    let p = params(ContactModel::default(), mats, dt, gravity);
+    let mut particles = ParticleSet::new();
+    let mut s = SphereSpec::at_rest(Vec3::zeros(), PAPER_RADIUS, PAPER_DENSITY, 0);
+    s.velocity = Vec3::new(0.1, -0.2, 0.3);
+    particles.add_sphere(s);
+    let m = particles.mass[0];
+    let f = Vec3::new(3.0, 1.0, -2.0) * m;
+    particles.external_force[0] = f;
+    let mut state = DemState::new(particles);
+    let mut pipeline = DemPipeline::new();
+    for _ in 0..1000 {
+        pipeline.step(&mut state, &WallSet::new(), &p).unwrap();
+    }
+    let t = state.time_s;
+    let expected = s.velocity * t + (f / m + gravity) * (0.5 * t * t);
+    let err = (state.particles.position[0] - expected).norm() / expected.norm();
+    let err_v = (state.particles.velocity[0] - (s.velocity + (f / m + gravity) * t)).norm() / s.velocity.norm();
+    eprintln!("constant force: position err {err:.2e}, velocity err {err_v:.2e}");
+    assert!(err < 1e-12 && err_v < 1e-12);
+}

@@ -56,6 +56,10 @@ pub struct ParticleSet {
     pub force: Vec<Vec3>,
     /// Total torque of the last force evaluation (N m).
     pub torque: Vec<Vec3>,
+    /// Force from outside the DEM (fluid drag, lift, pressure gradient: the coupling writes it,
+    /// typically once per fluid step, and it is held over the DEM sub-steps) (N). Included in
+    /// `force` at every evaluation.
+    pub external_force: Vec<Vec3>,
     /// Radius (m).
     pub radius: Vec<f64>,
     /// Mass (kg).
@@ -95,6 +99,7 @@ impl ParticleSet {
         self.angular_velocity.push(spec.angular_velocity);
         self.force.push(Vec3::zeros());
         self.torque.push(Vec3::zeros());
+        self.external_force.push(Vec3::zeros());
         self.radius.push(spec.radius_m);
         self.mass.push(mass);
         self.moment_of_inertia
@@ -122,6 +127,7 @@ impl ParticleSet {
         filter(&mut self.angular_velocity, &flags);
         filter(&mut self.force, &flags);
         filter(&mut self.torque, &flags);
+        filter(&mut self.external_force, &flags);
         filter(&mut self.radius, &flags);
         filter(&mut self.mass, &flags);
         filter(&mut self.moment_of_inertia, &flags);

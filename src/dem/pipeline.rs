@@ -482,7 +482,8 @@ impl DemPipeline {
         Ok(info)
     }
 
-    /// Forces and torques at the current positions and velocities (gravity included), stored in
+    /// Forces and torques at the current positions and velocities (gravity and the external force
+    /// included), stored in
     /// the particle set; the history is replaced by that of the touching contacts.
     fn compute_forces(
         &mut self,
@@ -517,7 +518,7 @@ impl DemPipeline {
         let g = params.gravity_m_s2;
         let p = &mut state.particles;
         for i in 0..n {
-            p.force[i] = g * p.mass[i];
+            p.force[i] = g * p.mass[i] + p.external_force[i];
             p.torque[i] = Vec3::zeros();
         }
         self.new_pairs.clear();
