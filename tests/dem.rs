@@ -1685,7 +1685,54 @@ fn constant_external_force_and_gravity_integrate_exactly() {
     let t = state.time_s;
     let expected = s.velocity * t + (f / m + gravity) * (0.5 * t * t);
     let err = (state.particles.position[0] - expected).norm() / expected.norm();
-    let err_v = (state.particles.velocity[0] - (s.velocity + (f / m + gravity) * t)).norm() / s.velocity.norm();
+    let err_v = (state.particles.velocity[0] - (s.velocity + (f / m + gravity) * t)).norm()
+        / s.velocity.norm();
     eprintln!("constant force: position err {err:.2e}, velocity err {err_v:.2e}");
     assert!(err < 1e-12 && err_v < 1e-12);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Moving wall. Law: a sphere set at rest on a belt moving at V is dragged by friction until it
+// rolls without slipping; the friction impulse J satisfies J/m + J R²/I = V, so the sphere ends
+// at v = 2/7 V and ω R = -5/7 V. Tolerance 1 % (the tangential spring's oscillation after
+// sticking, as in the slip test). A wall velocity ignored in the contact kinematics leaves the
+// sphere at rest; one added with the wrong sign sends it backwards.
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn sphere_on_moving_belt_ends_rolling_at_two_sevenths_of_belt_speed() {
+    let mats = paper_table(props(0.5, 0.5, 0.0));
+    let belt = 0.1;
+    let mut walls = WallSet::new();
+    walls.push_moving(
+        WallShape::plane(Vec3::zeros(), Vec3::z()),
+        1,
+        Vec3::new(belt, 0.0, 0.0),
+    );
+    let p = params(
+        hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero),
+        mats.clone(),
+        recommended_dt(&mats),
+        Vec3::new(0.0, 0.0, -G),
+    );
+    let mut state = resting_sphere(&mats, G, Vec3::zeros());
+    let mut pipeline = DemPipeline::new();
+    // Slip ends after 2 V / (7 μ g) ≈ 5.8 ms; run 3× that and average the last quarter.
+    let t_end = 3.0 * 2.0 * belt / (7.0 * 0.5 * G);
+    let mut tail = Vec::new();
+    while state.time_s < t_end {
+        walls.advance(p.dt_s);
+        pipeline.step(&mut state, &walls, &p).unwrap();
+        if state.time_s > 0.75 * t_end {
+            tail.push((
+                state.particles.velocity[0].x,
+                state.particles.angular_velocity[0].y * PAPER_RADIUS,
+            ));
+        }
+    }
+    let v = tail.iter().map(|s| s.0).sum::<f64>() / tail.len() as f64;
+    let wr = tail.iter().map(|s| s.1).sum::<f64>() / tail.len() as f64;
+    let (err_v, err_w) = (v / (2.0 / 7.0 * belt) - 1.0, wr / (-5.0 / 7.0 * belt) - 1.0);
+    eprintln!("belt: final speed err {err_v:+.2e}, spin err {err_w:+.2e}");
+    assert!(err_v.abs() < 0.01 && err_w.abs() < 0.01);
 }

@@ -767,7 +767,7 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
                     });
                 }
                 for (w, wall) in input.walls.walls.iter().enumerate() {
-                    let (d, normal) = wall.shape.distance_and_normal(&xi);
+                    let (d, normal) = wall.distance_and_normal(&xi);
                     if d >= ri {
                         continue;
                     }
@@ -784,10 +784,10 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
                         rolling_inertia: p.moment_of_inertia[i] + mi * ri * ri,
                     };
                     let kin = ContactKinematics {
-                        velocity_rel: p.velocity[i],
+                        velocity_rel: p.velocity[i] - wall.velocity_m_s,
                         omega_i: p.angular_velocity[i],
                         omega_j: Vec3::zeros(),
-                        velocity_rel_pred: v_pred(i),
+                        velocity_rel_pred: v_pred(i) - wall.velocity_m_s,
                         omega_i_pred: w_pred(i),
                         omega_j_pred: Vec3::zeros(),
                     };

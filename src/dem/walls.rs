@@ -67,11 +67,23 @@ impl WallShape {
     }
 }
 
-/// One wall with its material index (into the material table).
+/// One wall with its material index (into the material table), possibly translating at constant
+/// velocity (a dose protector, a conveyor): the shape is evaluated at `p - displacement_m`, and
+/// the contact sees the wall surface moving at `velocity_m_s`.
 #[derive(Clone, Debug)]
 pub struct Wall {
     pub shape: WallShape,
     pub material: usize,
+    pub velocity_m_s: Vec3,
+    /// Translation since the shape was defined (m); advanced by [`WallSet::advance`].
+    pub displacement_m: Vec3,
+}
+
+impl Wall {
+    #[inline]
+    pub fn distance_and_normal(&self, p: &Vec3) -> (f64, Vec3) {
+        self.shape.distance_and_normal(&(p - self.displacement_m))
+    }
 }
 
 /// The walls of a scene. Index in this list is the wall's identity in the contact history.
@@ -86,8 +98,26 @@ impl WallSet {
     }
 
     pub fn push(&mut self, shape: WallShape, material: usize) -> usize {
-        self.walls.push(Wall { shape, material });
+        self.push_moving(shape, material, Vec3::zeros())
+    }
+
+    /// A wall translating at `velocity_m_s`.
+    pub fn push_moving(&mut self, shape: WallShape, material: usize, velocity_m_s: Vec3) -> usize {
+        self.walls.push(Wall {
+            shape,
+            material,
+            velocity_m_s,
+            displacement_m: Vec3::zeros(),
+        });
         self.walls.len() - 1
+    }
+
+    /// Moves every wall by `velocity dt`. Velocity Verlet evaluates forces at the end of the
+    /// step, so call this *before* [`DemPipeline::step`](super::DemPipeline::step) with the same dt.
+    pub fn advance(&mut self, dt_s: f64) {
+        for w in &mut self.walls {
+            w.displacement_m += w.velocity_m_s * dt_s;
+        }
     }
 
     /// The six inner faces of the axis-aligned box `[lo, hi]`.
