@@ -1287,7 +1287,8 @@ fn bench_dense_box_particle_steps_per_second() {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Walls from a signed-distance function. (1) A plane given as a closure SDF behaves bitwise like
+// Walls from a signed-distance function (a closure, and a sampled grid as STL walls will use).
+// (1) A plane given as a closure SDF behaves bitwise like
 // the built-in plane (same arithmetic; a sign or normal convention error would differ at once).
 // (2) Law: a sphere of radius r rolling without slipping at the bottom of a spherical bowl of
 // radius R_b oscillates with period T = 2π sqrt(7 (R_b - r) / (5 g)) at small amplitude
@@ -1349,20 +1350,30 @@ fn sdf_plane_wall_matches_builtin_plane_bitwise() {
     assert!(bits(&a) == bits(&b));
 }
 
-#[test]
-fn sphere_rolling_in_spherical_bowl_has_rolling_pendulum_period() {
+/// The bowl as a closure SDF (exact) or sampled on a grid of spacing 5 um around the sphere's
+/// path (trilinear; distance error ~h²/(8 (R_b - r)) ≈ 6e-10 m against a static overlap of
+/// ~2e-8 m). Returns (measured, analytic) period.
+fn bowl_period(sampled: bool) -> (f64, f64) {
     let mats = paper_table(props(0.5, 0.8, 0.0));
     let (bowl, r) = (5e-3, PAPER_RADIUS);
     let centre = Vec3::new(0.0, 0.0, bowl);
+    let exact = move |p: &Vec3| {
+        let d = centre - p;
+        let len = d.norm();
+        (bowl - len, d / len)
+    };
     let mut walls = WallSet::new();
-    walls.push(
-        WallShape::Sdf(std::sync::Arc::new(move |p: &Vec3| {
-            let d = centre - p;
-            let len = d.norm();
-            (bowl - len, d / len)
-        })),
-        1,
-    );
+    if sampled {
+        let grid = SampledSdf::from_fn(
+            Vec3::new(-0.25e-3, -0.05e-3, 0.1e-3),
+            Vec3::new(0.25e-3, 0.05e-3, 0.2e-3),
+            5e-6,
+            |p| exact(p).0,
+        );
+        walls.push(WallShape::Sdf(std::sync::Arc::new(grid)), 1);
+    } else {
+        walls.push(WallShape::Sdf(std::sync::Arc::new(exact)), 1);
+    }
     let p = params(
         hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero),
         mats.clone(),
@@ -1396,12 +1407,20 @@ fn sphere_rolling_in_spherical_bowl_has_rolling_pendulum_period() {
         x_prev = x;
     }
     assert!(crossings.len() >= 4, "the sphere must oscillate");
-    let measured = crossings[3] - crossings[1];
-    let err = measured / period - 1.0;
-    eprintln!(
-        "bowl: rolling pendulum period {measured:.5} s, analytic {period:.5} s, err {err:+.2e}"
-    );
-    assert!(err.abs() < 0.01);
+    (crossings[3] - crossings[1], period)
+}
+
+#[test]
+fn sphere_rolling_in_spherical_bowl_has_rolling_pendulum_period() {
+    for sampled in [false, true] {
+        let (measured, period) = bowl_period(sampled);
+        let err = measured / period - 1.0;
+        let kind = if sampled { "sampled SDF" } else { "exact SDF" };
+        eprintln!(
+            "bowl ({kind}): rolling pendulum period {measured:.5} s, analytic {period:.5} s, err {err:+.2e}"
+        );
+        assert!(err.abs() < 0.01, "{kind}");
+    }
 }
 
 // ---------------------------------------------------------------------------------------------

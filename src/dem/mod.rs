@@ -50,4 +50,4 @@ pub use timestep::{
     TimeStepEstimate, check_time_step, estimate_time_step, hertz_contact_time_s,
     hertz_max_overlap_m, rayleigh_time_s,
 };
-pub use walls::{Wall, WallSdf, WallSet, WallShape};
+pub use walls::{SampledSdf, Wall, WallSdf, WallSet, WallShape};
