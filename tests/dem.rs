@@ -1280,8 +1280,12 @@ fn bench_dense_box_particle_steps_per_second() {
             .install(|| dpisim::dem::bench::run_steps(&mut s, &walls, &params, steps))
             .unwrap();
         eprintln!(
-            "settled bed N = {n}, {threads} thread(s): {:.3e} particle-steps/s ({steps} steps in {:.2} s, dt {:.2e} s, {:.2} contacts/particle)",
-            r.particle_steps_per_second, r.wall_time_s, r.dt_s, r.mean_contacts_per_particle
+            "settled bed N = {n}, {threads} thread(s): {:.3e} particle-steps/s ({steps} steps in {:.2} s, dt {:.2e} s, {:.2} contacts/particle, {} neighbour-list rebuilds)",
+            r.particle_steps_per_second,
+            r.wall_time_s,
+            r.dt_s,
+            r.mean_contacts_per_particle,
+            r.neighbour_list_rebuilds
         );
     }
 }

@@ -24,6 +24,8 @@ pub struct BenchResult {
     pub particle_steps_per_second: f64,
     /// Mean particle-particle contacts per particle over the timed steps.
     pub mean_contacts_per_particle: f64,
+    /// Neighbour-list rebuilds during the timed steps.
+    pub neighbour_list_rebuilds: usize,
 }
 
 /// The paper's materials (Table 3): particles 5 MPa, walls 10 MPa, ν = 0.45, e = 0.5,
@@ -142,12 +144,12 @@ pub fn run_steps(
 ) -> Result<BenchResult, DemError> {
     let n = state.particles.len();
     let mut pipeline = DemPipeline::new();
-    let mut contacts = 0usize;
+    let (mut contacts, mut rebuilds) = (0usize, 0usize);
     let t0 = Instant::now();
     for _ in 0..steps {
-        contacts += pipeline
-            .step(state, walls, params)?
-            .particle_particle_contacts;
+        let info = pipeline.step(state, walls, params)?;
+        contacts += info.particle_particle_contacts;
+        rebuilds += usize::from(info.neighbour_list_rebuilt);
     }
     let wall = t0.elapsed().as_secs_f64();
     Ok(BenchResult {
@@ -157,5 +159,6 @@ pub fn run_steps(
         wall_time_s: wall,
         particle_steps_per_second: (n * steps) as f64 / wall,
         mean_contacts_per_particle: 2.0 * contacts as f64 / (steps * n.max(1)) as f64,
+        neighbour_list_rebuilds: rebuilds,
     })
 }

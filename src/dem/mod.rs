@@ -1,20 +1,27 @@
 //! Carrier particles: soft-sphere DEM (Hertz-Mindlin with tangential history, rolling friction,
-//! optional simplified JKR cohesion), walls from signed distances, cell-list neighbour search,
-//! collision statistics, poly-disperse sizes (issue 5; paper §2.2.2, Table 3).
+//! optional simplified JKR cohesion), walls from signed distances, Verlet/cell-list neighbour
+//! search, collision statistics, poly-disperse sizes, dose filling (issue 5; paper §2.2.2,
+//! Table 3).
 //!
 //! The pieces, rapier-style (state apart from workspace):
-//! - state: [`ParticleSet`] (struct of arrays with stable ids), [`ContactHistory`] (tangential
-//!   and rolling springs keyed by sorted id pairs), [`CollisionStatistics`], bundled in
-//!   [`DemState`] — plain serialisable data, a checkpoint;
-//! - workspace: [`DemPipeline`] (cell list, contact buffers), whose [`DemPipeline::step`] advances a
-//!   state by one velocity-Verlet step;
-//! - configuration: [`DemParams`] with the [`ContactModel`] (one closed enum per mechanism) and the
-//!   [`MaterialTable`] (particle-particle and particle-wall pairs);
-//! - geometry: [`WallSet`] of planes or any [`WallSdf`].
+//! - state: [`ParticleSet`] (struct of arrays with stable ids, including the coupling's
+//!   `external_force`), [`ContactHistory`] (tangential and rolling springs keyed by sorted id
+//!   pairs), [`CollisionStatistics`], bundled in [`DemState`] — plain serialisable data, a
+//!   checkpoint (restart from a clone is bitwise; through serde_json see the note in the tests);
+//! - workspace: [`DemPipeline`] (neighbour list, contact buffers), whose [`DemPipeline::step`]
+//!   advances a state by one velocity-Verlet step;
+//! - configuration: [`DemParams`] with the [`ContactModel`] (one closed enum per mechanism:
+//!   normal, damping, tangential, rolling, cohesion, attraction) and the [`MaterialTable`] (every
+//!   material pair, so particle-particle and particle-wall parameters differ freely);
+//! - geometry: [`WallSet`] of planes, closures or any [`WallSdf`] (e.g. a [`SampledSdf`] grid),
+//!   optionally translating;
+//! - time step: [`estimate_time_step`], [`check_time_step`] (Rayleigh and Hertz times);
+//! - filling: [`insert_without_overlap`], [`settle`], [`bed_report`]; sizes: [`SizeDistribution`]
+//!   with the seeded [`SplitMix64`].
 //!
-//! The contact laws and their equations are documented in [`contact`]; the time-step limits
-//! (Rayleigh and Hertz times) in [`timestep`]; the integrator, neighbour search and determinism
-//! in [`pipeline`].
+//! The contact laws and their equations are documented in [`contact`]; the time-step limits in
+//! [`timestep`]; the integrator, neighbour search and determinism in [`pipeline`]; the verification
+//! tests (with their measured errors) in `tests/dem.rs`.
 //!
 //! References: Di Renzo & Di Maio, Chem. Eng. Sci. 59 (2004) 525 (Hertz-Mindlin in DEM);
 //! Tsuji, Tanaka & Ishida, Powder Technol. 71 (1992) 239 (damping ∝ δ^{1/4});

@@ -167,6 +167,8 @@ pub enum DemError {
         hertz_time_s: f64,
         max_fraction: f64,
     },
+    #[error("DEM parameter {name} must be finite and non-negative, found {value}")]
+    InvalidParameter { name: &'static str, value: f64 },
     #[error("time step must be positive and finite, found {dt_s} s")]
     InvalidTimeStep { dt_s: f64 },
     #[error("particle {id} has material {material}, the table has {materials} materials")]
@@ -435,6 +437,14 @@ impl DemPipeline {
         let dt = params.dt_s;
         if !(dt.is_finite() && dt > 0.0) {
             return Err(DemError::InvalidTimeStep { dt_s: dt });
+        }
+        for (name, value) in [
+            ("neighbour_skin_fraction", params.neighbour_skin_fraction),
+            ("max_speed_m_s", params.max_speed_m_s),
+        ] {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(DemError::InvalidParameter { name, value });
+            }
         }
         if let Some(i) = state
             .particles
