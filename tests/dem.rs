@@ -1759,3 +1759,63 @@ fn sphere_on_moving_belt_ends_rolling_at_two_sevenths_of_belt_speed() {
     eprintln!("belt: final speed err {err_v:+.2e}, spin err {err_w:+.2e}");
     assert!(err_v.abs() < 0.01 && err_w.abs() < 0.01);
 }
+
+/// Writes the settled-bed benchmark scene as a LIGGGHTS data file (path in `DEM_LIGGGHTS_DATA`,
+/// N in `DEM_BENCH_N`) and times dpisim on it with 1 and 2 threads, so that LIGGGHTS
+/// (`src/dem/liggghts/in.bench`) can run the same scene right after. Ignored: a benchmark.
+#[test]
+#[ignore]
+fn bench_export_settled_bed_for_liggghts() {
+    use std::io::Write;
+    let n: usize = std::env::var("DEM_BENCH_N").ok().and_then(|s| s.parse().ok()).unwrap_or(10_000);
+    let steps: usize = std::env::var("DEM_BENCH_STEPS").ok().and_then(|s| s.parse().ok()).unwrap_or(1000);
+    let path = std::env::var("DEM_LIGGGHTS_DATA").unwrap_or_else(|_| "/tmp/dem_bed.data".into());
+    let (mut state, walls, params) = dpisim::dem::bench::bed_box_scene(n, 3);
+    // The settled bed can be cached as JSON (`DEM_BENCH_CACHE`), so that a profile sees the
+    // timed steps only.
+    let cache = std::env::var("DEM_BENCH_CACHE").ok();
+    match cache.as_ref().and_then(|c| std::fs::read_to_string(c).ok()) {
+        Some(json) => state = serde_json::from_str(&json).unwrap(),
+        None => {
+            dpisim::dem::bench::settle_bed(&mut state, &walls, &params).unwrap();
+            if let Some(c) = &cache {
+                std::fs::write(c, serde_json::to_string(&state).unwrap()).unwrap();
+            }
+        }
+    }
+    let p = &state.particles;
+    let mut hi = Vec3::zeros();
+    for w in &walls.walls {
+        if let WallShape::Plane { point, .. } = &w.shape {
+            hi = hi.sup(point);
+        }
+    }
+    let mut f = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+    writeln!(f, "dpisim settled bed, {n} particles, box [0, {hi:?}] m, dt {} s\n", params.dt_s).unwrap();
+    writeln!(f, "{n} atoms\n2 atom types\n").unwrap();
+    let pad = 1e-4;
+    writeln!(f, "{} {} xlo xhi\n{} {} ylo yhi\n{} {} zlo zhi\n", -pad, hi.x + pad, -pad, hi.y + pad, -pad, hi.z + pad).unwrap();
+    writeln!(f, "Atoms\n").unwrap();
+    for i in 0..n {
+        let density = p.mass[i] / (4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3));
+        let x = p.position[i];
+        writeln!(f, "{} 1 {:.17e} {:.17e} {:.17e} {:.17e} {:.17e}", i + 1, 2.0 * p.radius[i], density, x.x, x.y, x.z).unwrap();
+    }
+    writeln!(f, "\nVelocities\n").unwrap();
+    for i in 0..n {
+        let (v, w) = (p.velocity[i], p.angular_velocity[i]);
+        writeln!(f, "{} {:.17e} {:.17e} {:.17e} {:.17e} {:.17e} {:.17e}", i + 1, v.x, v.y, v.z, w.x, w.y, w.z).unwrap();
+    }
+    drop(f);
+    eprintln!("wrote {path}: box hi {:?} m, dt {:e} s, skin {:e} m", hi, params.dt_s, params.neighbour_skin_fraction * 2.0 * p.max_radius());
+    for threads in [1, 2] {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        // A fresh history, as LIGGGHTS starts with one.
+        let mut s = DemState::new(state.particles.clone());
+        let r = pool.install(|| dpisim::dem::bench::run_steps(&mut s, &walls, &params, steps)).unwrap();
+        eprintln!(
+            "dpisim on the exported bed, {threads} thread(s): {:.3e} particle-steps/s ({steps} steps in {:.2} s, {:.2} contacts/particle, {} rebuilds)",
+            r.particle_steps_per_second, r.wall_time_s, r.mean_contacts_per_particle, r.neighbour_list_rebuilds
+        );
+    }
+}

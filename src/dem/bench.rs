@@ -62,23 +62,33 @@ pub fn gas_box_scene(n: usize, seed: u64) -> (DemState, WallSet, DemParams) {
 }
 
 /// A dense bed: N carriers on a lattice `m × m × 8` (layers of `m²` sites), given random
-/// velocities of 0.5 m/s and settled for 6000 steps under 20 g, then 3000 steps under 1 g, in a
-/// closed box (the box height keeps the lattice height).
+/// velocities of 0.5 m/s and settled by [`settle_bed`] in a closed box (the box height keeps the
+/// lattice height).
 pub fn settled_bed_scene(n: usize, seed: u64) -> Result<(DemState, WallSet, DemParams), DemError> {
+    let (mut state, walls, params) = bed_box_scene(n, seed);
+    settle_bed(&mut state, &walls, &params)?;
+    Ok((state, walls, params))
+}
+
+/// The bed scene before settling.
+pub fn bed_box_scene(n: usize, seed: u64) -> (DemState, WallSet, DemParams) {
     let layers = 8usize.min(n.max(1));
     let m = ((n as f64 / layers as f64).sqrt().ceil() as usize).max(1);
-    let (mut state, walls, mut params) = lattice_scene(n, [m, m, layers], 0.5, seed);
-    let g = params.gravity_m_s2;
+    lattice_scene(n, [m, m, layers], 0.5, seed)
+}
+
+/// 6000 steps under 20 g, then 3000 under the scene's gravity.
+pub fn settle_bed(state: &mut DemState, walls: &WallSet, params: &DemParams) -> Result<(), DemError> {
     let mut pipeline = DemPipeline::new();
-    params.gravity_m_s2 = g * 20.0;
+    let mut strong = params.clone();
+    strong.gravity_m_s2 = params.gravity_m_s2 * 20.0;
     for _ in 0..6000 {
-        pipeline.step(&mut state, &walls, &params)?;
+        pipeline.step(state, walls, &strong)?;
     }
-    params.gravity_m_s2 = g;
     for _ in 0..3000 {
-        pipeline.step(&mut state, &walls, &params)?;
+        pipeline.step(state, walls, params)?;
     }
-    Ok((state, walls, params))
+    Ok(())
 }
 
 fn lattice_scene(
