@@ -1767,8 +1767,14 @@ fn sphere_on_moving_belt_ends_rolling_at_two_sevenths_of_belt_speed() {
 #[ignore]
 fn bench_export_settled_bed_for_liggghts() {
     use std::io::Write;
-    let n: usize = std::env::var("DEM_BENCH_N").ok().and_then(|s| s.parse().ok()).unwrap_or(10_000);
-    let steps: usize = std::env::var("DEM_BENCH_STEPS").ok().and_then(|s| s.parse().ok()).unwrap_or(1000);
+    let n: usize = std::env::var("DEM_BENCH_N")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(10_000);
+    let steps: usize = std::env::var("DEM_BENCH_STEPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1000);
     let path = std::env::var("DEM_LIGGGHTS_DATA").unwrap_or_else(|_| "/tmp/dem_bed.data".into());
     let (mut state, walls, params) = dpisim::dem::bench::bed_box_scene(n, 3);
     // The settled bed can be cached as JSON (`DEM_BENCH_CACHE`), so that a profile sees the
@@ -1791,31 +1797,83 @@ fn bench_export_settled_bed_for_liggghts() {
         }
     }
     let mut f = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
-    writeln!(f, "dpisim settled bed, {n} particles, box [0, {hi:?}] m, dt {} s\n", params.dt_s).unwrap();
+    writeln!(
+        f,
+        "dpisim settled bed, {n} particles, box [0, {hi:?}] m, dt {} s\n",
+        params.dt_s
+    )
+    .unwrap();
     writeln!(f, "{n} atoms\n2 atom types\n").unwrap();
     let pad = 1e-4;
-    writeln!(f, "{} {} xlo xhi\n{} {} ylo yhi\n{} {} zlo zhi\n", -pad, hi.x + pad, -pad, hi.y + pad, -pad, hi.z + pad).unwrap();
+    writeln!(
+        f,
+        "{} {} xlo xhi\n{} {} ylo yhi\n{} {} zlo zhi\n",
+        -pad,
+        hi.x + pad,
+        -pad,
+        hi.y + pad,
+        -pad,
+        hi.z + pad
+    )
+    .unwrap();
     writeln!(f, "Atoms\n").unwrap();
     for i in 0..n {
         let density = p.mass[i] / (4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3));
         let x = p.position[i];
-        writeln!(f, "{} 1 {:.17e} {:.17e} {:.17e} {:.17e} {:.17e}", i + 1, 2.0 * p.radius[i], density, x.x, x.y, x.z).unwrap();
+        writeln!(
+            f,
+            "{} 1 {:.17e} {:.17e} {:.17e} {:.17e} {:.17e}",
+            i + 1,
+            2.0 * p.radius[i],
+            density,
+            x.x,
+            x.y,
+            x.z
+        )
+        .unwrap();
     }
     writeln!(f, "\nVelocities\n").unwrap();
     for i in 0..n {
         let (v, w) = (p.velocity[i], p.angular_velocity[i]);
-        writeln!(f, "{} {:.17e} {:.17e} {:.17e} {:.17e} {:.17e} {:.17e}", i + 1, v.x, v.y, v.z, w.x, w.y, w.z).unwrap();
+        writeln!(
+            f,
+            "{} {:.17e} {:.17e} {:.17e} {:.17e} {:.17e} {:.17e}",
+            i + 1,
+            v.x,
+            v.y,
+            v.z,
+            w.x,
+            w.y,
+            w.z
+        )
+        .unwrap();
     }
     drop(f);
-    eprintln!("wrote {path}: box hi {:?} m, dt {:e} s, skin {:e} m", hi, params.dt_s, params.neighbour_skin_fraction * 2.0 * p.max_radius());
-    for threads in [1, 2] {
-        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+    eprintln!(
+        "wrote {path}: box hi {:?} m, dt {:e} s, skin {:e} m",
+        hi,
+        params.dt_s,
+        params.neighbour_skin_fraction * 2.0 * p.max_radius()
+    );
+    let thread_counts: Vec<usize> = std::env::var("DEM_BENCH_THREADS")
+        .map(|s| s.split(',').filter_map(|t| t.trim().parse().ok()).collect())
+        .unwrap_or_else(|_| vec![1, 2]);
+    for threads in thread_counts {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
         // A fresh history, as LIGGGHTS starts with one.
         let mut s = DemState::new(state.particles.clone());
-        let r = pool.install(|| dpisim::dem::bench::run_steps(&mut s, &walls, &params, steps)).unwrap();
+        let r = pool
+            .install(|| dpisim::dem::bench::run_steps(&mut s, &walls, &params, steps))
+            .unwrap();
         eprintln!(
             "dpisim on the exported bed, {threads} thread(s): {:.3e} particle-steps/s ({steps} steps in {:.2} s, {:.2} contacts/particle, {} rebuilds)",
-            r.particle_steps_per_second, r.wall_time_s, r.mean_contacts_per_particle, r.neighbour_list_rebuilds
+            r.particle_steps_per_second,
+            r.wall_time_s,
+            r.mean_contacts_per_particle,
+            r.neighbour_list_rebuilds
         );
     }
 }

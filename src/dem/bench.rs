@@ -78,7 +78,11 @@ pub fn bed_box_scene(n: usize, seed: u64) -> (DemState, WallSet, DemParams) {
 }
 
 /// 6000 steps under 20 g, then 3000 under the scene's gravity.
-pub fn settle_bed(state: &mut DemState, walls: &WallSet, params: &DemParams) -> Result<(), DemError> {
+pub fn settle_bed(
+    state: &mut DemState,
+    walls: &WallSet,
+    params: &DemParams,
+) -> Result<(), DemError> {
     let mut pipeline = DemPipeline::new();
     let mut strong = params.clone();
     strong.gravity_m_s2 = params.gravity_m_s2 * 20.0;

@@ -19,7 +19,9 @@
 //! largest diameter plus the skin over the particles' bounding box (counting sort, so each cell
 //! lists its particles in index order; particle i tests the 27 cells around its own against
 //! `j > i`). The list is rebuilt when a particle has moved more than half the skin since the
-//! last build, or when particles were added or removed.
+//! last build, or when particles were added or removed. The same list holds, per particle, the
+//! walls within `r + skin` (LIGGGHTS' wall neighbour lists), so that a particle does not test
+//! every wall every step.
 //!
 //! ## Determinism
 //! Particles are processed in fixed chunks of [`CHUNK`] indices (the chunking does not depend on
@@ -314,27 +316,57 @@ impl CellGrid {
     }
 }
 
+/// Per-chunk output of a neighbour-list build: counts and entries of the particle and wall lists.
+#[derive(Default)]
+struct ChunkLists {
+    pair_counts: Vec<usize>,
+    pairs: Vec<usize>,
+    wall_counts: Vec<usize>,
+    walls: Vec<usize>,
+    candidates: Vec<usize>,
+}
+
 /// Verlet neighbour list: for each particle i the indices `j > i` (sorted) within
-/// `r_i + r_j + skin` when it was built; valid while no particle has moved more than skin/2.
+/// `r_i + r_j + skin`, and the walls within `r_i + skin`, when it was built. Valid while no
+/// particle and no wall has moved more than skin/2 (then no pair or particle-wall gap can have
+/// closed by more than the skin). For walls this assumes a 1-Lipschitz signed distance (a true
+/// distance, as planes, the closures of the tests and a fine [`SampledSdf`](super::SampledSdf)
+/// are); a wall whose shape changes in place needs [`DemPipeline::invalidate_neighbours`].
 #[derive(Default)]
 struct NeighbourList {
     grid: CellGrid,
     /// `offsets[i]..offsets[i+1]` indexes `neighbours`.
     offsets: Vec<usize>,
     neighbours: Vec<usize>,
+    /// `wall_offsets[i]..wall_offsets[i+1]` indexes `walls` (wall indices, increasing).
+    wall_offsets: Vec<usize>,
+    walls: Vec<usize>,
     reference_positions: Vec<Vec3>,
+    reference_wall_displacements: Vec<Vec3>,
     ids: Vec<ParticleId>,
     skin_m: f64,
-    chunk_lists: Vec<(Vec<usize>, Vec<usize>)>,
+    chunk_lists: Vec<ChunkLists>,
     builds: u64,
 }
 
 impl NeighbourList {
-    fn is_valid(&self, particles: &ParticleSet, skin_m: f64) -> bool {
-        if self.ids != particles.id || self.skin_m != skin_m || self.builds == 0 {
+    fn is_valid(&self, particles: &ParticleSet, walls: &WallSet, skin_m: f64) -> bool {
+        if self.ids != particles.id
+            || self.skin_m != skin_m
+            || self.builds == 0
+            || self.reference_wall_displacements.len() != walls.len()
+        {
             return false;
         }
         let limit = 0.25 * skin_m * skin_m;
+        let walls_moved = walls
+            .walls
+            .iter()
+            .zip(&self.reference_wall_displacements)
+            .any(|(w, d0)| !((w.displacement_m - d0).norm_squared() < limit));
+        if walls_moved {
+            return false;
+        }
         let max_disp2 = particles
             .position
             .par_iter()
@@ -344,7 +376,12 @@ impl NeighbourList {
         max_disp2 < limit
     }
 
-    fn build(&mut self, particles: &ParticleSet, skin_m: f64) -> Result<(), DemError> {
+    fn build(
+        &mut self,
+        particles: &ParticleSet,
+        walls: &WallSet,
+        skin_m: f64,
+    ) -> Result<(), DemError> {
         let n = particles.len();
         self.grid
             .build(particles, 2.0 * particles.max_radius() + skin_m)?;
@@ -356,39 +393,59 @@ impl NeighbourList {
         self.chunk_lists[..n_chunks]
             .par_iter_mut()
             .enumerate()
-            .for_each(|(c, (counts, list))| {
-                counts.clear();
-                list.clear();
-                let mut candidates = Vec::new();
+            .for_each(|(c, out)| {
+                out.pair_counts.clear();
+                out.pairs.clear();
+                out.wall_counts.clear();
+                out.walls.clear();
                 for i in c * CHUNK..((c + 1) * CHUNK).min(n) {
                     let xi = particles.position[i];
                     let ri = particles.radius[i];
-                    candidates.clear();
-                    grid.candidates(i, &xi, &mut candidates);
-                    candidates.sort_unstable();
-                    let before = list.len();
-                    for &j in &candidates {
+                    out.candidates.clear();
+                    grid.candidates(i, &xi, &mut out.candidates);
+                    out.candidates.sort_unstable();
+                    let before = out.pairs.len();
+                    for &j in &out.candidates {
                         let reach = ri + particles.radius[j] + skin_m;
                         if (xi - particles.position[j]).norm_squared() < reach * reach {
-                            list.push(j);
+                            out.pairs.push(j);
                         }
                     }
-                    counts.push(list.len() - before);
+                    out.pair_counts.push(out.pairs.len() - before);
+                    let before = out.walls.len();
+                    for (w, wall) in walls.walls.iter().enumerate() {
+                        // Negated so that a NaN distance keeps the wall in the list.
+                        if !(wall.distance_and_normal(&xi).0 >= ri + skin_m) {
+                            out.walls.push(w);
+                        }
+                    }
+                    out.wall_counts.push(out.walls.len() - before);
                 }
             });
         self.offsets.clear();
         self.offsets.push(0);
         self.neighbours.clear();
-        for (counts, list) in &self.chunk_lists[..n_chunks] {
-            for &k in counts {
+        self.wall_offsets.clear();
+        self.wall_offsets.push(0);
+        self.walls.clear();
+        for out in &self.chunk_lists[..n_chunks] {
+            for &k in &out.pair_counts {
                 let last = *self.offsets.last().unwrap_or(&0);
                 self.offsets.push(last + k);
             }
-            self.neighbours.extend_from_slice(list);
+            self.neighbours.extend_from_slice(&out.pairs);
+            for &k in &out.wall_counts {
+                let last = *self.wall_offsets.last().unwrap_or(&0);
+                self.wall_offsets.push(last + k);
+            }
+            self.walls.extend_from_slice(&out.walls);
         }
         self.reference_positions.clear();
         self.reference_positions
             .extend_from_slice(&particles.position);
+        self.reference_wall_displacements.clear();
+        self.reference_wall_displacements
+            .extend(walls.walls.iter().map(|w| w.displacement_m));
         self.ids.clear();
         self.ids.extend_from_slice(&particles.id);
         self.skin_m = skin_m;
@@ -399,6 +456,11 @@ impl NeighbourList {
     #[inline]
     fn of(&self, i: usize) -> &[usize] {
         &self.neighbours[self.offsets[i]..self.offsets[i + 1]]
+    }
+
+    #[inline]
+    fn walls_of(&self, i: usize) -> &[usize] {
+        &self.walls[self.wall_offsets[i]..self.wall_offsets[i + 1]]
     }
 }
 
@@ -424,6 +486,12 @@ struct PassInput<'a> {
 impl DemPipeline {
     pub fn new() -> Self {
         Self::default()
+    }
+
+    /// Forces a neighbour-list rebuild at the next step (needed only when a wall's shape was
+    /// changed in place; particle insertion/removal and wall translation are detected).
+    pub fn invalidate_neighbours(&mut self) {
+        self.neighbours.builds = 0;
     }
 
     /// Advances the state by `params.dt_s`. On error the state is left as it was at the failing
@@ -506,8 +574,8 @@ impl DemPipeline {
         let n = state.particles.len();
         let skin_m = params.neighbour_skin_fraction * 2.0 * state.particles.max_radius();
         let mut rebuilt = false;
-        if n > 0 && !self.neighbours.is_valid(&state.particles, skin_m) {
-            self.neighbours.build(&state.particles, skin_m)?;
+        if n > 0 && !self.neighbours.is_valid(&state.particles, walls, skin_m) {
+            self.neighbours.build(&state.particles, walls, skin_m)?;
             rebuilt = true;
         }
         let n_chunks = n.div_ceil(CHUNK);
@@ -776,7 +844,8 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
                         overlap_ratio: overlap / ri.min(rj),
                     });
                 }
-                for (w, wall) in input.walls.walls.iter().enumerate() {
+                for &w in input.neighbours.walls_of(i) {
+                    let wall = &input.walls.walls[w];
                     let (d, normal) = wall.distance_and_normal(&xi);
                     if d >= ri {
                         continue;
