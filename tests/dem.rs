@@ -1877,3 +1877,58 @@ fn bench_export_settled_bed_for_liggghts() {
         );
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// A wall moving towards a particle (a piston, a dose protector). Law: an elastic (e = 1) impact of
+// a wall of infinite mass moving at V on a sphere at rest sends the sphere off at 2 V. The
+// piston starts 20 skins away, so the contact is found only if the neighbour list notices the
+// wall's motion. Tolerance 1e-3 (the elastic rebound is exact to ~1e-7, see the Hertz tests). A
+// stale wall list leaves the sphere at rest; a wall velocity missing from the contact gives a
+// different rebound.
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn approaching_piston_launches_sphere_at_twice_its_speed() {
+    let mats = paper_table(props(1.0, 0.0, 0.0));
+    let v_piston = 0.5;
+    let mut walls = WallSet::new();
+    let gap = 20.0 * 0.1 * 2.0 * PAPER_RADIUS;
+    walls.push_moving(
+        WallShape::plane(Vec3::new(-PAPER_RADIUS - gap, 0.0, 0.0), Vec3::x()),
+        1,
+        Vec3::new(v_piston, 0.0, 0.0),
+    );
+    let m = mass_of(PAPER_RADIUS, PAPER_DENSITY);
+    let e_eff = mats.pair(0, 1).effective_young_modulus_pa;
+    let dt = hertz_contact_time_s(m, PAPER_RADIUS, e_eff, v_piston) / 100.0;
+    let p = params(
+        hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero),
+        mats,
+        dt,
+        Vec3::zeros(),
+    );
+    let mut particles = ParticleSet::new();
+    particles.add_sphere(SphereSpec::at_rest(
+        Vec3::zeros(),
+        PAPER_RADIUS,
+        PAPER_DENSITY,
+        0,
+    ));
+    let mut state = DemState::new(particles);
+    let mut pipeline = DemPipeline::new();
+    let t_end = 2.0 * gap / v_piston;
+    let mut rebuilds = 0;
+    while state.time_s < t_end {
+        walls.advance(dt);
+        rebuilds += usize::from(
+            pipeline
+                .step(&mut state, &walls, &p)
+                .unwrap()
+                .neighbour_list_rebuilt,
+        );
+    }
+    let v = state.particles.velocity[0].x;
+    let err = v / (2.0 * v_piston) - 1.0;
+    eprintln!("piston: sphere speed err {err:+.2e}, {rebuilds} neighbour-list rebuilds");
+    assert!(err.abs() < 1e-3);
+}
