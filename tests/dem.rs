@@ -739,6 +739,12 @@ fn sphere_on_incline_above_rolling_friction_rolls_at_reduced_acceleration() {
 // - Momentum: every pair force is applied as +f and -f, so with no walls or gravity the total
 //   momentum is constant to round-off: |P(t) - P(0)| / Σ m|v| < 1e-12 at every step (a force
 //   applied to one side only, or a pair counted twice with different values, fails at once).
+// - Angular momentum: the tangential force acts at lever arms r_i - δ/2 and r_j - δ/2, which add
+//   up to the centre distance, and the rolling torques are opposite, so the total moment about
+//   any point vanishes at every force evaluation; velocity Verlet then changes
+//   L = Σ m x × v + I ω by dt/2 (moment_n + moment_{n+1}) = 0, exactly. Asserted to 1e-12 of
+//   Σ (m |x||v| + I|ω|). Lever arms that do not add up to the distance (e.g. r_i and r_j)
+//   break it at the size of δ/r.
 // - Dissipation: in a closed box without gravity, with e = 0.5, friction and CDT rolling
 //   resistance, each completed contact dissipates, so the kinetic energy sampled at contact-free
 //   steps never grows: KE_k <= KE_{k-1} (1 + 1e-12) (round-off only). Sampling during contacts
@@ -775,14 +781,29 @@ fn cloud(side: usize, speed: f64, seed: u64) -> (ParticleSet, f64) {
     (particles, side as f64 * spacing)
 }
 
+/// Total angular momentum about the origin, Σ m x × v + I ω.
+fn angular_momentum(p: &ParticleSet) -> Vec3 {
+    (0..p.len()).fold(Vec3::zeros(), |acc, i| {
+        acc + p.position[i].cross(&p.velocity[i]) * p.mass[i]
+            + p.angular_velocity[i] * p.moment_of_inertia[i]
+    })
+}
+
 #[test]
-fn particle_collisions_conserve_momentum() {
+fn particle_collisions_conserve_momentum_and_angular_momentum() {
     let mats = paper_table(props(0.5, 0.5, 0.2));
     let (particles, _) = cloud(4, 0.5, 7);
     let scale: f64 = (0..particles.len())
         .map(|i| particles.mass[i] * particles.velocity[i].norm())
         .sum();
+    let scale_l: f64 = (0..particles.len())
+        .map(|i| {
+            particles.mass[i] * particles.position[i].norm() * particles.velocity[i].norm()
+                + particles.moment_of_inertia[i] * particles.angular_velocity[i].norm()
+        })
+        .sum();
     let p0 = particles.linear_momentum();
+    let l0 = angular_momentum(&particles);
     let p = params(
         hertz_model(RollingModel::Cdt, NormalAttraction::ClippedAtZero),
         mats.clone(),
@@ -791,17 +812,21 @@ fn particle_collisions_conserve_momentum() {
     );
     let mut state = DemState::new(particles);
     let mut pipeline = DemPipeline::new();
-    let (mut worst, mut started) = (0.0f64, 0);
+    let (mut worst, mut worst_l, mut started) = (0.0f64, 0.0f64, 0);
     for _ in 0..3000 {
         started += pipeline
             .step(&mut state, &WallSet::new(), &p)
             .unwrap()
             .particle_particle_started;
         worst = worst.max((state.particles.linear_momentum() - p0).norm() / scale);
+        worst_l = worst_l.max((angular_momentum(&state.particles) - l0).norm() / scale_l);
     }
-    eprintln!("momentum: {started} collisions, worst relative drift {worst:.2e}");
+    eprintln!(
+        "momentum: {started} collisions, worst relative drift {worst:.2e}; angular momentum {worst_l:.2e}"
+    );
     assert!(started > 20, "the test needs collisions");
     assert!(worst < 1e-12);
+    assert!(worst_l < 1e-12);
 }
 
 #[test]
