@@ -1611,9 +1611,10 @@ fn removing_particles_keeps_history_of_the_others() {
 // Filling (a stand-in cup until the geometry module's cup exists): a 10 mg dose of 212–355 um
 // carriers (uniform by number, the paper's materials and e = 0.5, μ_s = μ_r = 0.8, CDT) inserted
 // without overlaps in an upright cylinder of radius 1.5 mm, settled under gravity on its floor
-// until the kinetic energy is below 1e-4 Σ m g d. Asserted: the whole dose is inserted (mass
-// ≥ 10 mg and less than one largest particle above it), the bed settles within the step budget, all particles stay inside the cup, the largest
-// overlap is below 1 % of the diameter (the bound; the static Hertz overlap under a
+// until the translational kinetic energy is below 1e-4 Σ m g d (rotation excluded: no contact
+// law resists twisting, see `SettleCriterion`). Asserted: the whole dose is inserted (mass
+// ≥ 10 mg and less than one largest particle above it), the bed settles within the step
+// budget, all particles stay inside the cup, the largest overlap is below 1 % of the diameter (the bound; the static Hertz overlap under a
 // ~2 mm bed is ~0.05 %), and the core solid fraction lies in (0.45, 0.66): above the
 // random-close-packing limit (~0.64) means overlaps or escapes, far below random loose packing
 // (~0.55, lower with high friction and rolling resistance) means an unsettled or exploded bed. The

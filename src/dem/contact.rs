@@ -89,6 +89,8 @@ pub struct PairCoefficients {
     pub damping_beta: f64,
     /// `(π / ln e)²` for the Hooke damping (∞ for e = 1, 0 for e = 0).
     pub hooke_pi_over_ln_e_sq: f64,
+    /// `sqrt(S_t / S_n) = sqrt(4 G* / E*)`, so that `γ_t = γ_n sqrt(S_t / S_n)` costs no sqrt.
+    pub sqrt_tangential_over_normal_stiffness: f64,
     pub properties: InteractionProperties,
 }
 
@@ -187,6 +189,7 @@ impl MaterialTable {
                 effective_shear_modulus_pa: 1.0 / inv_g,
                 damping_beta: beta,
                 hooke_pi_over_ln_e_sq: pi_ln_sq,
+                sqrt_tangential_over_normal_stiffness: (4.0 * inv_e / inv_g).sqrt(),
                 properties: p,
             };
             pairs[a * n + b] = Some(c);
@@ -413,12 +416,13 @@ impl NormalLaw for HertzLaw {
         let s_t = 8.0 * c.effective_shear_modulus_pa * sqrt_rd;
         let secant = 2.0 / 3.0 * s_n;
         let minus_beta = -c.damping_beta;
+        let damping_normal = TWO_SQRT_5_6 * minus_beta * (s_n * g.m_eff).sqrt();
         NormalResponse {
             elastic_force: secant * g.overlap,
             secant_stiffness: secant,
-            damping_normal: TWO_SQRT_5_6 * minus_beta * (s_n * g.m_eff).sqrt(),
+            damping_normal,
             stiffness_tangential: s_t,
-            damping_tangential: TWO_SQRT_5_6 * minus_beta * (s_t * g.m_eff).sqrt(),
+            damping_tangential: damping_normal * c.sqrt_tangential_over_normal_stiffness,
         }
     }
 }

@@ -172,10 +172,14 @@ pub fn insert_without_overlap(
 /// When a bed counts as settled.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SettleCriterion {
-    /// Settled when the total kinetic energy (translational + rotational) is below
+    /// Settled when the translational kinetic energy is below
     /// `relative_kinetic_energy × Σ m_i g d_i`: the energy of lifting every particle by its own
     /// diameter, times this fraction (default 1e-4: a mean speed of ~sqrt(2e-4 g d) ≈ 0.7 mm/s for
-    /// 280 um carriers).
+    /// 280 um carriers). Rotation is left out on purpose: none of the contact laws resists
+    /// twisting (spin about the contact normal; CDT and EPSD act on rolling only, as in
+    /// LIGGGHTS), so a particle resting on the floor can keep spinning about the vertical
+    /// forever without moving (seen: one of 515 carriers at 219 rad/s, 3.9e-12 J, above the
+    /// threshold of 3e-12 J on its own).
     pub relative_kinetic_energy: f64,
     /// Give up after this many steps.
     pub max_steps: u64,
@@ -197,6 +201,7 @@ impl Default for SettleCriterion {
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct SettleReport {
     pub steps: u64,
+    /// Translational kinetic energy at the end (J).
     pub kinetic_energy_j: f64,
     pub threshold_j: f64,
     /// The last step's information (contacts, maximum overlap).
@@ -222,7 +227,7 @@ pub fn settle(
         let last = pipeline.step(state, walls, params)?;
         steps += 1;
         if steps % criterion.check_every.max(1) == 0 {
-            let ke = state.particles.kinetic_energy();
+            let ke = state.particles.translational_kinetic_energy();
             if ke < threshold {
                 return Ok(SettleReport {
                     steps,

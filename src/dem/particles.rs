@@ -155,6 +155,13 @@ impl ParticleSet {
             .fold(Vec3::zeros(), |acc, (v, m)| acc + v * *m)
     }
 
+    /// Translational kinetic energy (J).
+    pub fn translational_kinetic_energy(&self) -> f64 {
+        (0..self.len())
+            .map(|i| 0.5 * self.mass[i] * self.velocity[i].norm_squared())
+            .sum()
+    }
+
     /// Translational plus rotational kinetic energy (J).
     pub fn kinetic_energy(&self) -> f64 {
         (0..self.len())

@@ -470,6 +470,8 @@ impl NeighbourList {
 pub struct DemPipeline {
     neighbours: NeighbourList,
     chunks: Vec<ChunkBuffers>,
+    velocity_pred: Vec<Vec3>,
+    omega_pred: Vec<Vec3>,
     new_pairs: Vec<((ParticleId, ParticleId), ContactState)>,
     new_walls: Vec<((ParticleId, usize), ContactState)>,
 }
@@ -480,6 +482,9 @@ struct PassInput<'a> {
     walls: &'a WallSet,
     materials: &'a MaterialTable,
     neighbours: &'a NeighbourList,
+    /// End-of-step predictions `v + F_old/m dt/2`, `ω + T_old/I dt/2`, per particle.
+    velocity_pred: &'a [Vec3],
+    omega_pred: &'a [Vec3],
     dt_increment_s: f64,
 }
 
@@ -582,12 +587,29 @@ impl DemPipeline {
         if self.chunks.len() < n_chunks {
             self.chunks.resize_with(n_chunks, ChunkBuffers::default);
         }
+        // End-of-step prediction from the previous force (still in the set during this pass).
+        {
+            let p = &state.particles;
+            let h = 0.5 * dt_increment_s;
+            self.velocity_pred.resize(n, Vec3::zeros());
+            self.omega_pred.resize(n, Vec3::zeros());
+            self.velocity_pred
+                .par_iter_mut()
+                .zip(self.omega_pred.par_iter_mut())
+                .enumerate()
+                .for_each(|(i, (v, w))| {
+                    *v = p.velocity[i] + p.force[i] * (h / p.mass[i]);
+                    *w = p.angular_velocity[i] + p.torque[i] * (h / p.moment_of_inertia[i]);
+                });
+        }
         let input = PassInput {
             particles: &state.particles,
             history: &state.history,
             walls,
             materials: &params.materials,
             neighbours: &self.neighbours,
+            velocity_pred: &self.velocity_pred,
+            omega_pred: &self.omega_pred,
             dt_increment_s,
         };
         dispatch(&params.model, &input, &mut self.chunks[..n_chunks]);
@@ -766,10 +788,9 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
     let p = input.particles;
     let n = p.len();
     let dt = input.dt_increment_s;
-    // End-of-step prediction from the previous force (still in the set during this pass).
-    let h = 0.5 * dt;
-    let v_pred = |i: usize| p.velocity[i] + p.force[i] * (h / p.mass[i]);
-    let w_pred = |i: usize| p.angular_velocity[i] + p.torque[i] * (h / p.moment_of_inertia[i]);
+    // End-of-step predictions, computed once per step (see `compute_forces`).
+    let v_pred = |i: usize| input.velocity_pred[i];
+    let w_pred = |i: usize| input.omega_pred[i];
     chunks
         .par_iter_mut()
         .enumerate()
