@@ -363,7 +363,10 @@ impl NeighbourList {
             .walls
             .iter()
             .zip(&self.reference_wall_displacements)
-            .any(|(w, d0)| !((w.displacement_m - d0).norm_squared() < limit));
+            .any(|(w, d0)| {
+                let moved2 = (w.displacement_m - d0).norm_squared();
+                moved2.is_nan() || moved2 >= limit
+            });
         if walls_moved {
             return false;
         }
@@ -414,8 +417,9 @@ impl NeighbourList {
                     out.pair_counts.push(out.pairs.len() - before);
                     let before = out.walls.len();
                     for (w, wall) in walls.walls.iter().enumerate() {
-                        // Negated so that a NaN distance keeps the wall in the list.
-                        if !(wall.distance_and_normal(&xi).0 >= ri + skin_m) {
+                        // A NaN distance keeps the wall in the list (the contact reports it).
+                        let d = wall.distance_and_normal(&xi).0;
+                        if d.is_nan() || d < ri + skin_m {
                             out.walls.push(w);
                         }
                     }
