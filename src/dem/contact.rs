@@ -44,6 +44,8 @@
 //! ## Rolling resistance (Ai et al. 2011)
 //! `ω_r` is the relative angular velocity `ω_i - ω_j` with its component along `n` (torsion)
 //! removed.
+//! `F_n` in the Coulomb limit and in the rolling laws is the (clipped or not) elastic + damping
+//! normal force, without the cohesion (as LIGGGHTS); no law resists twisting (spin about `n`).
 //! - CDT (model A, constant directional torque): `M_r = -μ_r R* F_n ω_r / |ω_r|`. It does not have
 //!   a static state: a sphere at rest chatters with an angular velocity of order `M_r dt / I`.
 //! - EPSD (model C, elastic-plastic spring-dashpot): spring torque `M_k += -k_r ω_r dt`,
