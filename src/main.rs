@@ -52,6 +52,9 @@ enum Command {
         /// Mesh size of the STL export, mm (default: the case's cell size).
         #[arg(long, value_name = "MM")]
         stl_resolution_mm: Option<f64>,
+        /// Write the STL in binary (4x smaller, but one solid: patch names are lost).
+        #[arg(long)]
+        stl_binary: bool,
         /// Voxelise at the case's cell size and print cell counts, volume and patch areas.
         #[arg(long)]
         report: bool,
@@ -98,8 +101,9 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             Ok(ExitCode::SUCCESS)
         }
         Command::Run { case, out } => run(&load(&case)?, out.as_deref()),
-        Command::Geometry { case, stl, stl_resolution_mm, report, png } => {
-            geometry(&load(&case)?, stl.as_deref(), stl_resolution_mm, report, png.as_deref())
+        Command::Geometry { case, stl, stl_resolution_mm, stl_binary, report, png } => {
+            let stl = stl.map(|path| StlExport { path, resolution_mm: stl_resolution_mm, binary: stl_binary });
+            geometry(&load(&case)?, stl.as_ref(), report, png.as_deref())
         }
         Command::Profile { case, png, rows } => profile(&load(&case)?, png.as_deref(), rows),
     }
@@ -157,20 +161,33 @@ fn profile(loaded: &LoadedCase, png: Option<&Path>, rows: usize) -> Result<ExitC
 
 /// Exports the device surface as STL and/or voxelises it at the case's cell size, printing the
 /// report and writing the three mid-plane sections as PNG.
-fn geometry(loaded: &LoadedCase, stl: Option<&Path>, stl_resolution_mm: Option<f64>, report: bool, png: Option<&Path>) -> Result<ExitCode> {
+/// What `dpisim geometry --stl` writes.
+struct StlExport {
+    path: PathBuf,
+    resolution_mm: Option<f64>,
+    binary: bool,
+}
+
+fn geometry(loaded: &LoadedCase, stl: Option<&StlExport>, report: bool, png: Option<&Path>) -> Result<ExitCode> {
     if stl.is_none() && !report && png.is_none() {
         anyhow::bail!("nothing to do: give --stl FILE, --report and/or --png FILE");
     }
     let cfg = &loaded.case.geometry;
     let device = dpisim::geometry::build(cfg, &loaded.base_dir)?;
-    if let Some(path) = stl {
-        let resolution_mm = stl_resolution_mm.unwrap_or(cfg.cell_size_mm);
+    if let Some(export) = stl {
+        let resolution_mm = export.resolution_mm.unwrap_or(cfg.cell_size_mm);
         if !(resolution_mm.is_finite() && resolution_mm > 0.0) {
             anyhow::bail!("--stl-resolution-mm: expected a value > 0, found {resolution_mm}");
         }
         let started = std::time::Instant::now();
-        device.write_stl(path, resolution_mm * 1e-3)?;
-        println!("stl: {} (mesh size {resolution_mm} mm, {:.1} s)", path.display(), started.elapsed().as_secs_f64());
+        let mesh = device.surface_mesh(resolution_mm * 1e-3)?;
+        if export.binary {
+            mesh.write_binary(&export.path)?;
+        } else {
+            mesh.write_ascii_multi_solid(&export.path)?;
+        }
+        println!("stl: {} ({} triangles, mesh size {resolution_mm} mm, metres, {:.1} s)",
+            export.path.display(), mesh.triangles.len(), started.elapsed().as_secs_f64());
     }
     if report || png.is_some() {
         let started = std::time::Instant::now();
