@@ -1788,7 +1788,7 @@ fn sphere_on_moving_belt_ends_rolling_at_two_sevenths_of_belt_speed() {
 
 /// Writes the settled-bed benchmark scene as a LIGGGHTS data file (path in `DEM_LIGGGHTS_DATA`,
 /// N in `DEM_BENCH_N`) and times dpisim on it with 1 and 2 threads, so that LIGGGHTS
-/// (`src/dem/liggghts/in.bench`) can run the same scene right after. Ignored: a benchmark.
+/// (`cases/peers/liggghts/kernel_checks/in.bench`) can run the same scene right after. Ignored: a benchmark.
 #[test]
 #[ignore]
 fn bench_export_settled_bed_for_liggghts() {
