@@ -1,1 +1,2 @@
 //! The one integration-test binary (each extra binary would relink the whole dependency tree).
+mod fluid;

@@ -1,0 +1,519 @@
+//! The pressure Poisson equation: conjugate gradients preconditioned by one geometric multigrid
+//! V-cycle (MGCG, Tatebe 1993).
+//!
+//! ## The operator
+//! On cell `c` with faces `f` (aperture-weighted coefficients `C_f >= 0`, see `solver`),
+//!
+//! ```text
+//!   (K x)_c = sum_f C_f (x_c - x_nb(f))  +  sum_{f on a Dirichlet side} 2 C_f x_c
+//! ```
+//!
+//! the second sum for boundary faces with a prescribed pressure, which sits half a cell from
+//! the centre (hence the 2; the boundary value of the increment is zero). `K` is symmetric
+//! positive semi-definite; it is singular (constants in its null space) when no face is
+//! Dirichlet, e.g. a closed cavity or a periodic box. Then the right-hand side is projected onto
+//! the range (its mean over the unknown cells removed) and so are the iterates. Cells whose
+//! faces are all closed are not unknowns: their row is the identity with zero right-hand side.
+//!
+//! ## Multigrid
+//! Cell-centred coarsening by 2 along every axis whose cell count is even and at least 4; the
+//! coarse face coefficient is the sum of the fine face coefficients it covers times `h/H` along
+//! its normal (1/2 where that axis was coarsened), which keeps the coarse operator a flux balance
+//! of the same aperture field: a closed face stays closed on every level. Restriction sums the
+//! eight (four, two) fine residuals, prolongation injects (its transpose), so the V-cycle with
+//! symmetric red-black Gauss-Seidel (red-black before, black-red after) and a fixed number of
+//! symmetric sweeps on the coarsest level is a symmetric positive definite preconditioner, as CG
+//! requires. Convergence per V-cycle is that of cell-centred multigrid with piecewise-constant
+//! transfer (~0.3); CG makes up for it and for the cut cells.
+//!
+//! ## Parallelism and determinism
+//! Every kernel writes whole rows (fixed j, k) of its output from read-only inputs (red-black
+//! half-sweeps write into a second buffer), and dot products sum per-row partials in row order,
+//! so results do not depend on the number of rayon threads. All buffers are sized in `new`.
+
+use rayon::prelude::*;
+
+use super::FluidError;
+
+/// Convergence control of the pressure solve.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct PoissonParams {
+    /// Stop when ||r||_2 <= relative_tolerance * ||b||_2 ...
+    pub relative_tolerance: f64,
+    /// ... or when ||r||_2 <= absolute_tolerance (units of the right-hand side).
+    pub absolute_tolerance: f64,
+    /// Give up (with `FluidError::NoConvergence`) after this many CG iterations.
+    pub max_iterations: usize,
+    /// Red-black Gauss-Seidel sweeps before and after the coarse correction.
+    pub smoothing_sweeps: usize,
+}
+
+impl Default for PoissonParams {
+    fn default() -> Self {
+        PoissonParams { relative_tolerance: 1e-8, absolute_tolerance: 0.0, max_iterations: 200, smoothing_sweeps: 2 }
+    }
+}
+
+/// Outcome of a converged solve.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PoissonReport {
+    pub iterations: usize,
+    /// ||r||_2 / ||b||_2 at exit (0 when b = 0).
+    pub relative_residual: f64,
+    /// ||r||_2 at exit.
+    pub absolute_residual: f64,
+}
+
+struct Level {
+    n: [usize; 3],
+    periodic: [bool; 3],
+    /// Face coefficients per axis on the face grids (n[a] + 1 along a).
+    coef: [Vec<f64>; 3],
+    /// Diagonal of K (1 on cells that are not unknowns).
+    diag: Vec<f64>,
+    unknown: Vec<bool>,
+    x: Vec<f64>,
+    b: Vec<f64>,
+    r: Vec<f64>,
+    scratch: Vec<f64>,
+    /// Which axes were coarsened to reach the next level.
+    coarsened: [bool; 3],
+}
+
+#[inline]
+fn face_index(n: [usize; 3], a: usize, c: [usize; 3]) -> usize {
+    let mut d = n;
+    d[a] += 1;
+    c[0] + d[0] * (c[1] + d[1] * c[2])
+}
+
+impl Level {
+    fn new(n: [usize; 3], periodic: [bool; 3], coef: [Vec<f64>; 3]) -> Level {
+        let cells = n[0] * n[1] * n[2];
+        let mut l = Level {
+            n,
+            periodic,
+            coef,
+            diag: vec![0.0; cells],
+            unknown: vec![false; cells],
+            x: vec![0.0; cells],
+            b: vec![0.0; cells],
+            r: vec![0.0; cells],
+            scratch: vec![0.0; cells],
+            coarsened: [false; 3],
+        };
+        // Periodic mirror faces carry the coefficient of face 0.
+        for a in 0..3 {
+            if periodic[a] {
+                let mut d = n;
+                d[a] += 1;
+                for k in 0..d[2] {
+                    for j in 0..d[1] {
+                        for i in 0..d[0] {
+                            let c = [i, j, k];
+                            if c[a] == n[a] {
+                                let mut c0 = c;
+                                c0[a] = 0;
+                                let v = l.coef[a][face_index(n, a, c0)];
+                                l.coef[a][face_index(n, a, c)] = v;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        for k in 0..n[2] {
+            for j in 0..n[1] {
+                for i in 0..n[0] {
+                    let c = i + n[0] * (j + n[1] * k);
+                    let mut d = 0.0;
+                    l.for_each_face([i, j, k], |coef, nb| match nb {
+                        Some(nb) if nb != c => d += coef,
+                        Some(_) => {}
+                        None => d += 2.0 * coef,
+                    });
+                    l.unknown[c] = d > 0.0;
+                    l.diag[c] = if d > 0.0 { d } else { 1.0 };
+                }
+            }
+        }
+        l
+    }
+
+    fn cells(&self) -> usize {
+        self.n[0] * self.n[1] * self.n[2]
+    }
+
+    /// Calls `f(coef, neighbour)` for the six faces of cell `c`; `None` is a boundary face
+    /// (Dirichlet when its coefficient is non-zero).
+    #[inline]
+    fn for_each_face(&self, c: [usize; 3], mut f: impl FnMut(f64, Option<usize>)) {
+        let n = self.n;
+        for a in 0..3 {
+            let stride = match a {
+                0 => 1,
+                1 => n[0],
+                _ => n[0] * n[1],
+            };
+            let ci = c[0] + n[0] * (c[1] + n[1] * c[2]);
+            // lower face
+            let lo = self.coef[a][face_index(n, a, c)];
+            if lo != 0.0 {
+                let nb = if c[a] > 0 {
+                    Some(ci - stride)
+                } else if self.periodic[a] {
+                    Some(ci + (n[a] - 1) * stride)
+                } else {
+                    None
+                };
+                f(lo, nb);
+            }
+            let mut cu = c;
+            cu[a] += 1;
+            let hi = self.coef[a][face_index(n, a, cu)];
+            if hi != 0.0 {
+                let nb = if c[a] + 1 < n[a] {
+                    Some(ci + stride)
+                } else if self.periodic[a] {
+                    Some(ci - (n[a] - 1) * stride)
+                } else {
+                    None
+                };
+                f(hi, nb);
+            }
+        }
+    }
+
+    /// out = K x.
+    fn apply(&self, x: &[f64], out: &mut [f64]) {
+        let [nx, ny, _] = self.n;
+        out.par_chunks_mut(nx).enumerate().for_each(|(row, o)| {
+            let (j, k) = (row % ny, row / ny);
+            for (i, oi) in o.iter_mut().enumerate() {
+                let c = i + nx * row;
+                if !self.unknown[c] {
+                    *oi = x[c];
+                    continue;
+                }
+                let mut s = self.diag[c] * x[c];
+                self.for_each_face([i, j, k], |coef, nb| {
+                    if let Some(nb) = nb {
+                        if nb != c {
+                            s -= coef * x[nb];
+                        }
+                    }
+                });
+                *oi = s;
+            }
+        });
+    }
+
+    /// r = b - K x.
+    fn residual(&mut self) {
+        let mut r = std::mem::take(&mut self.r);
+        self.apply(&self.x, &mut r);
+        r.par_iter_mut().zip(self.b.par_iter()).for_each(|(ri, bi)| *ri = bi - *ri);
+        self.r = r;
+    }
+
+    /// One red-black half-sweep of colour `colour` on x (via scratch).
+    fn half_sweep(&mut self, colour: usize) {
+        let [nx, ny, _] = self.n;
+        let mut out = std::mem::take(&mut self.scratch);
+        {
+            let x = &self.x;
+            out.par_chunks_mut(nx).enumerate().for_each(|(row, o)| {
+                let (j, k) = (row % ny, row / ny);
+                for (i, oi) in o.iter_mut().enumerate() {
+                    let c = i + nx * row;
+                    if (i + j + k) % 2 != colour || !self.unknown[c] {
+                        *oi = x[c];
+                        continue;
+                    }
+                    let mut s = self.b[c];
+                    self.for_each_face([i, j, k], |coef, nb| {
+                        if let Some(nb) = nb {
+                            if nb != c {
+                                s += coef * x[nb];
+                            }
+                        }
+                    });
+                    *oi = s / self.diag[c];
+                }
+            });
+        }
+        self.scratch = std::mem::replace(&mut self.x, out);
+    }
+
+    fn coarse_dims(&self) -> Option<[usize; 3]> {
+        let mut nc = self.n;
+        let mut any = false;
+        for a in 0..3 {
+            if self.n[a] % 2 == 0 && self.n[a] >= 4 {
+                nc[a] /= 2;
+                any = true;
+            }
+        }
+        if any && self.cells() > 8 { Some(nc) } else { None }
+    }
+}
+
+/// MG-preconditioned CG for `K x = b` on one grid; buffers sized once.
+pub struct PoissonSolver {
+    levels: Vec<Level>,
+    singular: bool,
+    r: Vec<f64>,
+    z: Vec<f64>,
+    p: Vec<f64>,
+    q: Vec<f64>,
+    partial: Vec<f64>,
+    n_unknown: usize,
+}
+
+impl PoissonSolver {
+    /// `coef[a]`: non-negative face coefficients on the face grids of axis a (boundary faces of a
+    /// non-periodic axis: the Dirichlet coefficient, 0 where the normal gradient is zero).
+    pub fn new(n: [usize; 3], periodic: [bool; 3], coef: [Vec<f64>; 3]) -> PoissonSolver {
+        let mut levels = vec![Level::new(n, periodic, coef)];
+        while let Some(nc) = levels.last().unwrap().coarse_dims() {
+            let fine = levels.last_mut().unwrap();
+            for a in 0..3 {
+                fine.coarsened[a] = nc[a] != fine.n[a];
+            }
+            let fine = levels.last().unwrap();
+            let cr = fine.coarsened;
+            let mut coarse_coef: [Vec<f64>; 3] = Default::default();
+            for a in 0..3 {
+                let mut d = nc;
+                d[a] += 1;
+                let mut cc = vec![0.0; d[0] * d[1] * d[2]];
+                let factor = if cr[a] { 0.5 } else { 1.0 };
+                for k in 0..d[2] {
+                    for j in 0..d[1] {
+                        for i in 0..d[0] {
+                            let cf = [i, j, k];
+                            let mut s = 0.0;
+                            // children along the tangential axes
+                            let span = |b: usize| if b != a && cr[b] { 2 } else { 1 };
+                            for dk in 0..span(2) {
+                                for dj in 0..span(1) {
+                                    for di in 0..span(0) {
+                                        let off = [di, dj, dk];
+                                        let mut c = [0; 3];
+                                        for b in 0..3 {
+                                            c[b] = if cr[b] { 2 * cf[b] + off[b] } else { cf[b] };
+                                        }
+                                        s += fine.coef[a][face_index(fine.n, a, c)];
+                                    }
+                                }
+                            }
+                            cc[face_index(nc, a, cf)] = factor * s;
+                        }
+                    }
+                }
+                coarse_coef[a] = cc;
+            }
+            let coarse = Level::new(nc, periodic, coarse_coef);
+            levels.push(coarse);
+        }
+        let fine = &levels[0];
+        let cells = fine.cells();
+        let mut has_dirichlet = false;
+        for a in 0..3 {
+            if periodic[a] {
+                continue;
+            }
+            let mut d = n;
+            d[a] += 1;
+            for k in 0..d[2] {
+                for j in 0..d[1] {
+                    for i in 0..d[0] {
+                        let c = [i, j, k];
+                        if (c[a] == 0 || c[a] == n[a]) && fine.coef[a][face_index(n, a, c)] > 0.0 {
+                            has_dirichlet = true;
+                        }
+                    }
+                }
+            }
+        }
+        let n_unknown = fine.unknown.iter().filter(|u| **u).count();
+        PoissonSolver {
+            singular: !has_dirichlet,
+            r: vec![0.0; cells],
+            z: vec![0.0; cells],
+            p: vec![0.0; cells],
+            q: vec![0.0; cells],
+            partial: vec![0.0; n[1] * n[2]],
+            levels,
+            n_unknown,
+        }
+    }
+
+    /// Number of multigrid levels (including the finest).
+    pub fn level_count(&self) -> usize {
+        self.levels.len()
+    }
+
+    /// True when K is singular (no Dirichlet face).
+    pub fn is_singular(&self) -> bool {
+        self.singular
+    }
+
+    pub fn is_unknown(&self, cell: usize) -> bool {
+        self.levels[0].unknown[cell]
+    }
+
+    fn dot(partial: &mut [f64], nx: usize, a: &[f64], b: &[f64]) -> f64 {
+        partial.par_iter_mut().enumerate().for_each(|(row, s)| {
+            let lo = row * nx;
+            *s = a[lo..lo + nx].iter().zip(&b[lo..lo + nx]).map(|(x, y)| x * y).sum();
+        });
+        partial.iter().sum()
+    }
+
+    fn remove_mean(&mut self, which: usize) {
+        if !self.singular || self.n_unknown == 0 {
+            return;
+        }
+        let unknown = &self.levels[0].unknown;
+        let v = match which {
+            0 => &mut self.r,
+            _ => &mut self.z,
+        };
+        let nx = self.levels[0].n[0];
+        // deterministic: per-row partial sums in row order
+        self.partial.par_iter_mut().enumerate().for_each(|(row, s)| {
+            let lo = row * nx;
+            *s = (lo..lo + nx).filter(|c| unknown[*c]).map(|c| v[c]).sum();
+        });
+        let mean = self.partial.iter().sum::<f64>() / self.n_unknown as f64;
+        v.par_iter_mut().zip(unknown.par_iter()).for_each(|(x, u)| {
+            if *u {
+                *x -= mean
+            }
+        });
+    }
+
+    /// z = M^{-1} r by one V-cycle from zero.
+    fn precondition(&mut self, sweeps: usize) {
+        std::mem::swap(&mut self.levels[0].b, &mut self.r);
+        Self::vcycle(&mut self.levels, 0, sweeps);
+        std::mem::swap(&mut self.levels[0].b, &mut self.r);
+        self.z.copy_from_slice(&self.levels[0].x);
+    }
+
+    fn vcycle(levels: &mut [Level], l: usize, sweeps: usize) {
+        let last = l + 1 == levels.len();
+        let (head, tail) = levels.split_at_mut(l + 1);
+        let lv = &mut head[l];
+        lv.x.iter_mut().for_each(|v| *v = 0.0);
+        if last {
+            let m = 2 * lv.n.iter().max().copied().unwrap_or(1).max(4);
+            for _ in 0..m {
+                lv.half_sweep(0);
+                lv.half_sweep(1);
+            }
+            for _ in 0..m {
+                lv.half_sweep(1);
+                lv.half_sweep(0);
+            }
+            return;
+        }
+        for _ in 0..sweeps {
+            lv.half_sweep(0);
+            lv.half_sweep(1);
+        }
+        lv.residual();
+        let co = &mut tail[0];
+        let cr = lv.coarsened;
+        let nf = lv.n;
+        let nc = co.n;
+        co.b.iter_mut().for_each(|v| *v = 0.0);
+        for k in 0..nf[2] {
+            for j in 0..nf[1] {
+                for i in 0..nf[0] {
+                    let f = [i, j, k];
+                    let mut c = [0; 3];
+                    for b in 0..3 {
+                        c[b] = if cr[b] { f[b] / 2 } else { f[b] };
+                    }
+                    co.b[c[0] + nc[0] * (c[1] + nc[1] * c[2])] += lv.r[i + nf[0] * (j + nf[1] * k)];
+                }
+            }
+        }
+        for (c, u) in co.unknown.iter().enumerate() {
+            if !u {
+                co.b[c] = 0.0;
+            }
+        }
+        Self::vcycle(tail, 0, sweeps);
+        let co = &tail[0];
+        let xc = &co.x;
+        lv.x.par_chunks_mut(nf[0]).enumerate().for_each(|(row, xr)| {
+            let (j, k) = (row % nf[1], row / nf[1]);
+            let jc = if cr[1] { j / 2 } else { j };
+            let kc = if cr[2] { k / 2 } else { k };
+            for (i, x) in xr.iter_mut().enumerate() {
+                let ic = if cr[0] { i / 2 } else { i };
+                *x += xc[ic + nc[0] * (jc + nc[1] * kc)];
+            }
+        });
+        let unknown = &lv.unknown;
+        lv.x.iter_mut().zip(unknown).for_each(|(x, u)| {
+            if !u {
+                *x = 0.0
+            }
+        });
+        for _ in 0..sweeps {
+            lv.half_sweep(1);
+            lv.half_sweep(0);
+        }
+    }
+
+    /// Solves `K x = b`; `b` is modified (projected onto the range when K is singular, zeroed on
+    /// cells that are not unknowns). `x` is overwritten (the initial guess is zero).
+    pub fn solve(&mut self, b: &mut [f64], x: &mut [f64], params: &PoissonParams) -> Result<PoissonReport, FluidError> {
+        let nx = self.levels[0].n[0];
+        for (c, bi) in b.iter_mut().enumerate() {
+            if !self.levels[0].unknown[c] {
+                *bi = 0.0;
+            }
+        }
+        self.r.copy_from_slice(b);
+        self.remove_mean(0);
+        b.copy_from_slice(&self.r);
+        x.iter_mut().for_each(|v| *v = 0.0);
+        let b_norm = Self::dot(&mut self.partial, nx, &self.r, &self.r).sqrt();
+        let target = (params.relative_tolerance * b_norm).max(params.absolute_tolerance);
+        let rel = |rn: f64| if b_norm > 0.0 { rn / b_norm } else { 0.0 };
+        if b_norm <= target {
+            return Ok(PoissonReport { iterations: 0, relative_residual: rel(b_norm), absolute_residual: b_norm });
+        }
+        self.precondition(params.smoothing_sweeps);
+        self.remove_mean(1);
+        self.p.copy_from_slice(&self.z);
+        let mut rz = Self::dot(&mut self.partial, nx, &self.r, &self.z);
+        let mut r_norm = b_norm;
+        for it in 1..=params.max_iterations {
+            self.levels[0].apply(&self.p, &mut self.q);
+            let pq = Self::dot(&mut self.partial, nx, &self.p, &self.q);
+            if !(pq > 0.0) {
+                break;
+            }
+            let alpha = rz / pq;
+            x.par_iter_mut().zip(self.p.par_iter()).for_each(|(x, p)| *x += alpha * p);
+            self.r.par_iter_mut().zip(self.q.par_iter()).for_each(|(r, q)| *r -= alpha * q);
+            r_norm = Self::dot(&mut self.partial, nx, &self.r, &self.r).sqrt();
+            if r_norm <= target {
+                return Ok(PoissonReport { iterations: it, relative_residual: rel(r_norm), absolute_residual: r_norm });
+            }
+            self.precondition(params.smoothing_sweeps);
+            self.remove_mean(1);
+            let rz_new = Self::dot(&mut self.partial, nx, &self.r, &self.z);
+            let beta = rz_new / rz;
+            rz = rz_new;
+            self.p.par_iter_mut().zip(self.z.par_iter()).for_each(|(p, z)| *p = z + beta * *p);
+        }
+        Err(FluidError::NoConvergence { residual: rel(r_norm), iterations: params.max_iterations })
+    }
+}

@@ -1,0 +1,1037 @@
+//! The step: second-order Runge-Kutta (Heun) with a projection in each stage, bounded TVD
+//! advection, explicit interior viscosity and a point-implicit wall-shear term.
+//!
+//! ## Equations
+//! Incompressible Navier-Stokes with a body acceleration `g` (used to drive periodic channels):
+//!
+//! ```text
+//!   du/dt + div(u u) = -grad(p)/rho + nu lap(u) + g,      div(u) = 0.
+//! ```
+//!
+//! ## Space: staggered (MAC) grid with an embedded boundary
+//! `u` lives on x-faces, `v` on y-faces, `w` on z-faces, `p` at cell centres (see `domain`).
+//!
+//! - *Which velocities are unknowns.* A face velocity is an unknown (an "active" face) when its
+//!   aperture is positive and its centre is in the fluid (the SDF, interpolated linearly from the
+//!   two cell centres, is positive). Faces inside walls hold 0, faces on a velocity patch its
+//!   value; they are not updated.
+//! - *Continuity and pressure* (finite volume, Cartesian cut cell: Kirkpatrick, Armfield & Kent,
+//!   J. Comput. Phys. 184 (2003) 1; Basilisk `embed`): the net outflow of cell `c` is
+//!   `sum_f A_f u_f . n_f h^2`, with `A_f` the aperture. The projection `u <- u* - dt/rho grad(phi)`
+//!   with `grad` the plain two-point difference on the face makes that zero when
+//!   `sum_f A_f active_f (phi_nb - phi_c) = (rho h / dt) sum_f A_f u*_f . n_f`: the Poisson
+//!   coefficients are the apertures of the active faces (`poisson`). A face with a prescribed
+//!   pressure is half a cell from its cell centre. The projected field is discretely
+//!   divergence-free to the Poisson tolerance, so the flux through any closed set of faces
+//!   balances, and the flow rate through a cut inlet counts only its open area.
+//! - *Viscosity* (`nu lap(u)`): the 7-point Laplacian at each face centre. Where the neighbour in
+//!   direction `d` is not an unknown, the wall lies between the two points at the fraction
+//!   `theta = phi_f / (phi_f - phi_nb)` of the spacing (1 where the neighbour is a prescribed face
+//!   value, 1/2 for a wall on a side of the box), and the neighbour is replaced by the linear
+//!   extrapolation through the wall value `u_w` (Gibou, Fedkiw, Cheng & Kang, J. Comput. Phys. 176
+//!   (2002) 205): the term becomes the wall shear `(u_w - u_f) / (theta h^2)`. This is first order
+//!   locally and second order in the solution (measured: `tests/fluid.rs`). `theta` is clipped at
+//!   `THETA_MIN`. At a pressure side the tangential velocity has zero normal gradient.
+//! - *Advection* (`div(u u)`): conservative fluxes on the faces of each velocity control volume;
+//!   advecting velocity the mean of the two neighbouring normal velocities, transported velocity
+//!   reconstructed from the upwind side with a TVD limiter (van Leer 1974 or Koren 1993), so the
+//!   scheme is second order where the field is smooth and bounded at extrema. Outside the box the
+//!   transported value has zero gradient (only the limiter sees it; the flux through a wall is
+//!   zero because its normal velocity is).
+//!
+//! Cut cells keep the full-cell momentum volume (the fluid fraction enters diagnostics only), an
+//! approximation of the same order as the wall treatment, with no small-cell time-step limit.
+//!
+//! ## Time: Heun's method with a projection per stage
+//! With `F` the explicit terms (advection, interior viscosity, body force) and
+//! `W(u) = nu/h^2 (s - c u)` the wall-shear terms (`c = sum 1/theta`, `s = sum u_w/theta`):
+//!
+//! ```text
+//!   stage 1:  u1 (1 + dt nu c/h^2) = u^n + dt (F(u^n) - G p^n / rho) + dt nu s/h^2,
+//!             project -> u1 divergence-free, p1 = p^n + phi1
+//!   stage 2:  u^{n+1} (1 + dt nu c/(2h^2)) = u^n + dt/2 (F(u^n) + F(u1)) + dt/2 W(u^n)
+//!                                            + dt nu s/(2 h^2) - dt G p1 / rho,
+//!             project -> u^{n+1}, p^{n+1} = p1 + phi2
+//! ```
+//!
+//! i.e. Heun for `F` and Crank-Nicolson for `W` (second order; A-stable for the stiff wall term
+//! when `theta` is small), with the incremental pressure in each predictor (the projection then
+//! only solves for the increment). Each stage ends divergence-free, which makes the velocity
+//! second order in time (Sanderse & Koren, J. Comput. Phys. 231 (2012) 3041). Prescribed
+//! pressures are taken at `t^{n+1}` in both stages (the pressure is the Lagrange multiplier of the
+//! constraint, not a state).
+//!
+//! ## Time step
+//! `dt = min(dt_max, cfl h / max|u_f|, diffusion_number h^2 / (2 D nu))`, `D` the number of axes
+//! with more than one cell: the explicit advection limit of Heun with TVD fluxes, and the stability
+//! limit of the explicit interior Laplacian (the wall terms are implicit). The limit that bound
+//! the step is reported.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::domain::{FluidDomain, PatchBc, Side};
+use super::poisson::{PoissonParams, PoissonSolver};
+use super::FluidError;
+use crate::Vec3;
+
+/// Smallest wall fraction `theta` of a spacing used in the wall-shear term.
+pub const THETA_MIN: f64 = 0.01;
+
+const NONE: u32 = u32::MAX;
+
+/// Flux limiter of the TVD advection.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Limiter {
+    /// psi(r) = (r + |r|) / (1 + |r|) (van Leer 1974).
+    VanLeer,
+    /// psi(r) = max(0, min(2r, (1 + 2r)/3, 2)) (Koren 1993): third-order where smooth.
+    Koren,
+}
+
+/// Physical and numerical parameters of a step (SI).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FluidParams {
+    pub density_kg_m3: f64,
+    pub viscosity_pa_s: f64,
+    /// Body force per unit mass (m/s^2), e.g. a pressure gradient -dp/dx / rho in a periodic pipe.
+    pub body_acceleration_m_s2: Vec3,
+    /// Courant number bound: dt <= cfl h / max|u_f|.
+    pub cfl: f64,
+    /// Fraction of the explicit viscous stability limit h^2 / (2 D nu).
+    pub diffusion_number: f64,
+    /// Upper bound of dt (s).
+    pub dt_max_s: f64,
+    pub limiter: Limiter,
+    pub pressure: PoissonParams,
+    /// Pressure solve also stops when ||r||_2 <= this * max|u_f| * sqrt(cells) (the residual is
+    /// a net face flux in m/s), so that round-off cannot stall a nearly solved projection.
+    pub pressure_absolute_tolerance_relative_to_speed: f64,
+}
+
+impl Default for FluidParams {
+    /// Air at 20 °C as in the paper (Table 3), cfl 0.5, 0.8 of the viscous limit, van Leer.
+    fn default() -> Self {
+        FluidParams {
+            density_kg_m3: 1.16,
+            viscosity_pa_s: 18.27e-6,
+            body_acceleration_m_s2: Vec3::zeros(),
+            cfl: 0.5,
+            diffusion_number: 0.8,
+            dt_max_s: 1e-3,
+            limiter: Limiter::VanLeer,
+            pressure: PoissonParams::default(),
+            pressure_absolute_tolerance_relative_to_speed: 1e-12,
+        }
+    }
+}
+
+impl FluidParams {
+    pub fn kinematic_viscosity_m2_s(&self) -> f64 {
+        self.viscosity_pa_s / self.density_kg_m3
+    }
+}
+
+/// The fluid state: plain data. A checkpoint is this alone.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FluidState {
+    /// x-velocity on x-faces (m/s), (nx+1) ny nz.
+    pub u_face_x: Vec<f64>,
+    /// y-velocity on y-faces (m/s), nx (ny+1) nz.
+    pub v_face_y: Vec<f64>,
+    /// z-velocity on z-faces (m/s), nx ny (nz+1).
+    pub w_face_z: Vec<f64>,
+    /// Pressure at cell centres (Pa, relative to ambient).
+    pub p_cell_pa: Vec<f64>,
+    pub time_s: f64,
+}
+
+impl FluidState {
+    /// Fluid at rest at zero (ambient) pressure, time 0.
+    pub fn at_rest(domain: &FluidDomain) -> FluidState {
+        let size = |a: usize| domain.face_dims(a).iter().product::<usize>();
+        FluidState {
+            u_face_x: vec![0.0; size(0)],
+            v_face_y: vec![0.0; size(1)],
+            w_face_z: vec![0.0; size(2)],
+            p_cell_pa: vec![0.0; domain.n_cells_total()],
+            time_s: 0.0,
+        }
+    }
+
+    /// The face velocity component along `axis`.
+    pub fn velocity(&self, axis: usize) -> &[f64] {
+        match axis {
+            0 => &self.u_face_x,
+            1 => &self.v_face_y,
+            _ => &self.w_face_z,
+        }
+    }
+
+    pub fn velocity_mut(&mut self, axis: usize) -> &mut Vec<f64> {
+        match axis {
+            0 => &mut self.u_face_x,
+            1 => &mut self.v_face_y,
+            _ => &mut self.w_face_z,
+        }
+    }
+}
+
+/// Which limit set the step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum DtLimit {
+    Advection,
+    Diffusion,
+    Cap,
+}
+
+/// What one step did.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StepInfo {
+    pub dt_s: f64,
+    /// Time at the end of the step (s).
+    pub time_s: f64,
+    pub dt_limit: DtLimit,
+    /// dt max|u_f| / h with the speed at the start of the step.
+    pub courant: f64,
+    /// dt nu / h^2.
+    pub diffusion_number: f64,
+    /// Largest face velocity component after the step (m/s).
+    pub max_face_speed_m_s: f64,
+    /// Largest net outflow of a cell per unit cell volume after the step, |sum A u.n| / h (1/s).
+    pub divergence_max_per_s: f64,
+    /// CG iterations of both pressure solves.
+    pub pressure_iterations: usize,
+    /// Largest relative residual of the two pressure solves.
+    pub pressure_residual: f64,
+}
+
+/// Geometry of one velocity component's face grid.
+struct Component {
+    axis: usize,
+    dims: [usize; 3],
+    active: Vec<bool>,
+    /// Periodic copy of face 0 along this component's own axis.
+    mirror: Vec<bool>,
+    aperture: Vec<f64>,
+    /// Regular neighbours (unknowns) in -x, +x, -y, +y, -z, +z for the interior Laplacian.
+    lap_nbr: Vec<[u32; 6]>,
+    /// sum 1/theta over wall links.
+    wall_coef: Vec<f64>,
+    /// sum u_w/theta over wall links (m/s), from `wall_links`.
+    wall_src: Vec<f64>,
+    /// Wall links to moving walls: (face, patch, 1/theta).
+    wall_links: Vec<(u32, u16, f64)>,
+    /// Value of each non-active face (m/s), from `fixed_links` (0 elsewhere).
+    fixed_value: Vec<f64>,
+    fixed_links: Vec<(u32, u16)>,
+    /// Cells below and above each face along the axis (NONE on a non-periodic side) and the patch
+    /// of boundary faces.
+    cell_lo: Vec<u32>,
+    cell_hi: Vec<u32>,
+    boundary_patch: Vec<u16>,
+}
+
+impl Component {
+    fn index(&self, c: [usize; 3]) -> usize {
+        c[0] + self.dims[0] * (c[1] + self.dims[1] * c[2])
+    }
+    fn coords(&self, f: usize) -> [usize; 3] {
+        let i = f % self.dims[0];
+        let r = f / self.dims[0];
+        [i, r % self.dims[1], r / self.dims[1]]
+    }
+}
+
+struct Work {
+    u_n: [Vec<f64>; 3],
+    f_n: [Vec<f64>; 3],
+    f_1: [Vec<f64>; 3],
+    rhs: Vec<f64>,
+    psi: Vec<f64>,
+}
+
+/// Workspace of the fluid step: geometry-derived tables and scratch, sized once in `new`.
+pub struct FluidSolver {
+    domain: FluidDomain,
+    comps: [Component; 3],
+    poisson: PoissonSolver,
+    work: Work,
+    patch_pressure_pa: Vec<f64>,
+    pressure_functions: Vec<Option<Box<dyn Fn(f64) -> f64 + Send + Sync>>>,
+}
+
+/// Wraps (periodic) or rejects a coordinate along an axis of extent `dim`; `n` cells.
+#[inline]
+fn wrap(x: isize, dim: usize, n: usize, periodic: bool) -> Option<usize> {
+    if periodic {
+        Some(x.rem_euclid(n as isize) as usize)
+    } else if x >= 0 && (x as usize) < dim {
+        Some(x as usize)
+    } else {
+        None
+    }
+}
+
+/// Wraps (periodic) or clamps (zero-gradient ghost).
+#[inline]
+fn wrap_clamp(x: isize, dim: usize, n: usize, periodic: bool) -> usize {
+    if periodic { x.rem_euclid(n as isize) as usize } else { x.clamp(0, dim as isize - 1) as usize }
+}
+
+impl FluidSolver {
+    /// Builds the tables for `domain` (validated first).
+    pub fn new(domain: &FluidDomain) -> Result<FluidSolver, FluidError> {
+        domain.validate()?;
+        let n = domain.n_cells;
+        let comps = [0, 1, 2].map(|a| Self::build_component(domain, a));
+        // Poisson coefficients: apertures of active faces (mirrors are filled by the solver).
+        let coef = [0, 1, 2].map(|a| {
+            let c = &comps[a];
+            (0..c.active.len()).map(|f| if c.active[f] { c.aperture[f] } else { 0.0 }).collect::<Vec<_>>()
+        });
+        let poisson = PoissonSolver::new(n, domain.periodic, coef);
+        let cells = domain.n_cells_total();
+        let sizes = [0, 1, 2].map(|a| comps[a].active.len());
+        let work = Work {
+            u_n: sizes.map(|s| vec![0.0; s]),
+            f_n: sizes.map(|s| vec![0.0; s]),
+            f_1: sizes.map(|s| vec![0.0; s]),
+            rhs: vec![0.0; cells],
+            psi: vec![0.0; cells],
+        };
+        let mut s = FluidSolver {
+            domain: domain.clone(),
+            comps,
+            poisson,
+            work,
+            patch_pressure_pa: vec![0.0; domain.patches.len()],
+            pressure_functions: (0..domain.patches.len()).map(|_| None).collect(),
+        };
+        s.refresh_patch_values();
+        Ok(s)
+    }
+
+    pub fn domain(&self) -> &FluidDomain {
+        &self.domain
+    }
+
+    /// Number of multigrid levels of the pressure solver.
+    pub fn pressure_levels(&self) -> usize {
+        self.poisson.level_count()
+    }
+
+    /// Changes the value of a patch (not its kind).
+    pub fn set_patch(&mut self, patch: u16, bc: PatchBc) -> Result<(), FluidError> {
+        let old = self
+            .domain
+            .patches
+            .get(patch as usize)
+            .ok_or_else(|| FluidError::InvalidDomain(format!("no patch {patch}")))?;
+        if std::mem::discriminant(old) != std::mem::discriminant(&bc) {
+            return Err(FluidError::InvalidDomain(format!(
+                "patch {patch} is {old:?}; its kind cannot change to {bc:?} after the solver is built"
+            )));
+        }
+        self.domain.patches[patch as usize] = bc;
+        self.refresh_patch_values();
+        Ok(())
+    }
+
+    /// Makes a pressure patch follow `p(t)` (Pa), evaluated at the end time of each step.
+    pub fn set_pressure_function(
+        &mut self,
+        patch: u16,
+        pressure_pa: Box<dyn Fn(f64) -> f64 + Send + Sync>,
+    ) -> Result<(), FluidError> {
+        match self.domain.patches.get(patch as usize) {
+            Some(PatchBc::Pressure { .. }) => {
+                self.pressure_functions[patch as usize] = Some(pressure_pa);
+                Ok(())
+            }
+            other => Err(FluidError::InvalidDomain(format!("patch {patch} is {other:?}, not a pressure patch"))),
+        }
+    }
+
+    fn refresh_patch_values(&mut self) {
+        for (p, bc) in self.domain.patches.iter().enumerate() {
+            if let PatchBc::Pressure { pressure_pa } = bc {
+                self.patch_pressure_pa[p] = *pressure_pa;
+            }
+        }
+        let vel = |p: u16, a: usize| match &self.domain.patches[p as usize] {
+            PatchBc::Velocity { velocity_m_s } => velocity_m_s[a],
+            _ => 0.0,
+        };
+        for a in 0..3 {
+            let c = &mut self.comps[a];
+            c.wall_src.iter_mut().for_each(|v| *v = 0.0);
+            for &(f, p, w) in &c.wall_links {
+                c.wall_src[f as usize] += w * vel(p, a);
+            }
+            c.fixed_value.iter_mut().for_each(|v| *v = 0.0);
+            for &(f, p) in &c.fixed_links {
+                c.fixed_value[f as usize] = vel(p, a);
+            }
+        }
+    }
+
+    fn build_component(d: &FluidDomain, a: usize) -> Component {
+        let n = d.n_cells;
+        let dims = d.face_dims(a);
+        let size = dims.iter().product::<usize>();
+        let per = d.periodic;
+        let cell = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
+        let aperture = d.aperture(a).to_vec();
+        let mut comp = Component {
+            axis: a,
+            dims,
+            active: vec![false; size],
+            mirror: vec![false; size],
+            aperture,
+            lap_nbr: vec![[NONE; 6]; size],
+            wall_coef: vec![0.0; size],
+            wall_src: vec![0.0; size],
+            wall_links: Vec::new(),
+            fixed_value: vec![0.0; size],
+            fixed_links: Vec::new(),
+            cell_lo: vec![NONE; size],
+            cell_hi: vec![NONE; size],
+            boundary_patch: vec![0; size],
+        };
+        let mut phi_face = vec![0.0; size];
+        let mut fixed_patch: Vec<Option<u16>> = vec![None; size];
+        for f in 0..size {
+            let c = comp.coords(f);
+            let lo = wrap(c[a] as isize - 1, n[a], n[a], per[a]);
+            let hi = if c[a] < n[a] { Some(c[a]) } else if per[a] { Some(0) } else { None };
+            let cell_at = |x: usize| {
+                let mut q = c;
+                q[a] = x;
+                cell(q)
+            };
+            let mut phi = 0.0;
+            let mut cnt = 0.0;
+            if let Some(x) = lo {
+                comp.cell_lo[f] = cell_at(x) as u32;
+                phi += d.wall_distance_cell_m[cell_at(x)];
+                cnt += 1.0;
+            }
+            if let Some(x) = hi {
+                comp.cell_hi[f] = cell_at(x) as u32;
+                phi += d.wall_distance_cell_m[cell_at(x)];
+                cnt += 1.0;
+            }
+            phi /= cnt;
+            phi_face[f] = phi;
+            let open = comp.aperture[f] > 0.0 && phi > 0.0;
+            if per[a] && c[a] == n[a] {
+                comp.mirror[f] = true;
+            } else if !per[a] && (c[a] == 0 || c[a] == n[a]) {
+                let side = Side::from_axis(a, c[a] == n[a]);
+                let mut q = c;
+                q[a] = if c[a] == 0 { 0 } else { n[a] - 1 };
+                let patch = d.boundary_patch[side.index()][d.boundary_face_index(side, q)];
+                comp.boundary_patch[f] = patch;
+                match d.patches[patch as usize] {
+                    PatchBc::Pressure { .. } => comp.active[f] = open,
+                    PatchBc::Wall => {}
+                    PatchBc::Velocity { .. } => {
+                        fixed_patch[f] = Some(patch);
+                        comp.fixed_links.push((f as u32, patch));
+                    }
+                }
+            } else {
+                comp.active[f] = open;
+            }
+        }
+        // Neighbour classification of the unknowns.
+        for f in 0..size {
+            if !comp.active[f] {
+                continue;
+            }
+            let c = comp.coords(f);
+            for dir in 0..6 {
+                let dd = dir / 2;
+                let s: isize = if dir % 2 == 0 { -1 } else { 1 };
+                let x = c[dd] as isize + s;
+                match wrap(x, dims[dd], n[dd], per[dd]) {
+                    Some(xn) => {
+                        let mut q = c;
+                        q[dd] = xn;
+                        let nb = comp.index(q);
+                        if nb == f {
+                            continue; // one periodic cell: the neighbour is itself
+                        }
+                        if comp.active[nb] {
+                            comp.lap_nbr[f][dir] = nb as u32;
+                        } else {
+                            let (pf, pn) = (phi_face[f], phi_face[nb]);
+                            let theta = if pn < 0.0 { pf / (pf - pn) } else { 1.0 };
+                            let w = 1.0 / theta.clamp(THETA_MIN, 1.0);
+                            comp.wall_coef[f] += w;
+                            if let Some(p) = fixed_patch[nb] {
+                                comp.wall_links.push((f as u32, p, w));
+                            }
+                        }
+                    }
+                    None if dd == a => {} // open boundary face: zero gradient outward
+                    None => {
+                        // Tangential neighbour across a side of the box.
+                        let side = Side::from_axis(dd, s > 0);
+                        let mut patches = [0u16; 2];
+                        let mut m = 0;
+                        for xa in [c[a] as isize - 1, c[a] as isize] {
+                            if let Some(xa) = wrap(xa, n[a], n[a], per[a]) {
+                                let mut q = c;
+                                q[a] = xa;
+                                let p = d.boundary_patch[side.index()][d.boundary_face_index(side, q)];
+                                if m < 2 && !(m == 1 && per[a] && n[a] == 1) {
+                                    patches[m] = p;
+                                    m += 1;
+                                }
+                            }
+                        }
+                        let pressure =
+                            patches[..m].iter().any(|p| matches!(d.patches[*p as usize], PatchBc::Pressure { .. }));
+                        if pressure || m == 0 {
+                            continue;
+                        }
+                        // Wall half a cell away (theta = 1/2), wall velocity the mean of the patches.
+                        comp.wall_coef[f] += 2.0;
+                        for p in &patches[..m] {
+                            comp.wall_links.push((f as u32, *p, 2.0 / m as f64));
+                        }
+                    }
+                }
+            }
+        }
+        comp
+    }
+
+    /// Inactive faces get their fixed values, periodic mirrors the value of face 0.
+    fn apply_fixed(comps: &[Component; 3], state: &mut FluidState) {
+        for a in 0..3 {
+            let c = &comps[a];
+            let u = state.velocity_mut(a);
+            for f in 0..u.len() {
+                if !c.active[f] && !c.mirror[f] {
+                    u[f] = c.fixed_value[f];
+                }
+            }
+            Self::sync_mirrors(c, u);
+        }
+    }
+
+    fn sync_mirrors(c: &Component, u: &mut [f64]) {
+        let a = c.axis;
+        let stride = match a {
+            0 => 1,
+            1 => c.dims[0],
+            _ => c.dims[0] * c.dims[1],
+        };
+        let n_a = c.dims[a] - 1;
+        for f in 0..u.len() {
+            if c.mirror[f] {
+                u[f] = u[f - n_a * stride];
+            }
+        }
+    }
+
+    /// The explicit terms F(u) = -div(u u) + nu lap_interior(u) + g for component `a`.
+    fn explicit_terms(&self, state: &FluidState, a: usize, params: &FluidParams, out: &mut [f64]) {
+        match params.limiter {
+            Limiter::VanLeer => self.explicit_terms_with::<VanLeer>(state, a, params, out),
+            Limiter::Koren => self.explicit_terms_with::<Koren>(state, a, params, out),
+        }
+    }
+
+    fn explicit_terms_with<L: LimiterFn>(&self, state: &FluidState, a: usize, params: &FluidParams, out: &mut [f64]) {
+        let comp = &self.comps[a];
+        let n = self.domain.n_cells;
+        let per = self.domain.periodic;
+        let h = self.domain.cell_size_m;
+        let nu = params.kinematic_viscosity_m2_s();
+        let g = params.body_acceleration_m_s2[a];
+        let dims_of = |b: usize| {
+            let mut d = n;
+            d[b] += 1;
+            d
+        };
+        let dims_all = [dims_of(0), dims_of(1), dims_of(2)];
+        let vel = [state.velocity(0), state.velocity(1), state.velocity(2)];
+        let ua = vel[a];
+        // Value of component b at face coordinates x (wrapped or clamped: zero-gradient ghost).
+        let get = |b: usize, x: [isize; 3]| -> f64 {
+            let d = dims_all[b];
+            let i = wrap_clamp(x[0], d[0], n[0], per[0]);
+            let j = wrap_clamp(x[1], d[1], n[1], per[1]);
+            let k = wrap_clamp(x[2], d[2], n[2], per[2]);
+            vel[b][i + d[0] * (j + d[1] * k)]
+        };
+        // Flux of component a across the edge e (between face coordinates e-1 and e along dd)
+        // at tangential coordinates of c.
+        let edge_flux = |c: [isize; 3], dd: usize, e: isize| -> f64 {
+            let at = |x: isize| {
+                let mut q = c;
+                q[dd] = x;
+                q
+            };
+            let adv = if dd == a {
+                0.5 * (get(a, at(e - 1)) + get(a, at(e)))
+            } else {
+                let mut s = 0.0;
+                let mut m = 0.0;
+                for xa in [c[a] - 1, c[a]] {
+                    if wrap(xa, n[a], n[a], per[a]).is_some() {
+                        let mut q = at(e);
+                        q[a] = xa;
+                        s += get(dd, q);
+                        m += 1.0;
+                    }
+                }
+                s / m
+            };
+            let q = if adv >= 0.0 {
+                L::face_value(get(a, at(e - 2)), get(a, at(e - 1)), get(a, at(e)))
+            } else {
+                L::face_value(get(a, at(e + 1)), get(a, at(e)), get(a, at(e - 1)))
+            };
+            adv * q
+        };
+        let nx_f = comp.dims[0];
+        let ny_f = comp.dims[1];
+        out.par_chunks_mut(nx_f).enumerate().for_each(|(row, o)| {
+            let (j, k) = (row % ny_f, row / ny_f);
+            for (i, oi) in o.iter_mut().enumerate() {
+                let f = i + nx_f * row;
+                if !comp.active[f] {
+                    *oi = 0.0;
+                    continue;
+                }
+                let c = [i as isize, j as isize, k as isize];
+                let mut div = 0.0;
+                for dd in 0..3 {
+                    if n[dd] == 1 && per[dd] {
+                        continue; // uniform along this axis
+                    }
+                    div += edge_flux(c, dd, c[dd] + 1) - edge_flux(c, dd, c[dd]);
+                }
+                let mut lap = 0.0;
+                for nb in comp.lap_nbr[f] {
+                    if nb != NONE {
+                        lap += ua[nb as usize] - ua[f];
+                    }
+                }
+                *oi = -div / h + nu * lap / (h * h) + g;
+            }
+        });
+    }
+
+    /// Pressure gradient (Pa/m) on face f of component a.
+    #[inline]
+    fn grad_p(comp: &Component, p: &[f64], patch_p: &[f64], h: f64, f: usize) -> f64 {
+        let (lo, hi) = (comp.cell_lo[f], comp.cell_hi[f]);
+        if lo == NONE {
+            (p[hi as usize] - patch_p[comp.boundary_patch[f] as usize]) / (0.5 * h)
+        } else if hi == NONE {
+            (patch_p[comp.boundary_patch[f] as usize] - p[lo as usize]) / (0.5 * h)
+        } else {
+            (p[hi as usize] - p[lo as usize]) / h
+        }
+    }
+
+    /// Time step and the limit that set it, from the face speeds of `state`.
+    pub fn stable_dt(&self, state: &FluidState, params: &FluidParams) -> (f64, DtLimit, f64) {
+        let umax = max_abs(&state.u_face_x).max(max_abs(&state.v_face_y)).max(max_abs(&state.w_face_z));
+        let h = self.domain.cell_size_m;
+        let nu = params.kinematic_viscosity_m2_s();
+        let dims = self.domain.n_cells.iter().filter(|n| **n > 1).count().max(1) as f64;
+        let dt_adv = if umax > 0.0 { params.cfl * h / umax } else { f64::INFINITY };
+        let dt_diff = if nu > 0.0 { params.diffusion_number * h * h / (2.0 * dims * nu) } else { f64::INFINITY };
+        let mut dt = params.dt_max_s;
+        let mut lim = DtLimit::Cap;
+        if dt_adv < dt {
+            dt = dt_adv;
+            lim = DtLimit::Advection;
+        }
+        if dt_diff < dt {
+            dt = dt_diff;
+            lim = DtLimit::Diffusion;
+        }
+        (dt, lim, umax)
+    }
+
+    /// Advances `state` by one adaptive step.
+    pub fn step(&mut self, state: &mut FluidState, params: &FluidParams) -> Result<StepInfo, FluidError> {
+        self.check_params(params)?;
+        self.check_sizes(state)?;
+        // Stage 0: drive. Boundary values at the end of the step.
+        Self::apply_fixed(&self.comps, state);
+        let (dt, dt_limit, umax0) = self.stable_dt(state, params);
+        let t_new = state.time_s + dt;
+        for (p, fun) in self.pressure_functions.iter().enumerate() {
+            if let Some(fun) = fun {
+                self.patch_pressure_pa[p] = fun(t_new);
+            }
+        }
+        let h = self.domain.cell_size_m;
+        let rho = params.density_kg_m3;
+        let kappa = params.kinematic_viscosity_m2_s() / (h * h);
+        let mut iterations = 0;
+        let mut residual: f64 = 0.0;
+
+        // Stage 1: explicit terms at t^n, predictor with implicit wall shear, projection.
+        for a in 0..3 {
+            self.work.u_n[a].copy_from_slice(state.velocity(a));
+            let mut f = std::mem::take(&mut self.work.f_n[a]);
+            self.explicit_terms(state, a, params, &mut f);
+            self.work.f_n[a] = f;
+        }
+        for a in 0..3 {
+            let comp = &self.comps[a];
+            let (un, fnn) = (&self.work.u_n[a], &self.work.f_n[a]);
+            let p = &state.p_cell_pa;
+            let pp = &self.patch_pressure_pa;
+            let u = match a {
+                0 => &mut state.u_face_x,
+                1 => &mut state.v_face_y,
+                _ => &mut state.w_face_z,
+            };
+            u.par_iter_mut().enumerate().for_each(|(f, uf)| {
+                if comp.active[f] {
+                    let gp = Self::grad_p(comp, p, pp, h, f);
+                    let rhs = un[f] + dt * (fnn[f] - gp / rho) + dt * kappa * comp.wall_src[f];
+                    *uf = rhs / (1.0 + dt * kappa * comp.wall_coef[f]);
+                }
+            });
+            Self::sync_mirrors(comp, u);
+        }
+        let r = self.project(state, dt, rho, umax0, params)?;
+        iterations += r.0;
+        residual = residual.max(r.1);
+
+        // Stage 2: explicit terms at u1, Heun average, Crank-Nicolson wall shear, projection.
+        for a in 0..3 {
+            let mut f = std::mem::take(&mut self.work.f_1[a]);
+            self.explicit_terms(state, a, params, &mut f);
+            self.work.f_1[a] = f;
+        }
+        for a in 0..3 {
+            let comp = &self.comps[a];
+            let (un, fnn, f1) = (&self.work.u_n[a], &self.work.f_n[a], &self.work.f_1[a]);
+            let p = &state.p_cell_pa;
+            let pp = &self.patch_pressure_pa;
+            let u = match a {
+                0 => &mut state.u_face_x,
+                1 => &mut state.v_face_y,
+                _ => &mut state.w_face_z,
+            };
+            u.par_iter_mut().enumerate().for_each(|(f, uf)| {
+                if comp.active[f] {
+                    let gp = Self::grad_p(comp, p, pp, h, f);
+                    let w_n = kappa * (comp.wall_src[f] - comp.wall_coef[f] * un[f]);
+                    let rhs = un[f] + 0.5 * dt * (fnn[f] + f1[f]) + 0.5 * dt * w_n + 0.5 * dt * kappa * comp.wall_src[f]
+                        - dt * gp / rho;
+                    *uf = rhs / (1.0 + 0.5 * dt * kappa * comp.wall_coef[f]);
+                }
+            });
+            Self::sync_mirrors(comp, u);
+        }
+        let r = self.project(state, dt, rho, umax0, params)?;
+        iterations += r.0;
+        residual = residual.max(r.1);
+        state.time_s = t_new;
+
+        // Stage 3: NaN check and report.
+        self.check_finite(state)?;
+        let umax = max_abs(&state.u_face_x).max(max_abs(&state.v_face_y)).max(max_abs(&state.w_face_z));
+        Ok(StepInfo {
+            dt_s: dt,
+            time_s: t_new,
+            dt_limit,
+            courant: dt * umax0 / h,
+            diffusion_number: dt * kappa,
+            max_face_speed_m_s: umax,
+            divergence_max_per_s: self.divergence_max_per_s(state),
+            pressure_iterations: iterations,
+            pressure_residual: residual,
+        })
+    }
+
+    /// Net aperture-weighted outflow of each cell (m/s; times h^2 it is m^3/s) into `out`.
+    fn net_outflow(comps: &[Component; 3], n: [usize; 3], state: &FluidState, out: &mut [f64]) {
+        let (nx, ny) = (n[0], n[1]);
+        let vel = [state.velocity(0), state.velocity(1), state.velocity(2)];
+        out.par_chunks_mut(nx).enumerate().for_each(|(row, o)| {
+            let (j, k) = (row % ny, row / ny);
+            for (i, oi) in o.iter_mut().enumerate() {
+                let mut s = 0.0;
+                for a in 0..3 {
+                    let c = &comps[a];
+                    let mut lo = [i, j, k];
+                    let f_lo = c.index(lo);
+                    lo[a] += 1;
+                    let f_hi = c.index(lo);
+                    s += c.aperture[f_hi] * vel[a][f_hi] - c.aperture[f_lo] * vel[a][f_lo];
+                }
+                *oi = s;
+            }
+        });
+    }
+
+    /// Projection: solves K psi = -net_outflow(u*), u <- u* - grad psi, p <- p + rho h psi / dt.
+    fn project(
+        &mut self,
+        state: &mut FluidState,
+        dt: f64,
+        rho: f64,
+        umax: f64,
+        params: &FluidParams,
+    ) -> Result<(usize, f64), FluidError> {
+        let n = self.domain.n_cells;
+        let h = self.domain.cell_size_m;
+        Self::net_outflow(&self.comps, n, state, &mut self.work.rhs);
+        self.work.rhs.iter_mut().for_each(|v| *v = -*v);
+        let mut pp = params.pressure.clone();
+        let cells = self.domain.n_cells_total() as f64;
+        pp.absolute_tolerance =
+            pp.absolute_tolerance.max(params.pressure_absolute_tolerance_relative_to_speed * umax * cells.sqrt());
+        let report = match self.poisson.solve(&mut self.work.rhs, &mut self.work.psi, &pp) {
+            Ok(r) => r,
+            Err(e) => {
+                self.check_finite(state)?;
+                return Err(e);
+            }
+        };
+        let psi = &self.work.psi;
+        for a in 0..3 {
+            let comp = &self.comps[a];
+            let u = state.velocity_mut(a);
+            u.par_iter_mut().enumerate().for_each(|(f, uf)| {
+                if comp.active[f] {
+                    let (lo, hi) = (comp.cell_lo[f], comp.cell_hi[f]);
+                    let d = if lo == NONE {
+                        2.0 * psi[hi as usize]
+                    } else if hi == NONE {
+                        -2.0 * psi[lo as usize]
+                    } else {
+                        psi[hi as usize] - psi[lo as usize]
+                    };
+                    *uf -= d;
+                }
+            });
+            Self::sync_mirrors(comp, u);
+        }
+        let scale = rho * h / dt;
+        state.p_cell_pa.par_iter_mut().zip(psi.par_iter()).for_each(|(p, s)| *p += scale * s);
+        Ok((report.iterations, report.relative_residual))
+    }
+
+    /// max over pressure unknowns of |net aperture-weighted outflow| / h (1/s).
+    pub fn divergence_max_per_s(&mut self, state: &FluidState) -> f64 {
+        let n = self.domain.n_cells;
+        Self::net_outflow(&self.comps, n, state, &mut self.work.rhs);
+        let h = self.domain.cell_size_m;
+        let mut m: f64 = 0.0;
+        for (c, v) in self.work.rhs.iter().enumerate() {
+            if self.poisson.is_unknown(c) {
+                m = m.max(v.abs());
+            }
+        }
+        m / h
+    }
+
+    fn check_params(&self, p: &FluidParams) -> Result<(), FluidError> {
+        let ok = p.density_kg_m3 > 0.0
+            && p.viscosity_pa_s >= 0.0
+            && p.cfl > 0.0
+            && p.diffusion_number > 0.0
+            && p.dt_max_s > 0.0
+            && p.body_acceleration_m_s2.iter().all(|g| g.is_finite());
+        if ok {
+            Ok(())
+        } else {
+            Err(FluidError::InvalidParams(format!("{p:?}")))
+        }
+    }
+
+    fn check_sizes(&self, s: &FluidState) -> Result<(), FluidError> {
+        for a in 0..3 {
+            if s.velocity(a).len() != self.comps[a].active.len() {
+                return Err(FluidError::InvalidDomain(format!(
+                    "state velocity component {a} has {} entries, the domain needs {}",
+                    s.velocity(a).len(),
+                    self.comps[a].active.len()
+                )));
+            }
+        }
+        if s.p_cell_pa.len() != self.domain.n_cells_total() {
+            return Err(FluidError::InvalidDomain("state pressure has the wrong size".into()));
+        }
+        Ok(())
+    }
+
+    /// NaN policy: the first non-finite value stops the run with its field, place and time.
+    pub fn check_finite(&self, state: &FluidState) -> Result<(), FluidError> {
+        const NAMES: [&str; 3] = ["u_face_x", "v_face_y", "w_face_z"];
+        for a in 0..3 {
+            if let Some(f) = state.velocity(a).iter().position(|v| !v.is_finite()) {
+                let c = self.comps[a].coords(f);
+                let x = self.domain.face_centre_m(a, c);
+                return Err(FluidError::NonFinite {
+                    field: NAMES[a],
+                    index: c,
+                    position_m: [x[0], x[1], x[2]],
+                    time_s: state.time_s,
+                });
+            }
+        }
+        if let Some(cidx) = state.p_cell_pa.iter().position(|v| !v.is_finite()) {
+            let n = self.domain.n_cells;
+            let c = [cidx % n[0], (cidx / n[0]) % n[1], cidx / (n[0] * n[1])];
+            let x = self.domain.cell_centre_m(c[0], c[1], c[2]);
+            return Err(FluidError::NonFinite {
+                field: "p_cell_pa",
+                index: c,
+                position_m: [x[0], x[1], x[2]],
+                time_s: state.time_s,
+            });
+        }
+        Ok(())
+    }
+
+    // ----- diagnostics -------------------------------------------------------------------------
+
+    /// Volume flux (m^3/s) out of the box through the boundary faces of `patch` (outward positive).
+    pub fn boundary_flux_m3_s(&self, state: &FluidState, patch: u16) -> f64 {
+        let h2 = self.domain.cell_size_m.powi(2);
+        let mut q = 0.0;
+        for side in Side::ALL {
+            let a = side.axis();
+            if self.domain.periodic[a] {
+                continue;
+            }
+            let comp = &self.comps[a];
+            let n_a = self.domain.n_cells[a];
+            let u = state.velocity(a);
+            for f in 0..u.len() {
+                let c = comp.coords(f);
+                let on_side = if side.is_max() { c[a] == n_a } else { c[a] == 0 };
+                if on_side && comp.boundary_patch[f] == patch {
+                    let sign = if side.is_max() { 1.0 } else { -1.0 };
+                    q += sign * comp.aperture[f] * u[f] * h2;
+                }
+            }
+        }
+        q
+    }
+
+    /// Volume flux (m^3/s) in +axis through the plane of faces `index` normal to `axis`.
+    pub fn plane_flux_m3_s(&self, state: &FluidState, axis: usize, index: usize) -> f64 {
+        let comp = &self.comps[axis];
+        let u = state.velocity(axis);
+        let h2 = self.domain.cell_size_m.powi(2);
+        (0..u.len()).filter(|f| comp.coords(*f)[axis] == index).map(|f| comp.aperture[f] * u[f] * h2).sum()
+    }
+
+    /// Area-weighted mean pressure (Pa) on the boundary faces of `patch`: the prescribed value on
+    /// a pressure patch, the adjacent cell pressure elsewhere.
+    pub fn patch_mean_pressure_pa(&self, state: &FluidState, patch: u16) -> f64 {
+        let mut s = 0.0;
+        let mut w = 0.0;
+        for side in Side::ALL {
+            let a = side.axis();
+            if self.domain.periodic[a] {
+                continue;
+            }
+            let comp = &self.comps[a];
+            let n_a = self.domain.n_cells[a];
+            for f in 0..comp.active.len() {
+                let c = comp.coords(f);
+                let on_side = if side.is_max() { c[a] == n_a } else { c[a] == 0 };
+                if on_side && comp.boundary_patch[f] == patch {
+                    let cell = if side.is_max() { comp.cell_lo[f] } else { comp.cell_hi[f] } as usize;
+                    let p = match self.domain.patches[patch as usize] {
+                        PatchBc::Pressure { .. } => self.patch_pressure_pa[patch as usize],
+                        _ => state.p_cell_pa[cell],
+                    };
+                    s += comp.aperture[f] * p;
+                    w += comp.aperture[f];
+                }
+            }
+        }
+        if w > 0.0 { s / w } else { f64::NAN }
+    }
+
+    /// Kinetic energy (J) of the face velocities, each face carrying the volume A h^3:
+    /// sum_a sum_f rho/2 A_f u_f^2 h^3 (periodic mirrors counted once).
+    pub fn kinetic_energy_j(&self, state: &FluidState, density_kg_m3: f64) -> f64 {
+        let h3 = self.domain.cell_size_m.powi(3);
+        let mut e = 0.0;
+        for a in 0..3 {
+            let c = &self.comps[a];
+            for (f, u) in state.velocity(a).iter().enumerate() {
+                if c.active[f] {
+                    e += 0.5 * density_kg_m3 * c.aperture[f] * u * u * h3;
+                }
+            }
+        }
+        e
+    }
+
+    /// Velocity at the centre of cell (i, j, k): the mean of the two face values per component.
+    pub fn cell_velocity_m_s(&self, state: &FluidState, c: [usize; 3]) -> Vec3 {
+        let mut v = Vec3::zeros();
+        for a in 0..3 {
+            let comp = &self.comps[a];
+            let mut q = c;
+            let lo = comp.index(q);
+            q[a] += 1;
+            let hi = comp.index(q);
+            v[a] = 0.5 * (state.velocity(a)[lo] + state.velocity(a)[hi]);
+        }
+        v
+    }
+
+    /// Whether the face velocity `f` of component `axis` is an unknown.
+    pub fn is_active_face(&self, axis: usize, f: usize) -> bool {
+        self.comps[axis].active[f]
+    }
+}
+
+fn max_abs(v: &[f64]) -> f64 {
+    v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
+}
+
+/// Limited face value from upwind-upwind `qu`, upwind `qc`, downwind `qd`:
+/// q_f = q_c + psi(r) (q_d - q_c) / 2, r = (q_c - q_u) / (q_d - q_c).
+trait LimiterFn: Sync {
+    fn face_value(qu: f64, qc: f64, qd: f64) -> f64;
+}
+
+struct VanLeer;
+impl LimiterFn for VanLeer {
+    #[inline]
+    fn face_value(qu: f64, qc: f64, qd: f64) -> f64 {
+        let up = qc - qu;
+        let dn = qd - qc;
+        if up * dn <= 0.0 { qc } else { qc + up * dn / (up + dn) }
+    }
+}
+
+struct Koren;
+impl LimiterFn for Koren {
+    #[inline]
+    fn face_value(qu: f64, qc: f64, qd: f64) -> f64 {
+        let up = qc - qu;
+        let dn = qd - qc;
+        if up * dn <= 0.0 {
+            return qc;
+        }
+        // psi dn = min(2 up, (dn + 2 up)/3, 2 dn) in magnitude, with the common sign
+        let s = dn.signum();
+        let (up, dn) = (up.abs(), dn.abs());
+        qc + 0.5 * s * (2.0 * up).min((dn + 2.0 * up) / 3.0).min(2.0 * dn)
+    }
+}
