@@ -10,6 +10,7 @@
 use dpisim::Vec3;
 use dpisim::fluid::{
     FluidDomain, FluidError, FluidParams, FluidSolver, FluidState, Limiter, PatchBc, PoissonParams, PoissonSolver, Side,
+    StepInfo,
 };
 
 // ----- helpers ---------------------------------------------------------------------------------
@@ -73,15 +74,20 @@ fn embed(d: &mut FluidDomain, sdf: &dyn Fn(Vec3) -> f64) {
     }
 }
 
-/// Runs until `t_end` (s) and returns the last step's info.
-fn run_until(solver: &mut FluidSolver, state: &mut FluidState, params: &FluidParams, t_end: f64) -> dpisim::fluid::StepInfo {
+/// Steps until `t_end` (s); returns the last step's info, the number of steps and the total
+/// pressure iterations.
+fn run_until(solver: &mut FluidSolver, state: &mut FluidState, params: &FluidParams, t_end: f64) -> (StepInfo, usize, usize) {
     let mut p = params.clone();
     let mut last = None;
+    let (mut steps, mut iterations) = (0, 0);
     while state.time_s < t_end * (1.0 - 1e-12) {
         p.dt_max_s = params.dt_max_s.min(t_end - state.time_s);
-        last = Some(solver.step(state, &p).expect("fluid step"));
+        let info = solver.step(state, &p).expect("fluid step");
+        steps += 1;
+        iterations += info.pressure_iterations;
+        last = Some(info);
     }
-    last.expect("at least one step")
+    (last.expect("at least one step"), steps, iterations)
 }
 
 fn observed_order(e_coarse: f64, e_fine: f64, ratio: f64) -> f64 {
@@ -180,4 +186,342 @@ fn pressure_driven_channel_flow_rate_matches_poiseuille() {
     println!("plane Poiseuille (pressure inlet/outlet): error {e:+.3e}, body-force {e_body:+.3e}");
     assert!(e.abs() < 0.02, "error {e}");
     assert!((e - e_body).abs() < 1e-4, "pressure-driven {e} vs body-force {e_body}");
+}
+
+// ----- start-up of channel flow ----------------------------------------------------------------
+
+/// Law: start-up of plane Poiseuille flow from rest under a sudden constant pressure gradient
+/// (here a body force g), the Fourier series
+///   q(t) = g H^3 / (12 nu) - sum_{n odd} 8 g H^3 / (nu pi^4 n^4) exp(-n^2 pi^2 nu t / H^2).
+/// Checked at t nu / H^2 = 0.02, 0.05, 0.1, 0.2, 0.5 with 20 cells across and the walls off the
+/// grid. Tolerance 1% of the steady flow rate: the steady discretisation error at 20 cells is
+/// 0.13% (test above) and the time error of the second-order scheme at dt = 0.2 h^2/nu is far
+/// smaller; a first-order or wrongly split time integration, or a wrong viscous coefficient,
+/// shows up as a wrong rate of approach (measured: largest error printed).
+#[test]
+fn channel_start_up_follows_fourier_series() {
+    let cells = 20;
+    let height = 1e-3;
+    let nu = 1.5e-5;
+    let h = height / cells as f64;
+    let g = 0.5;
+    let mut d = FluidDomain::new_box([2, cells + 2, 1], h, Vec3::zeros());
+    d.periodic = [true, false, true];
+    let y_lo = 0.7 * h;
+    let y_hi = y_lo + height;
+    embed(&mut d, &|x: Vec3| (x.y - y_lo).min(y_hi - x.y));
+    let mut params = params_nu(nu);
+    params.body_acceleration_m_s2 = Vec3::new(g, 0.0, 0.0);
+    let mut solver = FluidSolver::new(&d).unwrap();
+    let mut state = FluidState::at_rest(&d);
+    let q_steady = g * height.powi(3) / (12.0 * nu);
+    let series = |t: f64| {
+        let mut q = q_steady;
+        for n in (1..200).step_by(2) {
+            let n = n as f64;
+            q -= 8.0 * g * height.powi(3) / (nu * std::f64::consts::PI.powi(4) * n.powi(4))
+                * (-(n * std::f64::consts::PI).powi(2) * nu * t / (height * height)).exp();
+        }
+        q
+    };
+    let mut worst: f64 = 0.0;
+    for tau in [0.02, 0.05, 0.1, 0.2, 0.5] {
+        let t = tau * height * height / nu;
+        run_until(&mut solver, &mut state, &params, t);
+        let q = solver.plane_flux_m3_s(&state, 0, 0) / h;
+        let err = (q - series(t)) / q_steady;
+        println!("start-up t nu/H^2 = {tau}: q/q_s = {:.5}, series {:.5}, error {err:+.2e}", q / q_steady, series(t) / q_steady);
+        worst = worst.max(err.abs());
+    }
+    assert!(worst < 0.01, "largest error {worst} of the steady flow rate");
+}
+
+// ----- Hagen-Poiseuille ------------------------------------------------------------------------
+
+/// Pipe of radius R along x (periodic, 2 cells) with its axis off the cell centres and edges,
+/// driven by g; returns Q / (pi R^4 g / (8 nu)) - 1.
+fn pipe_error(cells_across_diameter: f64) -> f64 {
+    let radius = 0.5e-3;
+    let nu = 1.5e-5;
+    let h = 2.0 * radius / cells_across_diameter;
+    let n = (cells_across_diameter.ceil() as usize) + 2;
+    let g = 8.0 * nu * 0.05 / (radius * radius);
+    let mut d = FluidDomain::new_box([2, n, n], h, Vec3::zeros());
+    d.periodic = [true, false, false];
+    let centre = Vec3::new(0.0, 0.5 * n as f64 * h + 0.13 * h, 0.5 * n as f64 * h - 0.29 * h);
+    embed(&mut d, &|x: Vec3| radius - ((x.y - centre.y).powi(2) + (x.z - centre.z).powi(2)).sqrt());
+    let mut params = params_nu(nu);
+    params.body_acceleration_m_s2 = Vec3::new(g, 0.0, 0.0);
+    let mut solver = FluidSolver::new(&d).unwrap();
+    let mut state = FluidState::at_rest(&d);
+    // slowest mode decays as exp(-j01^2 nu t / R^2), j01^2 = 5.78: 2.5 R^2/nu leaves 5e-7
+    run_until(&mut solver, &mut state, &params, 2.5 * radius * radius / nu);
+    let q = solver.plane_flux_m3_s(&state, 0, 0);
+    let q_exact = std::f64::consts::PI * radius.powi(4) * g / (8.0 * nu);
+    q / q_exact - 1.0
+}
+
+/// Law: Hagen-Poiseuille, Q = pi R^4 dp / (8 mu L), in a round pipe given by its SDF, so that
+/// every wall cell is cut at a different fraction. Tolerance 2% at 10.6 cells across the
+/// diameter (the issue's target). Measured: see the printout (and the ignored study for the
+/// order). Fails if apertures or wall distances are wrong anywhere on the circle, e.g. a
+/// staircase pipe misses its area by up to a cell ring (~20% in Q here).
+#[test]
+fn hagen_poiseuille_flow_rate_in_round_pipe() {
+    let e = pipe_error(10.6);
+    println!("Hagen-Poiseuille: error {e:+.3e} at 10.6 cells across");
+    assert!(e.abs() < 0.02, "error {e}");
+}
+
+#[test]
+#[ignore]
+fn hagen_poiseuille_convergence_study() {
+    let mut prev: Option<f64> = None;
+    for n in [10.6, 21.2, 42.4] {
+        let e = pipe_error(n);
+        match prev {
+            Some(p) => println!("{n:5} cells: error {e:+.3e}, order {:.2}", observed_order(p.abs(), e.abs(), 2.0)),
+            None => println!("{n:5} cells: error {e:+.3e}"),
+        }
+        prev = Some(e);
+    }
+}
+
+// ----- Taylor-Green vortex ---------------------------------------------------------------------
+
+/// 2D Taylor-Green vortex on [0, 2 pi]^2 (periodic, one periodic cell in z):
+/// u = sin x cos y F(t), v = -cos x sin y F(t), F = exp(-2 nu t); kinetic energy ~ exp(-4 nu t).
+/// Returns (L2 error of u and v at t_end relative to the L2 norm of the exact field,
+/// kinetic-energy decay rate / (4 nu) - 1, solver, state).
+fn taylor_green(n: usize, nu: f64, t_end: f64, dt_fixed: Option<f64>, limiter: Limiter) -> (f64, f64, FluidState) {
+    let two_pi = 2.0 * std::f64::consts::PI;
+    let h = two_pi / n as f64;
+    let mut d = FluidDomain::new_box([n, n, 1], h, Vec3::zeros());
+    d.periodic = [true, true, true];
+    let mut solver = FluidSolver::new(&d).unwrap();
+    let mut state = FluidState::at_rest(&d);
+    let fill = |state: &mut FluidState, f: f64| {
+        for j in 0..n {
+            for i in 0..=n {
+                let (x, y) = (i as f64 * h, (j as f64 + 0.5) * h);
+                state.u_face_x[i + (n + 1) * j] = x.sin() * y.cos() * f;
+            }
+        }
+        for j in 0..=n {
+            for i in 0..n {
+                let (x, y) = ((i as f64 + 0.5) * h, j as f64 * h);
+                state.v_face_y[i + n * j] = -x.cos() * y.sin() * f;
+            }
+        }
+    };
+    fill(&mut state, 1.0);
+    let mut params = params_nu(nu);
+    params.limiter = limiter;
+    if let Some(dt) = dt_fixed {
+        params.dt_max_s = dt;
+        params.cfl = 10.0;
+        params.diffusion_number = 10.0;
+    }
+    let e0 = solver.kinetic_energy_j(&state, 1.0);
+    run_until(&mut solver, &mut state, &params, t_end);
+    let e1 = solver.kinetic_energy_j(&state, 1.0);
+    let rate = -(e1 / e0).ln() / t_end;
+    let mut exact = FluidState::at_rest(&d);
+    fill(&mut exact, (-2.0 * nu * t_end).exp());
+    let mut num = 0.0;
+    let mut den = 0.0;
+    for a in 0..2 {
+        for (x, y) in state.velocity(a).iter().zip(exact.velocity(a)) {
+            num += (x - y).powi(2);
+            den += y * y;
+        }
+    }
+    ((num / den).sqrt(), rate / (4.0 * nu) - 1.0, state)
+}
+
+/// Law: the Taylor-Green vortex decays as exp(-2 nu t) in velocity, exp(-4 nu t) in kinetic
+/// energy (nu = 0.05, t = 1, Re = 20). Tolerances: decay rate within 2% at 32^2 (the discrete
+/// Laplacian alone is 1 - h^2/12 = 0.3% slow; the limiter adds dissipation at the extrema);
+/// observed spatial order of the velocity error between 32^2 and 64^2 at least 1.8 (measured
+/// printed). Fails if viscosity, advection or the projection is inconsistent (the vortex is a
+/// steady Euler solution whose advection is balanced by pressure: a wrong projection or a
+/// non-conservative advection leaves errors of O(1) order).
+#[test]
+fn taylor_green_energy_decay_and_spatial_order() {
+    let nu = 0.05;
+    let (e16, r16, _) = taylor_green(16, nu, 1.0, None, Limiter::VanLeer);
+    let (e32, r32, _) = taylor_green(32, nu, 1.0, None, Limiter::VanLeer);
+    let (e64, r64, _) = taylor_green(64, nu, 1.0, None, Limiter::VanLeer);
+    let o1 = observed_order(e16, e32, 2.0);
+    let o2 = observed_order(e32, e64, 2.0);
+    println!(
+        "Taylor-Green (van Leer): L2 error {e16:.3e} / {e32:.3e} / {e64:.3e} at 16/32/64, orders {o1:.2}, {o2:.2}; \
+         decay-rate error {r16:+.2e} / {r32:+.2e} / {r64:+.2e}"
+    );
+    let (k32, kr32, _) = taylor_green(32, nu, 1.0, None, Limiter::Koren);
+    let (k64, kr64, _) = taylor_green(64, nu, 1.0, None, Limiter::Koren);
+    println!(
+        "Taylor-Green (Koren): L2 error {k32:.3e} / {k64:.3e}, order {:.2}; decay-rate error {kr32:+.2e} / {kr64:+.2e}",
+        observed_order(k32, k64, 2.0)
+    );
+    assert!(r32.abs() < 0.02, "decay rate error {r32} at 32^2");
+    assert!(o2 > 1.8, "spatial order {o2}");
+    assert!(observed_order(k32, k64, 2.0) > 1.8, "spatial order with Koren");
+}
+
+/// Law: the time integration is second order. On the 32^2 Taylor-Green grid, steps of fixed
+/// dt = 0.08, 0.04, 0.02 (Courant 0.4 to 0.1) against a dt = 0.005 reference on the same grid;
+/// the observed order of the velocity difference must be at least 1.8 (measured printed). A
+/// first-order splitting (e.g. forgetting the pressure increment of stage 1 in stage 2, or the
+/// Heun average) gives 1.
+#[test]
+fn taylor_green_time_order_is_two() {
+    let nu = 0.05;
+    let (_, _, reference) = taylor_green(32, nu, 1.0, Some(0.005), Limiter::VanLeer);
+    let diff = |s: &FluidState| {
+        let mut num = 0.0;
+        let mut den = 0.0;
+        for a in 0..2 {
+            for (x, y) in s.velocity(a).iter().zip(reference.velocity(a)) {
+                num += (x - y).powi(2);
+                den += y * y;
+            }
+        }
+        (num / den).sqrt()
+    };
+    let errs: Vec<f64> = [0.08, 0.04, 0.02].iter().map(|dt| diff(&taylor_green(32, nu, 1.0, Some(*dt), Limiter::VanLeer).2)).collect();
+    let o1 = observed_order(errs[0], errs[1], 2.0);
+    let o2 = observed_order(errs[1], errs[2], 2.0);
+    println!("Taylor-Green time: errors {:.3e} / {:.3e} / {:.3e} at dt 0.08/0.04/0.02, orders {o1:.2}, {o2:.2}", errs[0], errs[1], errs[2]);
+    assert!(o2 > 1.8, "time order {o2}");
+}
+
+// ----- lid-driven cavity -----------------------------------------------------------------------
+
+/// Reference profiles of Ghia, Ghia & Shin (1982), read from the shared reference folder; rows
+/// that the file header names as a misprint ("... at x=0.9063 is a known misprint") are skipped
+/// for the Reynolds number the header names.
+fn ghia(file: &str, column: &str) -> Vec<(f64, f64)> {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .ancestors()
+        .map(|a| a.join("shared/reference/data"))
+        .find(|p| p.is_dir())
+        .expect("shared/reference/data above the crate");
+    let text = std::fs::read_to_string(dir.join(file)).expect("Ghia file");
+    let header = text.lines().next().unwrap_or("");
+    let mut misprint: Option<(String, f64)> = None;
+    if let Some(pos) = header.find("misprint") {
+        let before = &header[..pos];
+        let re = before.find("Re=").map(|p| before[p + 3..].split_whitespace().next().unwrap_or("").to_string());
+        let x = before.rfind("x=").and_then(|p| before[p + 2..].split_whitespace().next().and_then(|v| v.parse::<f64>().ok()));
+        if let (Some(re), Some(x)) = (re, x) {
+            misprint = Some((re, x));
+        }
+    }
+    let mut rdr = csv::ReaderBuilder::new().comment(Some(b'#')).from_reader(text.as_bytes());
+    let headers = rdr.headers().unwrap().clone();
+    let col = headers.iter().position(|h| h == column).expect("column");
+    let mut out = Vec::new();
+    for rec in rdr.records() {
+        let rec = rec.unwrap();
+        let x: f64 = rec[0].parse().unwrap();
+        let v: f64 = rec[col].parse().unwrap();
+        if let Some((re, xm)) = &misprint {
+            if column.ends_with(&format!("re{re}")) && (x - xm).abs() < 1e-6 {
+                continue;
+            }
+        }
+        out.push((x, v));
+    }
+    out
+}
+
+fn interpolate(points: &[(f64, f64)], x: f64) -> f64 {
+    for w in points.windows(2) {
+        if x >= w[0].0 && x <= w[1].0 {
+            let t = (x - w[0].0) / (w[1].0 - w[0].0);
+            return w[0].1 + t * (w[1].1 - w[0].1);
+        }
+    }
+    panic!("{x} outside the profile");
+}
+
+/// 2D cavity [0,1]^2 (one periodic cell in z), lid u = 1 at y = 1, nu = 1/Re, run to a steady
+/// state. Returns (max, rms) deviation from Ghia of u on x = 1/2 and of v on y = 1/2.
+fn cavity_vs_ghia(n: usize, re: u32) -> ((f64, f64), (f64, f64), f64) {
+    let h = 1.0 / n as f64;
+    let mut d = FluidDomain::new_box([n, n, 1], h, Vec3::zeros());
+    d.periodic = [false, false, true];
+    let lid = d.add_patch(PatchBc::Velocity { velocity_m_s: Vec3::new(1.0, 0.0, 0.0) });
+    d.set_side(Side::YMax, lid);
+    let params = FluidParams { pressure: PoissonParams { relative_tolerance: 1e-6, ..Default::default() }, ..params_nu(1.0 / re as f64) };
+    let mut solver = FluidSolver::new(&d).unwrap();
+    let mut state = FluidState::at_rest(&d);
+    let mut t = 0.0;
+    let mut change = f64::INFINITY;
+    let (mut steps, mut iterations) = (0, 0);
+    let clock = std::time::Instant::now();
+    while change > 1e-5 && t < 100.0 {
+        let before = state.u_face_x.clone();
+        t += 1.0;
+        let (_, s, i) = run_until(&mut solver, &mut state, &params, t);
+        steps += s;
+        iterations += i;
+        change = before.iter().zip(&state.u_face_x).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+    }
+    println!(
+        "cavity {n}^2 Re {re}: {steps} steps, {:.1} pressure iterations per step, {:.2} s, {} levels",
+        iterations as f64 / steps as f64,
+        clock.elapsed().as_secs_f64(),
+        solver.pressure_levels()
+    );
+    // u on x = 1/2: x-faces i = n/2 at y = (j + 1/2) h, with u = 0 at y = 0 and 1 at the lid.
+    let mut u_line = vec![(0.0, 0.0)];
+    for j in 0..n {
+        u_line.push(((j as f64 + 0.5) * h, state.u_face_x[n / 2 + (n + 1) * j]));
+    }
+    u_line.push((1.0, 1.0));
+    let mut v_line = vec![(0.0, 0.0)];
+    for i in 0..n {
+        v_line.push(((i as f64 + 0.5) * h, state.v_face_y[i + n * (n / 2)]));
+    }
+    v_line.push((1.0, 0.0));
+    let stats = |line: &[(f64, f64)], reference: &[(f64, f64)]| {
+        let devs: Vec<f64> = reference
+            .iter()
+            .filter(|(x, _)| *x > 0.0 && *x < 1.0)
+            .map(|(x, v)| interpolate(line, *x) - v)
+            .collect();
+        let max = devs.iter().map(|d| d.abs()).fold(0.0, f64::max);
+        let rms = (devs.iter().map(|d| d * d).sum::<f64>() / devs.len() as f64).sqrt();
+        (max, rms)
+    };
+    let u_ref = ghia("ghia1982_u_vertical_centreline.csv", &format!("u_re{re}"));
+    let v_ref = ghia("ghia1982_v_horizontal_centreline.csv", &format!("v_re{re}"));
+    (stats(&u_line, &u_ref), stats(&v_line, &v_ref), t)
+}
+
+/// Law: the steady lid-driven cavity at Re = 100 (Ghia, Ghia & Shin 1982, their 129^2
+/// multigrid solution, tables I and II) on a 48^2 grid. Tolerances: max deviation 0.02 and RMS
+/// 0.01 of the lid speed on both centrelines (a second-order scheme at 48^2 lies within ~1% of
+/// Ghia; measured printed). Fails on a wrong lid condition (moving wall half a cell above the
+/// last u), on wrong corner or wall shear, on a projection that leaves divergence (the vortex
+/// centre shifts), or on excessive numerical diffusion (first-order upwind at 48^2 misses the
+/// minimum of u by ~0.03).
+#[test]
+fn lid_driven_cavity_re100_matches_ghia() {
+    let ((u_max, u_rms), (v_max, v_rms), t) = cavity_vs_ghia(48, 100);
+    println!("cavity Re 100, 48^2, steady at t = {t}: u max {u_max:.4} rms {u_rms:.4}; v max {v_max:.4} rms {v_rms:.4}");
+    assert!(u_max < 0.02 && u_rms < 0.01, "u deviation max {u_max} rms {u_rms}");
+    assert!(v_max < 0.02 && v_rms < 0.01, "v deviation max {v_max} rms {v_rms}");
+}
+
+/// Re = 400 on 64^2 and 128^2 (for the record; slow).
+#[test]
+#[ignore]
+fn lid_driven_cavity_re400_matches_ghia() {
+    for n in [64, 128] {
+        let ((u_max, u_rms), (v_max, v_rms), t) = cavity_vs_ghia(n, 400);
+        println!("cavity Re 400, {n}^2, steady at t = {t}: u max {u_max:.4} rms {u_rms:.4}; v max {v_max:.4} rms {v_rms:.4}");
+    }
 }

@@ -17,6 +17,7 @@
 //! its orders, mass conservation, determinism across thread counts).
 
 pub mod domain;
+mod par;
 pub mod poisson;
 pub mod solver;
 

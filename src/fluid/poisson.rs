@@ -31,9 +31,8 @@
 //! half-sweeps write into a second buffer), and dot products sum per-row partials in row order,
 //! so results do not depend on the number of rayon threads. All buffers are sized in `new`.
 
-use rayon::prelude::*;
-
 use super::FluidError;
+use super::par::{for_each, for_rows};
 
 /// Convergence control of the pressure solve.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -187,7 +186,7 @@ impl Level {
     /// out = K x.
     fn apply(&self, x: &[f64], out: &mut [f64]) {
         let [nx, ny, _] = self.n;
-        out.par_chunks_mut(nx).enumerate().for_each(|(row, o)| {
+        for_rows(out, nx, |row, o| {
             let (j, k) = (row % ny, row / ny);
             for (i, oi) in o.iter_mut().enumerate() {
                 let c = i + nx * row;
@@ -212,7 +211,8 @@ impl Level {
     fn residual(&mut self) {
         let mut r = std::mem::take(&mut self.r);
         self.apply(&self.x, &mut r);
-        r.par_iter_mut().zip(self.b.par_iter()).for_each(|(ri, bi)| *ri = bi - *ri);
+        let b = &self.b;
+        for_each(&mut r, |c, ri| *ri = b[c] - *ri);
         self.r = r;
     }
 
@@ -222,7 +222,7 @@ impl Level {
         let mut out = std::mem::take(&mut self.scratch);
         {
             let x = &self.x;
-            out.par_chunks_mut(nx).enumerate().for_each(|(row, o)| {
+            for_rows(&mut out, nx, |row, o| {
                 let (j, k) = (row % ny, row / ny);
                 for (i, oi) in o.iter_mut().enumerate() {
                     let c = i + nx * row;
@@ -364,7 +364,7 @@ impl PoissonSolver {
     }
 
     fn dot(partial: &mut [f64], nx: usize, a: &[f64], b: &[f64]) -> f64 {
-        partial.par_iter_mut().enumerate().for_each(|(row, s)| {
+        for_each(partial, |row, s| {
             let lo = row * nx;
             *s = a[lo..lo + nx].iter().zip(&b[lo..lo + nx]).map(|(x, y)| x * y).sum();
         });
@@ -382,13 +382,13 @@ impl PoissonSolver {
         };
         let nx = self.levels[0].n[0];
         // deterministic: per-row partial sums in row order
-        self.partial.par_iter_mut().enumerate().for_each(|(row, s)| {
+        for_each(&mut self.partial, |row, s| {
             let lo = row * nx;
             *s = (lo..lo + nx).filter(|c| unknown[*c]).map(|c| v[c]).sum();
         });
         let mean = self.partial.iter().sum::<f64>() / self.n_unknown as f64;
-        v.par_iter_mut().zip(unknown.par_iter()).for_each(|(x, u)| {
-            if *u {
+        for_each(v, |c, x| {
+            if unknown[c] {
                 *x -= mean
             }
         });
@@ -449,7 +449,7 @@ impl PoissonSolver {
         Self::vcycle(tail, 0, sweeps);
         let co = &tail[0];
         let xc = &co.x;
-        lv.x.par_chunks_mut(nf[0]).enumerate().for_each(|(row, xr)| {
+        for_rows(&mut lv.x, nf[0], |row, xr| {
             let (j, k) = (row % nf[1], row / nf[1]);
             let jc = if cr[1] { j / 2 } else { j };
             let kc = if cr[2] { k / 2 } else { k };
@@ -501,8 +501,9 @@ impl PoissonSolver {
                 break;
             }
             let alpha = rz / pq;
-            x.par_iter_mut().zip(self.p.par_iter()).for_each(|(x, p)| *x += alpha * p);
-            self.r.par_iter_mut().zip(self.q.par_iter()).for_each(|(r, q)| *r -= alpha * q);
+            let (p, q) = (&self.p, &self.q);
+            for_each(x, |c, x| *x += alpha * p[c]);
+            for_each(&mut self.r, |c, r| *r -= alpha * q[c]);
             r_norm = Self::dot(&mut self.partial, nx, &self.r, &self.r).sqrt();
             if r_norm <= target {
                 return Ok(PoissonReport { iterations: it, relative_residual: rel(r_norm), absolute_residual: r_norm });
@@ -512,7 +513,8 @@ impl PoissonSolver {
             let rz_new = Self::dot(&mut self.partial, nx, &self.r, &self.z);
             let beta = rz_new / rz;
             rz = rz_new;
-            self.p.par_iter_mut().zip(self.z.par_iter()).for_each(|(p, z)| *p = z + beta * *p);
+            let z = &self.z;
+            for_each(&mut self.p, |c, p| *p = z[c] + beta * *p);
         }
         Err(FluidError::NoConvergence { residual: rel(r_norm), iterations: params.max_iterations })
     }

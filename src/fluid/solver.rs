@@ -67,12 +67,12 @@
 //! limit of the explicit interior Laplacian (the wall terms are implicit). The limit that bound
 //! the step is reported.
 
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::domain::{FluidDomain, PatchBc, Side};
 use super::poisson::{PoissonParams, PoissonSolver};
 use super::FluidError;
+use super::par::{for_each, for_rows};
 use crate::Vec3;
 
 /// Smallest wall fraction `theta` of a spacing used in the wall-shear term.
@@ -98,7 +98,9 @@ pub struct FluidParams {
     pub body_acceleration_m_s2: Vec3,
     /// Courant number bound: dt <= cfl h / max|u_f|.
     pub cfl: f64,
-    /// Fraction of the explicit viscous stability limit h^2 / (2 D nu).
+    /// Fraction of the explicit viscous limit h^2 / (2 D nu). 0.5 by default: at 0.8, with the
+    /// advective Courant number near its bound too, Heun's stability region is left by the
+    /// highest modes and the limiter turns that into noise (measured on Taylor-Green at 64^2).
     pub diffusion_number: f64,
     /// Upper bound of dt (s).
     pub dt_max_s: f64,
@@ -110,14 +112,14 @@ pub struct FluidParams {
 }
 
 impl Default for FluidParams {
-    /// Air at 20 °C as in the paper (Table 3), cfl 0.5, 0.8 of the viscous limit, van Leer.
+    /// Air at 20 °C as in the paper (Table 3), cfl 0.5, 0.5 of the viscous limit, van Leer.
     fn default() -> Self {
         FluidParams {
             density_kg_m3: 1.16,
             viscosity_pa_s: 18.27e-6,
             body_acceleration_m_s2: Vec3::zeros(),
             cfl: 0.5,
-            diffusion_number: 0.8,
+            diffusion_number: 0.5,
             dt_max_s: 1e-3,
             limiter: Limiter::VanLeer,
             pressure: PoissonParams::default(),
@@ -561,47 +563,11 @@ impl FluidSolver {
         let dims_all = [dims_of(0), dims_of(1), dims_of(2)];
         let vel = [state.velocity(0), state.velocity(1), state.velocity(2)];
         let ua = vel[a];
-        // Value of component b at face coordinates x (wrapped or clamped: zero-gradient ghost).
-        let get = |b: usize, x: [isize; 3]| -> f64 {
-            let d = dims_all[b];
-            let i = wrap_clamp(x[0], d[0], n[0], per[0]);
-            let j = wrap_clamp(x[1], d[1], n[1], per[1]);
-            let k = wrap_clamp(x[2], d[2], n[2], per[2]);
-            vel[b][i + d[0] * (j + d[1] * k)]
-        };
-        // Flux of component a across the edge e (between face coordinates e-1 and e along dd)
-        // at tangential coordinates of c.
-        let edge_flux = |c: [isize; 3], dd: usize, e: isize| -> f64 {
-            let at = |x: isize| {
-                let mut q = c;
-                q[dd] = x;
-                q
-            };
-            let adv = if dd == a {
-                0.5 * (get(a, at(e - 1)) + get(a, at(e)))
-            } else {
-                let mut s = 0.0;
-                let mut m = 0.0;
-                for xa in [c[a] - 1, c[a]] {
-                    if wrap(xa, n[a], n[a], per[a]).is_some() {
-                        let mut q = at(e);
-                        q[a] = xa;
-                        s += get(dd, q);
-                        m += 1.0;
-                    }
-                }
-                s / m
-            };
-            let q = if adv >= 0.0 {
-                L::face_value(get(a, at(e - 2)), get(a, at(e - 1)), get(a, at(e)))
-            } else {
-                L::face_value(get(a, at(e + 1)), get(a, at(e)), get(a, at(e - 1)))
-            };
-            adv * q
-        };
-        let nx_f = comp.dims[0];
-        let ny_f = comp.dims[1];
-        out.par_chunks_mut(nx_f).enumerate().for_each(|(row, o)| {
+        let da = comp.dims;
+        let stride_a = [1isize, da[0] as isize, (da[0] * da[1]) as isize];
+        let nx_f = da[0];
+        let ny_f = da[1];
+        for_rows(out, nx_f, |row, o| {
             let (j, k) = (row % ny_f, row / ny_f);
             for (i, oi) in o.iter_mut().enumerate() {
                 let f = i + nx_f * row;
@@ -609,13 +575,49 @@ impl FluidSolver {
                     *oi = 0.0;
                     continue;
                 }
-                let c = [i as isize, j as isize, k as isize];
+                let c = [i, j, k];
                 let mut div = 0.0;
                 for dd in 0..3 {
                     if n[dd] == 1 && per[dd] {
                         continue; // uniform along this axis
                     }
-                    div += edge_flux(c, dd, c[dd] + 1) - edge_flux(c, dd, c[dd]);
+                    // u_a along dd at offsets -2..=2 (wrapped, or clamped: zero-gradient ghost)
+                    let x0 = c[dd] as isize;
+                    let line = |off: isize| -> f64 {
+                        let x = wrap_clamp(x0 + off, da[dd], n[dd], per[dd]) as isize;
+                        ua[(f as isize + (x - x0) * stride_a[dd]) as usize]
+                    };
+                    let q = [line(-2), line(-1), ua[f], line(1), line(2)];
+                    // advecting velocities at the lower (e = c[dd]) and upper (e = c[dd] + 1) edges
+                    let (adv_lo, adv_hi) = if dd == a {
+                        (0.5 * (q[1] + q[2]), 0.5 * (q[2] + q[3]))
+                    } else {
+                        let dg = dims_all[dd];
+                        let ud = vel[dd];
+                        let mut lo = 0.0;
+                        let mut hi = 0.0;
+                        let mut m = 0.0;
+                        for xa in [c[a] as isize - 1, c[a] as isize] {
+                            if let Some(xa) = wrap(xa, n[a], n[a], per[a]) {
+                                let mut q2 = c;
+                                q2[a] = xa;
+                                let base = q2[0] + dg[0] * (q2[1] + dg[1] * q2[2]);
+                                let sd = match dd {
+                                    0 => 1,
+                                    1 => dg[0],
+                                    _ => dg[0] * dg[1],
+                                };
+                                lo += ud[base];
+                                hi += ud[base + sd];
+                                m += 1.0;
+                            }
+                        }
+                        (lo / m, hi / m)
+                    };
+                    let flux = |adv: f64, l2: f64, l1: f64, r1: f64, r2: f64| {
+                        adv * if adv >= 0.0 { L::face_value(l2, l1, r1) } else { L::face_value(r2, r1, l1) }
+                    };
+                    div += flux(adv_hi, q[1], q[2], q[3], q[4]) - flux(adv_lo, q[0], q[1], q[2], q[3]);
                 }
                 let mut lap = 0.0;
                 for nb in comp.lap_nbr[f] {
@@ -666,6 +668,7 @@ impl FluidSolver {
     pub fn step(&mut self, state: &mut FluidState, params: &FluidParams) -> Result<StepInfo, FluidError> {
         self.check_params(params)?;
         self.check_sizes(state)?;
+        self.check_finite(state)?;
         // Stage 0: drive. Boundary values at the end of the step.
         Self::apply_fixed(&self.comps, state);
         let (dt, dt_limit, umax0) = self.stable_dt(state, params);
@@ -698,7 +701,7 @@ impl FluidSolver {
                 1 => &mut state.v_face_y,
                 _ => &mut state.w_face_z,
             };
-            u.par_iter_mut().enumerate().for_each(|(f, uf)| {
+            for_each(u, |f, uf| {
                 if comp.active[f] {
                     let gp = Self::grad_p(comp, p, pp, h, f);
                     let rhs = un[f] + dt * (fnn[f] - gp / rho) + dt * kappa * comp.wall_src[f];
@@ -727,7 +730,7 @@ impl FluidSolver {
                 1 => &mut state.v_face_y,
                 _ => &mut state.w_face_z,
             };
-            u.par_iter_mut().enumerate().for_each(|(f, uf)| {
+            for_each(u, |f, uf| {
                 if comp.active[f] {
                     let gp = Self::grad_p(comp, p, pp, h, f);
                     let w_n = kappa * (comp.wall_src[f] - comp.wall_coef[f] * un[f]);
@@ -763,7 +766,7 @@ impl FluidSolver {
     fn net_outflow(comps: &[Component; 3], n: [usize; 3], state: &FluidState, out: &mut [f64]) {
         let (nx, ny) = (n[0], n[1]);
         let vel = [state.velocity(0), state.velocity(1), state.velocity(2)];
-        out.par_chunks_mut(nx).enumerate().for_each(|(row, o)| {
+        for_rows(out, nx, |row, o| {
             let (j, k) = (row % ny, row / ny);
             for (i, oi) in o.iter_mut().enumerate() {
                 let mut s = 0.0;
@@ -808,7 +811,7 @@ impl FluidSolver {
         for a in 0..3 {
             let comp = &self.comps[a];
             let u = state.velocity_mut(a);
-            u.par_iter_mut().enumerate().for_each(|(f, uf)| {
+            for_each(u, |f, uf| {
                 if comp.active[f] {
                     let (lo, hi) = (comp.cell_lo[f], comp.cell_hi[f]);
                     let d = if lo == NONE {
@@ -824,7 +827,7 @@ impl FluidSolver {
             Self::sync_mirrors(comp, u);
         }
         let scale = rho * h / dt;
-        state.p_cell_pa.par_iter_mut().zip(psi.par_iter()).for_each(|(p, s)| *p += scale * s);
+        for_each(&mut state.p_cell_pa, |c, p| *p += scale * psi[c]);
         Ok((report.iterations, report.relative_residual))
     }
 

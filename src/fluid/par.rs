@@ -1,0 +1,40 @@
+//! Deterministic data-parallel loops. Each output element is written by exactly one task from
+//! read-only inputs, so results do not depend on the thread count. Small arrays run serially:
+//! on the small grids of the tests the cost of a rayon dispatch (microseconds) exceeds the
+//! work of a whole multigrid level.
+
+use rayon::prelude::*;
+
+/// Below this many elements a loop runs on the calling thread.
+pub(crate) const PAR_MIN_LEN: usize = 16_384;
+/// Elements per rayon task, at least.
+const TASK_LEN: usize = 4_096;
+
+/// Calls `f(row, slice)` for each consecutive row of `row_len` elements of `out`.
+pub(crate) fn for_rows<F>(out: &mut [f64], row_len: usize, f: F)
+where
+    F: Fn(usize, &mut [f64]) + Sync + Send,
+{
+    if out.len() < PAR_MIN_LEN {
+        out.chunks_mut(row_len).enumerate().for_each(|(r, o)| f(r, o));
+    } else {
+        let rows_per_task = (TASK_LEN / row_len.max(1)).max(1);
+        out.par_chunks_mut(row_len).enumerate().with_min_len(rows_per_task).for_each(|(r, o)| f(r, o));
+    }
+}
+
+/// Calls `f(index, &mut element)` for every element of `out`.
+pub(crate) fn for_each<F>(out: &mut [f64], f: F)
+where
+    F: Fn(usize, &mut f64) + Sync + Send,
+{
+    if out.len() < PAR_MIN_LEN {
+        out.iter_mut().enumerate().for_each(|(i, o)| f(i, o));
+    } else {
+        out.par_chunks_mut(TASK_LEN).enumerate().for_each(|(b, o)| {
+            for (i, x) in o.iter_mut().enumerate() {
+                f(b * TASK_LEN + i, x);
+            }
+        });
+    }
+}
