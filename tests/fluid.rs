@@ -525,3 +525,316 @@ fn lid_driven_cavity_re400_matches_ghia() {
         println!("cavity Re 400, {n}^2, steady at t = {t}: u max {u_max:.4} rms {u_rms:.4}; v max {v_max:.4} rms {v_rms:.4}");
     }
 }
+
+// ----- mass conservation -----------------------------------------------------------------------
+
+/// A pressure-driven 2D channel (inlet at x = 0, outlet at x = L, walls off the grid) with a
+/// cylinder in it whose SDF cuts cells at every fraction; returns solver, state, patch ids.
+fn channel_with_cylinder() -> (FluidSolver, FluidState, FluidParams, u16, u16) {
+    let (nx, ny) = (48, 18);
+    let h = 1e-3 / 16.0;
+    let mut d = FluidDomain::new_box([nx, ny, 1], h, Vec3::zeros());
+    d.periodic = [false, false, true];
+    let inlet = d.add_patch(PatchBc::Pressure { pressure_pa: 0.0 });
+    let outlet = d.add_patch(PatchBc::Pressure { pressure_pa: 0.0 });
+    d.set_side(Side::XMin, inlet);
+    d.set_side(Side::XMax, outlet);
+    let (y_lo, y_hi) = (0.6 * h, 0.6 * h + 1e-3);
+    let centre = Vec3::new(15.3 * h, 9.1 * h, 0.0);
+    let r = 3.7 * h;
+    embed(&mut d, &|x: Vec3| {
+        let channel = (x.y - y_lo).min(y_hi - x.y);
+        let cylinder = ((x.x - centre.x).powi(2) + (x.y - centre.y).powi(2)).sqrt() - r;
+        channel.min(cylinder)
+    });
+    let mut solver = FluidSolver::new(&d).unwrap();
+    // outlet below ambient by a ramped dp(t): the paper's driving (eq. A2 shape, 2 Pa, 5 ms)
+    solver.set_pressure_function(outlet, Box::new(|t: f64| -2.0 * (t / 5e-3).powi(2).min(1.0))).unwrap();
+    let state = FluidState::at_rest(&d);
+    let params = FluidParams {
+        density_kg_m3: 1.16,
+        viscosity_pa_s: 18.27e-6,
+        dt_max_s: 1e-3,
+        pressure: PoissonParams { relative_tolerance: 1e-10, ..Default::default() },
+        ..Default::default()
+    };
+    (solver, state, params, inlet, outlet)
+}
+
+/// Law: mass conservation. After every projection the aperture-weighted net outflow of every
+/// cell is zero to the Poisson tolerance, so the volume flux is the same through every plane
+/// x = const, and inflow equals outflow. Tolerances: |div| h / max|u| < 1e-7 per cell and flux
+/// mismatch < 1e-7 of the flow rate, for a Poisson tolerance 1e-10 (the residual is a
+/// net face flux; the margin covers its distribution over the cells). Fails if the divergence
+/// and the Poisson operator weight faces differently (a cut face counted open in one and not in
+/// the other leaves O(1%) errors at the cylinder), or the projection uses a different gradient.
+#[test]
+fn mass_is_conserved_through_cut_cells() {
+    let (mut solver, mut state, params, inlet, outlet) = channel_with_cylinder();
+    let mut worst_div: f64 = 0.0;
+    let mut info = None;
+    for _ in 0..150 {
+        let i = solver.step(&mut state, &params).unwrap();
+        worst_div = worst_div.max(i.divergence_max_per_s * solver.domain().cell_size_m / i.max_face_speed_m_s);
+        info = Some(i);
+    }
+    let info = info.unwrap();
+    let q_in = -solver.boundary_flux_m3_s(&state, inlet);
+    let q_out = solver.boundary_flux_m3_s(&state, outlet);
+    let mut plane_mismatch: f64 = 0.0;
+    for i in 0..=48 {
+        plane_mismatch = plane_mismatch.max((solver.plane_flux_m3_s(&state, 0, i) - q_out).abs() / q_out);
+    }
+    println!(
+        "mass: t = {:.2e} s, Q = {q_out:.4e} m^3/s per cell depth, max speed {:.3} m/s, worst |div| h/U {worst_div:.2e}, \
+         in/out {:.2e}, planes {plane_mismatch:.2e}",
+        info.time_s,
+        info.max_face_speed_m_s,
+        (q_in - q_out).abs() / q_out
+    );
+    assert!(q_out > 0.0, "flow goes from inlet to outlet");
+    assert!(worst_div < 1e-7, "divergence {worst_div}");
+    assert!((q_in - q_out).abs() < 1e-7 * q_out, "inflow {q_in} outflow {q_out}");
+    assert!(plane_mismatch < 1e-7, "plane flux mismatch {plane_mismatch}");
+    // the patches report their prescribed pressures
+    assert_eq!(solver.patch_mean_pressure_pa(&state, inlet), 0.0);
+    let p_out = -2.0 * (state.time_s / 5e-3).powi(2).min(1.0);
+    assert!((solver.patch_mean_pressure_pa(&state, outlet) - p_out).abs() < 1e-12);
+}
+
+// ----- determinism, checkpoints, errors --------------------------------------------------------
+
+fn small_cavity() -> (FluidSolver, FluidState, FluidParams) {
+    let n = 24;
+    let mut d = FluidDomain::new_box([n, n, 4], 1.0 / n as f64, Vec3::zeros());
+    d.periodic = [false, false, true];
+    let lid = d.add_patch(PatchBc::Velocity { velocity_m_s: Vec3::new(1.0, 0.0, 0.2) });
+    d.set_side(Side::YMax, lid);
+    let solver = FluidSolver::new(&d).unwrap();
+    let state = FluidState::at_rest(&d);
+    (solver, state, params_nu(0.01))
+}
+
+/// Invariant: the step does not depend on the number of threads (every parallel loop writes
+/// disjoint outputs, reductions sum in a fixed order). Bitwise equality after 15 steps with
+/// 1 and 3 threads (a grid of 2304 faces per plane, large enough that the kernels do run in
+/// parallel). Fails on any order-dependent reduction.
+#[test]
+fn results_do_not_depend_on_thread_count() {
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+        pool.install(|| {
+            let n = 40;
+            let mut d = FluidDomain::new_box([n, n, 12], 1.0 / n as f64, Vec3::zeros());
+            d.periodic = [false, false, true];
+            let lid = d.add_patch(PatchBc::Velocity { velocity_m_s: Vec3::new(1.0, 0.0, 0.3) });
+            d.set_side(Side::YMax, lid);
+            let mut solver = FluidSolver::new(&d).unwrap();
+            let mut state = FluidState::at_rest(&d);
+            let params = params_nu(0.01);
+            for _ in 0..15 {
+                solver.step(&mut state, &params).unwrap();
+            }
+            state
+        })
+    };
+    let a = run(1);
+    let b = run(3);
+    assert!(a.u_face_x.iter().any(|u| *u != 0.0));
+    assert!(a == b, "states differ between 1 and 3 threads");
+}
+
+/// Invariant: the state is the checkpoint. Save -> restore into a fresh solver -> step gives
+/// bitwise the same as stepping on. Fails if the solver carries state between steps. (The
+/// copy is a clone: serde_json without its `float_roundtrip` feature does not parse every f64
+/// back to the same bits, so a JSON checkpoint is not bitwise.)
+#[test]
+fn checkpoint_restore_gives_identical_steps() {
+    let (mut solver, mut state, params) = small_cavity();
+    for _ in 0..10 {
+        solver.step(&mut state, &params).unwrap();
+    }
+    let saved = state.clone();
+    for _ in 0..5 {
+        solver.step(&mut state, &params).unwrap();
+    }
+    let (mut fresh, _, _) = small_cavity();
+    let mut restored = saved;
+    for _ in 0..5 {
+        fresh.step(&mut restored, &params).unwrap();
+    }
+    assert!(state == restored);
+}
+
+/// NaN policy: a non-finite value stops the step with the field, its index and the time; it is
+/// never carried on.
+#[test]
+fn non_finite_values_are_reported_with_field_and_place() {
+    let (mut solver, mut state, params) = small_cavity();
+    for _ in 0..3 {
+        solver.step(&mut state, &params).unwrap();
+    }
+    let n = 24;
+    let f = 5 + (n + 1) * (7 + n * 2);
+    state.u_face_x[f] = f64::NAN;
+    match solver.step(&mut state, &params) {
+        Err(FluidError::NonFinite { field, index, time_s, .. }) => {
+            assert_eq!(field, "u_face_x");
+            assert_eq!(index, [5, 7, 2]);
+            assert!(time_s > 0.0);
+        }
+        other => panic!("expected NonFinite, got {other:?}"),
+    }
+    let (mut solver, mut state, params) = small_cavity();
+    solver.step(&mut state, &params).unwrap();
+    state.p_cell_pa[3] = f64::INFINITY;
+    assert!(matches!(solver.step(&mut state, &params), Err(FluidError::NonFinite { field: "p_cell_pa", index: [3, 0, 0], .. })));
+}
+
+/// The pressure solve reports failure as `NoConvergence { residual, iterations }` when it cannot
+/// meet its tolerance within its iteration budget (here 1 iteration for 1e-14).
+#[test]
+fn pressure_solve_reports_no_convergence() {
+    let (mut solver, mut state, mut params) = small_cavity();
+    params.pressure = PoissonParams { relative_tolerance: 1e-14, max_iterations: 1, ..Default::default() };
+    params.pressure_absolute_tolerance_relative_to_speed = 0.0;
+    match solver.step(&mut state, &params) {
+        Err(FluidError::NoConvergence { residual, iterations }) => {
+            assert_eq!(iterations, 1);
+            assert!(residual > 1e-14 && residual < 1.0);
+        }
+        other => panic!("expected NoConvergence, got {other:?}"),
+    }
+}
+
+// ----- the Poisson solver alone ----------------------------------------------------------------
+
+/// Law: MG-preconditioned CG solves the aperture-weighted Poisson equation to its tolerance,
+/// with few iterations independent of the cut pattern. A 32 x 24 x 16 grid with random
+/// apertures in [0.05, 1], a solid block (closed faces), a Dirichlet side (x-min) and a periodic
+/// axis (z); b = K x_true with K written out independently here. Tolerance: relative residual
+/// 1e-10 and then |x - x_true| < 1e-7 max|x_true| (the condition number of K at this size is
+/// ~1e3-1e4); at most 40 iterations (a plain Jacobi-CG needs hundreds). Also the singular case
+/// (no Dirichlet side) up to a constant. Fails on a wrong restriction/prolongation pairing (a
+/// non-symmetric preconditioner stalls CG) or a wrong operator (the solution differs).
+#[test]
+fn multigrid_cg_solves_aperture_poisson() {
+    for dirichlet in [true, false] {
+        let n = [32usize, 24, 16];
+        let periodic = [false, false, true];
+        let mut seed = 12345u64;
+        let mut rnd = || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (seed >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let solid = |c: [usize; 3]| (10..16).contains(&c[0]) && (5..12).contains(&c[1]);
+        let mut coef: [Vec<f64>; 3] = Default::default();
+        for a in 0..3 {
+            let mut d = n;
+            d[a] += 1;
+            let mut v = vec![0.0; d[0] * d[1] * d[2]];
+            for k in 0..d[2] {
+                for j in 0..d[1] {
+                    for i in 0..d[0] {
+                        let c = [i, j, k];
+                        let mut lo = c;
+                        let touches_solid = (c[a] > 0 && {
+                            lo[a] -= 1;
+                            solid(lo)
+                        }) || (c[a] < n[a] && solid(c));
+                        let boundary = !periodic[a] && (c[a] == 0 || c[a] == n[a]);
+                        let open = if boundary { dirichlet && a == 0 && c[a] == 0 } else { true };
+                        let idx = i + d[0] * (j + d[1] * k);
+                        v[idx] = if open && !touches_solid { 0.05 + 0.95 * rnd() } else { 0.0 };
+                    }
+                }
+            }
+            if periodic[a] {
+                // mirror faces equal face 0
+                for k in 0..d[2] {
+                    for j in 0..d[1] {
+                        for i in 0..d[0] {
+                            let c = [i, j, k];
+                            if c[a] == n[a] {
+                                let mut c0 = c;
+                                c0[a] = 0;
+                                v[i + d[0] * (j + d[1] * k)] = v[c0[0] + d[0] * (c0[1] + d[1] * c0[2])];
+                            }
+                        }
+                    }
+                }
+            }
+            coef[a] = v;
+        }
+        let cells = n[0] * n[1] * n[2];
+        let cell = |c: [usize; 3]| c[0] + n[0] * (c[1] + n[1] * c[2]);
+        let mut x_true = vec![0.0; cells];
+        for k in 0..n[2] {
+            for j in 0..n[1] {
+                for i in 0..n[0] {
+                    if !solid([i, j, k]) {
+                        x_true[cell([i, j, k])] = (0.3 * i as f64).sin() + 0.1 * j as f64 + rnd();
+                    }
+                }
+            }
+        }
+        // b = K x_true, K written face by face
+        let mut b = vec![0.0; cells];
+        for a in 0..3 {
+            let mut d = n;
+            d[a] += 1;
+            for k in 0..d[2] {
+                for j in 0..d[1] {
+                    for i in 0..d[0] {
+                        let c = [i, j, k];
+                        let cf = coef[a][i + d[0] * (j + d[1] * k)];
+                        if cf == 0.0 || (periodic[a] && c[a] == n[a]) {
+                            continue;
+                        }
+                        let mut lo = c;
+                        let lo_cell = if c[a] > 0 {
+                            lo[a] -= 1;
+                            Some(cell(lo))
+                        } else if periodic[a] {
+                            lo[a] = n[a] - 1;
+                            Some(cell(lo))
+                        } else {
+                            None
+                        };
+                        let hi_cell = if c[a] < n[a] { Some(cell(c)) } else { None };
+                        match (lo_cell, hi_cell) {
+                            (Some(l), Some(h)) => {
+                                let flux = cf * (x_true[l] - x_true[h]);
+                                b[l] += flux;
+                                b[h] -= flux;
+                            }
+                            (None, Some(h)) => b[h] += 2.0 * cf * x_true[h],
+                            (Some(l), None) => b[l] += 2.0 * cf * x_true[l],
+                            (None, None) => {}
+                        }
+                    }
+                }
+            }
+        }
+        let mut solver = PoissonSolver::new(n, periodic, coef);
+        assert_eq!(solver.is_singular(), !dirichlet);
+        let mut x = vec![0.0; cells];
+        let params = PoissonParams { relative_tolerance: 1e-10, ..Default::default() };
+        let report = solver.solve(&mut b, &mut x, &params).unwrap();
+        let fluid: Vec<usize> = (0..cells).filter(|c| solver.is_unknown(*c)).collect();
+        let mean = |v: &[f64]| if dirichlet { 0.0 } else { fluid.iter().map(|c| v[*c]).sum::<f64>() / fluid.len() as f64 };
+        let (mx, mt) = (mean(&x), mean(&x_true));
+        let scale = x_true.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        let err = fluid.iter().map(|c| ((x[*c] - mx) - (x_true[*c] - mt)).abs()).fold(0.0, f64::max) / scale;
+        println!(
+            "Poisson {} : {} iterations, {} levels, residual {:.1e}, error {err:.1e}",
+            if dirichlet { "Dirichlet" } else { "singular" },
+            report.iterations,
+            solver.level_count(),
+            report.relative_residual
+        );
+        assert!(err < 1e-7, "solution error {err}");
+        assert!(report.iterations <= 40, "{} iterations", report.iterations);
+        assert_eq!(fluid.len(), cells - 6 * 7 * 16);
+    }
+}
