@@ -838,3 +838,42 @@ fn multigrid_cg_solves_aperture_poisson() {
         assert_eq!(fluid.len(), cells - 6 * 7 * 16);
     }
 }
+
+// ----- throughput ------------------------------------------------------------------------------
+
+/// Measures fluid cell-steps per second on a 64^3 lid-driven cavity (Re = 100, 3D, all walls,
+/// lid u = 1) after 5 warm-up steps; prints steps, pressure iterations, threads. Not a pass/fail
+/// test: run with `cargo test --release --test integration fluid_cell_steps -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn fluid_cell_steps_per_second_cavity_64_cubed() {
+    let n = 64;
+    let mut d = FluidDomain::new_box([n, n, n], 1.0 / n as f64, Vec3::zeros());
+    let lid = d.add_patch(PatchBc::Velocity { velocity_m_s: Vec3::new(1.0, 0.0, 0.0) });
+    d.set_side(Side::YMax, lid);
+    let mut solver = FluidSolver::new(&d).unwrap();
+    let mut state = FluidState::at_rest(&d);
+    let params = FluidParams { pressure: PoissonParams { relative_tolerance: 1e-6, ..Default::default() }, ..params_nu(0.01) };
+    for _ in 0..5 {
+        solver.step(&mut state, &params).unwrap();
+    }
+    let steps = 20;
+    let clock = std::time::Instant::now();
+    let mut iterations = 0;
+    let mut last = None;
+    for _ in 0..steps {
+        let info = solver.step(&mut state, &params).unwrap();
+        iterations += info.pressure_iterations;
+        last = Some(info);
+    }
+    let wall = clock.elapsed().as_secs_f64();
+    let cells = (n * n * n) as f64;
+    println!(
+        "64^3 cavity: {steps} steps in {wall:.2} s, {:.3e} cell-steps/s, {:.1} pressure iterations per step (2 solves), \
+         {} threads, last {:?}",
+        cells * steps as f64 / wall,
+        iterations as f64 / steps as f64,
+        rayon::current_num_threads(),
+        last.unwrap()
+    );
+}

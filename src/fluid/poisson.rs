@@ -27,8 +27,8 @@
 //! transfer (~0.3); CG makes up for it and for the cut cells.
 //!
 //! ## Parallelism and determinism
-//! Every kernel writes whole rows (fixed j, k) of its output from read-only inputs (red-black
-//! half-sweeps write into a second buffer), and dot products sum per-row partials in row order,
+//! Every kernel writes whole rows (fixed j, k) of its output from read-only inputs (a red-black
+//! half-sweep writes one colour from the other, in place), and dot products sum per-row partials in row order,
 //! so results do not depend on the number of rayon threads. All buffers are sized in `new`.
 
 use super::FluidError;
@@ -70,13 +70,30 @@ struct Level {
     coef: [Vec<f64>; 3],
     /// Diagonal of K (1 on cells that are not unknowns).
     diag: Vec<f64>,
+    /// Coefficients of the six neighbours (-x, +x, -y, +y, -z, +z) of each cell; used away from
+    /// the box sides, where the neighbours sit at fixed offsets.
+    stencil: Vec<[f64; 6]>,
     unknown: Vec<bool>,
     x: Vec<f64>,
     b: Vec<f64>,
     r: Vec<f64>,
-    scratch: Vec<f64>,
     /// Which axes were coarsened to reach the next level.
     coarsened: [bool; 3],
+}
+
+/// A raw view of a buffer shared by tasks that write disjoint elements (red-black sweeps).
+#[derive(Clone, Copy)]
+struct SharedMut(*mut f64, usize);
+// SAFETY: used only where tasks write disjoint elements and do not read what others write.
+unsafe impl Sync for SharedMut {}
+unsafe impl Send for SharedMut {}
+
+impl SharedMut {
+    /// SAFETY: the caller guarantees that concurrent users touch disjoint elements for writing.
+    #[allow(clippy::mut_from_ref)]
+    unsafe fn slice(&self) -> &mut [f64] {
+        unsafe { std::slice::from_raw_parts_mut(self.0, self.1) }
+    }
 }
 
 #[inline]
@@ -94,11 +111,11 @@ impl Level {
             periodic,
             coef,
             diag: vec![0.0; cells],
+            stencil: vec![[0.0; 6]; cells],
             unknown: vec![false; cells],
             x: vec![0.0; cells],
             b: vec![0.0; cells],
             r: vec![0.0; cells],
-            scratch: vec![0.0; cells],
             coarsened: [false; 3],
         };
         // Periodic mirror faces carry the coefficient of face 0.
@@ -133,6 +150,17 @@ impl Level {
                     });
                     l.unknown[c] = d > 0.0;
                     l.diag[c] = if d > 0.0 { d } else { 1.0 };
+                    let mut st = [0.0; 6];
+                    for a in 0..3 {
+                        if n[a] == 1 {
+                            continue; // neighbour is the cell itself (periodic) or none
+                        }
+                        let mut cc = [i, j, k];
+                        st[2 * a] = l.coef[a][face_index(n, a, cc)];
+                        cc[a] += 1;
+                        st[2 * a + 1] = l.coef[a][face_index(n, a, cc)];
+                    }
+                    l.stencil[c] = st;
                 }
             }
         }
@@ -183,26 +211,60 @@ impl Level {
         }
     }
 
+    /// Neighbour offsets (-x, +x, -y, +y, -z, +z) for cells away from the box sides; an axis
+    /// with one cell gets offset 0 (its coefficients are 0: the neighbour is the cell itself).
+    fn offsets(&self) -> [isize; 6] {
+        let [nx, ny, _] = self.n;
+        let s = [1isize, nx as isize, (nx * ny) as isize];
+        let mut o = [0isize; 6];
+        for a in 0..3 {
+            if self.n[a] > 1 {
+                o[2 * a] = -s[a];
+                o[2 * a + 1] = s[a];
+            }
+        }
+        o
+    }
+
+    /// True when cell (i, j, k) has all six neighbours at the plain offsets.
+    #[inline]
+    fn interior(&self, i: usize, j: usize, k: usize) -> bool {
+        let ok = |x: usize, n: usize| n == 1 || (x >= 1 && x + 1 < n);
+        ok(i, self.n[0]) && ok(j, self.n[1]) && ok(k, self.n[2])
+    }
+
+    /// Sum of coef * x[nb] over the neighbours of cell (i, j, k) (index c).
+    #[inline]
+    fn neighbour_sum(&self, x: &[f64], i: usize, j: usize, k: usize, c: usize, off: &[isize; 6]) -> f64 {
+        if self.interior(i, j, k) {
+            let st = &self.stencil[c];
+            let mut s = 0.0;
+            for d in 0..6 {
+                s += st[d] * x[(c as isize + off[d]) as usize];
+            }
+            s
+        } else {
+            let mut s = 0.0;
+            self.for_each_face([i, j, k], |coef, nb| {
+                if let Some(nb) = nb {
+                    if nb != c {
+                        s += coef * x[nb];
+                    }
+                }
+            });
+            s
+        }
+    }
+
     /// out = K x.
     fn apply(&self, x: &[f64], out: &mut [f64]) {
         let [nx, ny, _] = self.n;
+        let off = self.offsets();
         for_rows(out, nx, |row, o| {
             let (j, k) = (row % ny, row / ny);
             for (i, oi) in o.iter_mut().enumerate() {
                 let c = i + nx * row;
-                if !self.unknown[c] {
-                    *oi = x[c];
-                    continue;
-                }
-                let mut s = self.diag[c] * x[c];
-                self.for_each_face([i, j, k], |coef, nb| {
-                    if let Some(nb) = nb {
-                        if nb != c {
-                            s -= coef * x[nb];
-                        }
-                    }
-                });
-                *oi = s;
+                *oi = if self.unknown[c] { self.diag[c] * x[c] - self.neighbour_sum(x, i, j, k, c, &off) } else { x[c] };
             }
         });
     }
@@ -216,33 +278,36 @@ impl Level {
         self.r = r;
     }
 
-    /// One red-black half-sweep of colour `colour` on x (via scratch).
+    /// One red-black half-sweep of colour `colour` ((i + j + k) % 2), in place: the cells of one
+    /// colour depend only on cells of the other, so the rows can be updated concurrently.
     fn half_sweep(&mut self, colour: usize) {
         let [nx, ny, _] = self.n;
-        let mut out = std::mem::take(&mut self.scratch);
-        {
-            let x = &self.x;
-            for_rows(&mut out, nx, |row, o| {
-                let (j, k) = (row % ny, row / ny);
-                for (i, oi) in o.iter_mut().enumerate() {
-                    let c = i + nx * row;
-                    if (i + j + k) % 2 != colour || !self.unknown[c] {
-                        *oi = x[c];
-                        continue;
-                    }
-                    let mut s = self.b[c];
-                    self.for_each_face([i, j, k], |coef, nb| {
-                        if let Some(nb) = nb {
-                            if nb != c {
-                                s += coef * x[nb];
-                            }
-                        }
-                    });
-                    *oi = s / self.diag[c];
+        let off = self.offsets();
+        let x = SharedMut(self.x.as_mut_ptr(), self.x.len());
+        let this = &*self;
+        let rows = this.n[1] * this.n[2];
+        let body = |row: usize| {
+            let (j, k) = (row % ny, row / ny);
+            // SAFETY: this task writes only cells of `colour` in row `row` and reads only cells of
+            // the other colour (the neighbours) and its own cell; no two tasks write the same cell
+            // and no task reads a cell that another task writes in this half-sweep.
+            let xs = unsafe { x.slice() };
+            let start = (colour + j + k) % 2;
+            for i in (start..nx).step_by(2) {
+                let c = i + nx * row;
+                if !this.unknown[c] {
+                    continue;
                 }
-            });
+                let s = this.b[c] + this.neighbour_sum(xs, i, j, k, c, &off);
+                xs[c] = s / this.diag[c];
+            }
+        };
+        if this.cells() < super::par::PAR_MIN_LEN {
+            (0..rows).for_each(body);
+        } else {
+            use rayon::prelude::*;
+            (0..rows).into_par_iter().with_min_len((4096 / nx).max(1)).for_each(body);
         }
-        self.scratch = std::mem::replace(&mut self.x, out);
     }
 
     fn coarse_dims(&self) -> Option<[usize; 3]> {
