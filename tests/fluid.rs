@@ -239,8 +239,9 @@ fn channel_start_up_follows_fourier_series() {
 // ----- Hagen-Poiseuille ------------------------------------------------------------------------
 
 /// Pipe of radius R along x (periodic, 2 cells) with its axis off the cell centres and edges,
-/// driven by g; returns Q / (pi R^4 g / (8 nu)) - 1.
-fn pipe_error(cells_across_diameter: f64) -> f64 {
+/// driven by g from rest; calls `probe(t nu / R^2, Q / Q_steady)` at the given times and returns
+/// Q / (pi R^4 g / (8 nu)) - 1 at the last one.
+fn pipe_flow(cells_across_diameter: f64, times_nu_t_r2: &[f64], probe: &mut dyn FnMut(f64, f64)) -> f64 {
     let radius = 0.5e-3;
     let nu = 1.5e-5;
     let h = 2.0 * radius / cells_across_diameter;
@@ -254,11 +255,20 @@ fn pipe_error(cells_across_diameter: f64) -> f64 {
     params.body_acceleration_m_s2 = Vec3::new(g, 0.0, 0.0);
     let mut solver = FluidSolver::new(&d).unwrap();
     let mut state = FluidState::at_rest(&d);
-    // slowest mode decays as exp(-j01^2 nu t / R^2), j01^2 = 5.78: 2.5 R^2/nu leaves 5e-7
-    run_until(&mut solver, &mut state, &params, 2.5 * radius * radius / nu);
-    let q = solver.plane_flux_m3_s(&state, 0, 0);
     let q_exact = std::f64::consts::PI * radius.powi(4) * g / (8.0 * nu);
-    q / q_exact - 1.0
+    let mut ratio = 0.0;
+    for tau in times_nu_t_r2 {
+        run_until(&mut solver, &mut state, &params, tau * radius * radius / nu);
+        ratio = solver.plane_flux_m3_s(&state, 0, 0) / q_exact;
+        probe(*tau, ratio);
+    }
+    ratio - 1.0
+}
+
+/// Steady pipe flow: the slowest mode decays as exp(-j01^2 nu t / R^2), j01^2 = 5.78, so
+/// t = 2.5 R^2/nu leaves 5e-7 of the start-up transient.
+fn pipe_error(cells_across_diameter: f64) -> f64 {
+    pipe_flow(cells_across_diameter, &[2.5], &mut |_, _| {})
 }
 
 /// Law: Hagen-Poiseuille, Q = pi R^4 dp / (8 mu L), in a round pipe given by its SDF, so that
@@ -285,6 +295,37 @@ fn hagen_poiseuille_convergence_study() {
         }
         prev = Some(e);
     }
+}
+
+/// Law: start-up of Hagen-Poiseuille flow from rest under a sudden constant pressure gradient
+/// (Szymanski 1932): Q(t)/Q_s = 1 - sum_n 32 / j_n^4 exp(-j_n^2 nu t / R^2), j_n the zeros of
+/// J0 (the first ten tabulated, McMahon's expansion beyond). Checked at nu t / R^2 = 0.02, 0.05,
+/// 0.1, 0.2, 0.5 in the SDF pipe at 10.6 cells across the diameter. Tolerance 1% of Q_s: the
+/// steady error at this grid is 0.15% (test above); a wrong time integration of the wall shear
+/// (the only term that matters early, when the flow is a plug with thin wall layers) shows as a
+/// wrong early rise.
+#[test]
+fn pipe_start_up_follows_bessel_series() {
+    const J0_ZEROS: [f64; 10] = [
+        2.404825557695773, 5.520078110286311, 8.653727912911013, 11.791534439014281, 14.930917708487787,
+        18.071063967910923, 21.21163662987926, 24.352471530749302, 27.493479132040254, 30.634606468431976,
+    ];
+    let zero = |n: usize| {
+        if n < 10 {
+            J0_ZEROS[n]
+        } else {
+            let b = (n as f64 + 0.75) * std::f64::consts::PI; // McMahon: (m - 1/4) pi, m = n + 1
+            b + 1.0 / (8.0 * b) - 31.0 / (384.0 * b.powi(3))
+        }
+    };
+    let series = |tau: f64| 1.0 - (0..2000).map(|n| 32.0 / zero(n).powi(4) * (-zero(n).powi(2) * tau).exp()).sum::<f64>();
+    let mut worst: f64 = 0.0;
+    pipe_flow(10.6, &[0.02, 0.05, 0.1, 0.2, 0.5], &mut |tau, q| {
+        let err = q - series(tau);
+        println!("pipe start-up nu t/R^2 = {tau}: Q/Q_s = {q:.5}, series {:.5}, error {err:+.2e}", series(tau));
+        worst = worst.max(err.abs());
+    });
+    assert!(worst < 0.01, "largest error {worst} of the steady flow rate");
 }
 
 // ----- Taylor-Green vortex ---------------------------------------------------------------------
