@@ -197,7 +197,8 @@ fn pressure_driven_channel_flow_rate_matches_poiseuille() {
 /// grid. Tolerance 1% of the steady flow rate: the steady discretisation error at 20 cells is
 /// 0.13% (test above) and the time error of the second-order scheme at dt = 0.2 h^2/nu is far
 /// smaller; a first-order or wrongly split time integration, or a wrong viscous coefficient,
-/// shows up as a wrong rate of approach (measured: largest error printed).
+/// shows up as a wrong rate of approach. Measured: largest error 1.25e-3 (at the latest time,
+/// i.e. the steady discretisation error).
 #[test]
 fn channel_start_up_follows_fourier_series() {
     let cells = 20;
@@ -273,8 +274,9 @@ fn pipe_error(cells_across_diameter: f64) -> f64 {
 
 /// Law: Hagen-Poiseuille, Q = pi R^4 dp / (8 mu L), in a round pipe given by its SDF, so that
 /// every wall cell is cut at a different fraction. Tolerance 2% at 10.6 cells across the
-/// diameter (the target). Measured: see the printout (and the ignored study for the
-/// order). Fails if apertures or wall distances are wrong anywhere on the circle, e.g. a
+/// diameter (the target). Measured +0.149%; the ignored study gives +0.063% at 21.2 and
+/// +0.016% at 42.4 cells (orders 1.23 and 1.94: the cut pattern of a curved wall changes with
+/// h, so the error is not a smooth function of h; 1.59 over the factor 4). Fails if apertures or wall distances are wrong anywhere on the circle, e.g. a
 /// staircase pipe misses its area by up to a cell ring (~20% in Q here).
 #[test]
 fn hagen_poiseuille_flow_rate_in_round_pipe() {
@@ -303,7 +305,7 @@ fn hagen_poiseuille_convergence_study() {
 /// 0.1, 0.2, 0.5 in the SDF pipe at 10.6 cells across the diameter. Tolerance 1% of Q_s: the
 /// steady error at this grid is 0.15% (test above); a wrong time integration of the wall shear
 /// (the only term that matters early, when the flow is a plug with thin wall layers) shows as a
-/// wrong early rise.
+/// wrong early rise. Measured: largest error 1.34e-3 of Q_s.
 #[test]
 fn pipe_start_up_follows_bessel_series() {
     const J0_ZEROS: [f64; 10] = [
@@ -383,8 +385,11 @@ fn taylor_green(n: usize, nu: f64, t_end: f64, dt_fixed: Option<f64>, limiter: L
 /// Law: the Taylor-Green vortex decays as exp(-2 nu t) in velocity, exp(-4 nu t) in kinetic
 /// energy (nu = 0.05, t = 1, Re = 20). Tolerances: decay rate within 2% at 32^2 (the discrete
 /// Laplacian alone is 1 - h^2/12 = 0.3% slow; the limiter adds dissipation at the extrema);
-/// observed spatial order of the velocity error between 32^2 and 64^2 at least 1.8 (measured
-/// printed). Fails if viscosity, advection or the projection is inconsistent (the vortex is a
+/// observed spatial order of the velocity error between 32^2 and 64^2 at least 1.8. Measured,
+/// van Leer: L2 errors 9.4e-3, 1.45e-3, 1.74e-4 at 16, 32, 64 (orders 2.7, 3.1: at these grids
+/// the limiter's clipping of the extrema dominates and shrinks faster than h^2; the viscous and
+/// pressure errors, O(h^2), take over beyond 128), decay-rate errors +8.5%, +1.0%, +0.10%;
+/// Koren: 7.9e-4, 6.9e-5 at 32, 64 (order 3.5), decay-rate errors +0.54%, +0.03%. Fails if viscosity, advection or the projection is inconsistent (the vortex is a
 /// steady Euler solution whose advection is balanced by pressure: a wrong projection or a
 /// non-conservative advection leaves errors of O(1) order).
 #[test]
@@ -412,7 +417,8 @@ fn taylor_green_energy_decay_and_spatial_order() {
 
 /// Law: the time integration is second order. On the 32^2 Taylor-Green grid, steps of fixed
 /// dt = 0.08, 0.04, 0.02 (Courant 0.4 to 0.1) against a dt = 0.005 reference on the same grid;
-/// the observed order of the velocity difference must be at least 1.8 (measured printed). A
+/// the observed order of the velocity difference must be at least 1.8. Measured: differences
+/// 5.1e-6, 1.25e-6, 2.9e-7, orders 2.02 and 2.09. A
 /// first-order splitting (e.g. forgetting the pressure increment of stage 1 in stage 2, or the
 /// Heun average) gives 1.
 #[test]
@@ -545,7 +551,7 @@ fn cavity_vs_ghia(n: usize, re: u32) -> ((f64, f64), (f64, f64), f64) {
 /// Law: the steady lid-driven cavity at Re = 100 (Ghia, Ghia & Shin 1982, their 129^2
 /// multigrid solution, tables I and II) on a 48^2 grid. Tolerances: max deviation 0.02 and RMS
 /// 0.01 of the lid speed on both centrelines (a second-order scheme at 48^2 lies within ~1% of
-/// Ghia; measured printed). Fails on a wrong lid condition (moving wall half a cell above the
+/// Ghia). Measured: u max 0.0050, RMS 0.0019; v max 0.0071, RMS 0.0038 (steady by t = 19). Fails on a wrong lid condition (moving wall half a cell above the
 /// last u), on wrong corner or wall shear, on a projection that leaves divergence (the vortex
 /// centre shifts), or on excessive numerical diffusion (first-order upwind at 48^2 misses the
 /// minimum of u by ~0.03).
@@ -557,14 +563,27 @@ fn lid_driven_cavity_re100_matches_ghia() {
     assert!(v_max < 0.02 && v_rms < 0.01, "v deviation max {v_max} rms {v_rms}");
 }
 
-/// Re = 400 on 64^2 and 128^2 (for the record; slow).
+/// Law: the steady lid-driven cavity at Re = 400 against Ghia et al. on 64^2 (the Re = 400
+/// point at x = 0.9063 of table II is skipped: the file header names it a misprint). Same
+/// tolerances as at Re = 100, max 0.02 and RMS 0.01: the thinner wall layers at Re = 400 are
+/// resolved by 2-3 cells at 64^2, which a second-order scheme handles to ~1%. Measured: u max
+/// 0.0086, RMS 0.0045; v max 0.0073, RMS 0.0042 (steady by t = 43).
+#[test]
+fn lid_driven_cavity_re400_matches_ghia() {
+    let v_file = "ghia1982_v_horizontal_centreline.csv";
+    assert_eq!(ghia(v_file, "v_re400").len() + 1, ghia(v_file, "v_re100").len(), "the misprinted row is skipped");
+    let ((u_max, u_rms), (v_max, v_rms), t) = cavity_vs_ghia(64, 400);
+    println!("cavity Re 400, 64^2, steady at t = {t}: u max {u_max:.4} rms {u_rms:.4}; v max {v_max:.4} rms {v_rms:.4}");
+    assert!(u_max < 0.02 && u_rms < 0.01, "u deviation max {u_max} rms {u_rms}");
+    assert!(v_max < 0.02 && v_rms < 0.01, "v deviation max {v_max} rms {v_rms}");
+}
+
+/// Re = 400 on 128^2, Ghia's own resolution (for the record; minutes).
 #[test]
 #[ignore]
-fn lid_driven_cavity_re400_matches_ghia() {
-    for n in [64, 128] {
-        let ((u_max, u_rms), (v_max, v_rms), t) = cavity_vs_ghia(n, 400);
-        println!("cavity Re 400, {n}^2, steady at t = {t}: u max {u_max:.4} rms {u_rms:.4}; v max {v_max:.4} rms {v_rms:.4}");
-    }
+fn lid_driven_cavity_re400_fine_grid() {
+    let ((u_max, u_rms), (v_max, v_rms), t) = cavity_vs_ghia(128, 400);
+    println!("cavity Re 400, 128^2, steady at t = {t}: u max {u_max:.4} rms {u_rms:.4}; v max {v_max:.4} rms {v_rms:.4}");
 }
 
 // ----- mass conservation -----------------------------------------------------------------------
@@ -609,6 +628,8 @@ fn channel_with_cylinder() -> (FluidSolver, FluidState, FluidParams, u16, u16) {
 /// net face flux; the margin covers its distribution over the cells). Fails if the divergence
 /// and the Poisson operator weight faces differently (a cut face counted open in one and not in
 /// the other leaves O(1%) errors at the cylinder), or the projection uses a different gradient.
+/// Measured after 150 steps (t = 4.65 ms, 0.86 m/s): worst |div| h/U 4.2e-10, inflow/outflow
+/// mismatch 2e-14, plane fluxes 1.6e-13.
 #[test]
 fn mass_is_conserved_through_cut_cells() {
     let (mut solver, mut state, params, inlet, outlet) = channel_with_cylinder();
@@ -755,7 +776,8 @@ fn pressure_solve_reports_no_convergence() {
 /// apertures in [0.05, 1], a solid block (closed faces), a Dirichlet side (x-min) and a periodic
 /// axis (z); b = K x_true with K written out independently here. Tolerance: relative residual
 /// 1e-10 and then |x - x_true| < 1e-7 max|x_true| (the condition number of K at this size is
-/// ~1e3-1e4); at most 40 iterations (a plain Jacobi-CG needs hundreds). Also the singular case
+/// ~1e3-1e4); at most 40 iterations (a plain Jacobi-CG needs hundreds). Measured: 11 and 10
+/// iterations on 5 levels, error 3e-11. Also the singular case
 /// (no Dirichlet side) up to a constant. Fails on a wrong restriction/prolongation pairing (a
 /// non-symmetric preconditioner stalls CG) or a wrong operator (the solution differs).
 #[test]
@@ -917,4 +939,73 @@ fn fluid_cell_steps_per_second_cavity_64_cubed() {
         rayon::current_num_threads(),
         last.unwrap()
     );
+}
+
+/// Law: a prescribed-velocity inlet fixes the flux, and all of it leaves through the pressure
+/// outlet: Q_out = U_in * (open inlet area), the open area being the sum of the inlet face
+/// apertures (walls off the grid cut the inlet's first and last faces). Tolerance 1e-8 of Q
+/// (Poisson tolerance 1e-10). Fails if the normal velocity of a velocity patch is not counted
+/// with its aperture in the divergence, or if the patch velocity does not reach the faces.
+#[test]
+fn velocity_inlet_flux_leaves_through_pressure_outlet() {
+    let (nx, ny) = (24, 12);
+    let h = 1e-3 / 10.0;
+    let mut d = FluidDomain::new_box([nx, ny, 1], h, Vec3::zeros());
+    d.periodic = [false, false, true];
+    let u_in = 0.3;
+    let inlet = d.add_patch(PatchBc::Velocity { velocity_m_s: Vec3::new(u_in, 0.0, 0.0) });
+    let outlet = d.add_patch(PatchBc::Pressure { pressure_pa: 0.0 });
+    d.set_side(Side::XMin, inlet);
+    d.set_side(Side::XMax, outlet);
+    let (y_lo, y_hi) = (0.55 * h, 0.55 * h + 1e-3);
+    embed(&mut d, &|x: Vec3| (x.y - y_lo).min(y_hi - x.y));
+    let open_area: f64 = (0..ny).map(|j| d.aperture_face_x[(nx + 1) * j]).sum::<f64>() * h * h;
+    let mut solver = FluidSolver::new(&d).unwrap();
+    let mut state = FluidState::at_rest(&d);
+    let params = FluidParams {
+        density_kg_m3: 1.16,
+        viscosity_pa_s: 18.27e-6,
+        pressure: PoissonParams { relative_tolerance: 1e-10, ..Default::default() },
+        ..Default::default()
+    };
+    for _ in 0..40 {
+        solver.step(&mut state, &params).unwrap();
+    }
+    let q_in = -solver.boundary_flux_m3_s(&state, inlet);
+    let q_out = solver.boundary_flux_m3_s(&state, outlet);
+    println!("velocity inlet: Q_in {q_in:.6e}, U A {:.6e}, Q_out {q_out:.6e}", u_in * open_area);
+    assert!((q_in - u_in * open_area).abs() < 1e-12 * q_in);
+    assert!((q_out - q_in).abs() < 1e-8 * q_in, "outflow {q_out} inflow {q_in}");
+    // the pressure at the inlet rises above the outlet's to push the flow
+    assert!(solver.patch_mean_pressure_pa(&state, inlet) > 0.0);
+}
+
+/// Law: bounded (TVD) advection. An inviscid shear wave v(x - U t) with u = U uniform is an exact
+/// solution of the Euler equations; with a top-hat v in [0, 1] advected once around a periodic
+/// box at Courant 0.5, a TVD scheme keeps v in [0, 1] (to round-off) while smearing the edges.
+/// Fails if the limiter is off (a central or unlimited upwind-biased flux overshoots by ~10-20%)
+/// or if the time step exceeds the TVD bound of Heun with the limiter.
+#[test]
+fn tvd_advection_keeps_a_top_hat_bounded() {
+    for limiter in [Limiter::VanLeer, Limiter::Koren] {
+        let n = 64;
+        let h = 1.0 / n as f64;
+        let mut d = FluidDomain::new_box([n, 2, 1], h, Vec3::zeros());
+        d.periodic = [true, true, true];
+        let mut solver = FluidSolver::new(&d).unwrap();
+        let mut state = FluidState::at_rest(&d);
+        state.u_face_x.iter_mut().for_each(|u| *u = 1.0);
+        for (f, v) in state.v_face_y.iter_mut().enumerate() {
+            let i = f % n;
+            *v = if (16..32).contains(&i) { 1.0 } else { 0.0 };
+        }
+        let params = FluidParams { limiter, ..params_nu(0.0) };
+        run_until(&mut solver, &mut state, &params, 1.0);
+        let (lo, hi) = state.v_face_y.iter().fold((f64::MAX, f64::MIN), |(a, b), v| (a.min(*v), b.max(*v)));
+        let mass: f64 = state.v_face_y.iter().take(n * 2).sum::<f64>() / (2.0 * n as f64);
+        println!("top hat ({limiter:?}): v in [{lo:.3e}, {hi:.6}], mean {mass:.6} (exact 0.25)");
+        assert!(lo > -1e-12 && hi < 1.0 + 1e-12, "overshoot: v in [{lo}, {hi}]");
+        assert!((mass - 0.25).abs() < 1e-12, "the scheme is conservative: mean {mass}");
+        assert!(hi > 0.9, "the top hat survives one period (peak {hi})");
+    }
 }

@@ -1,20 +1,42 @@
 //! Fluid solver: incompressible Navier-Stokes on a staggered Cartesian grid with an embedded
-//! boundary (DESIGN.md §4). This is the laminar core: k-omega SST, wall functions, the
-//! volume-averaged (particle-laden) form and the wiring into case files come later (issue 3).
+//! boundary (DESIGN.md §4). This is the laminar core, a library with its verification tests;
+//! k-omega SST, wall functions, the volume-averaged (particle-laden) form, steady pseudo-time
+//! mode and the wiring into case files and `dpisim run` come later (issue 3).
 //!
 //! - [`domain`]: the grid and the embedded boundary as plain arrays ([`FluidDomain`]): cell fluid
 //!   fractions, face apertures, the signed distance at cell centres, and one patch id per boundary
 //!   face naming a [`PatchBc`] (wall, prescribed pressure, prescribed velocity); periodic axes.
 //! - [`solver`]: the state ([`FluidState`], plain data) apart from the workspace ([`FluidSolver`]),
 //!   and the step: Heun (RK2) with a projection per stage, van Leer / Koren TVD advection,
-//!   explicit interior viscosity, Crank-Nicolson wall shear from the wall distance, adaptive
-//!   dt (CFL, viscous limit, cap). The equations and their discretisation are in its docs.
+//!   explicit interior viscosity, Crank-Nicolson wall shear from the wall distance, adaptive dt
+//!   (CFL, viscous limit, cap). The equations and their discretisation are in its docs.
 //! - [`poisson`]: the pressure Poisson equation with aperture coefficients, by conjugate gradients
 //!   preconditioned with a geometric multigrid V-cycle.
 //!
-//! Verification: `tests/fluid.rs` (plane and circular Poiseuille with walls off the grid and
-//! their orders of convergence, start-up of channel flow, Ghia's cavity, Taylor-Green decay and
-//! its orders, mass conservation, determinism across thread counts).
+//! ## Choices and their order
+//! | part | method | order |
+//! |---|---|---|
+//! | continuity, pressure | aperture-weighted cut-cell finite volume (Kirkpatrick et al. 2003) | exact discrete div = 0 |
+//! | wall shear in cut cells | linear extrapolation through the wall at `theta h` from the SDF (Gibou et al. 2002) | 2 in the solution |
+//! | advection | conservative MAC fluxes, van Leer or Koren limiter | 2 where smooth, 1 at extrema |
+//! | time | Heun for explicit terms, Crank-Nicolson for wall shear, projection per stage | 2 (velocity) |
+//! | Poisson | MG-preconditioned CG, symmetric red-black GS, aperture coarsening | to tolerance |
+//!
+//! Cut cells keep full-cell momentum control volumes: `fluid_fraction_cell` is carried for the
+//! coupling and diagnostics but the laminar core does not need it (the apertures and the wall
+//! distance carry the geometry).
+//!
+//! ## Verification (tests/fluid.rs, measured on this machine)
+//! | law | grid | measured |
+//! |---|---|---|
+//! | plane Poiseuille, walls at cell fractions 0.3/0.7 | 10, 20 across | +0.52%, +0.13%, order 1.97 |
+//! | same, pressure inlet/outlet | 10 across | identical to body force |
+//! | Hagen-Poiseuille in an SDF pipe | 10.6, 21.2, 42.4 across | +0.149%, +0.063%, +0.016% |
+//! | start-up, channel (Fourier) / pipe (Bessel) | 20 / 10.6 across | max 0.13% / 0.13% of Q_s |
+//! | Ghia cavity Re 100 / 400 | 48^2 / 64^2 | max 0.0071 / 0.0086 of U |
+//! | Taylor-Green decay, space | 16-32-64 | orders 2.7, 3.1 (pre-asymptotic, limiter) |
+//! | Taylor-Green, time | 32^2, dt 0.08-0.02 | orders 2.02, 2.09 |
+//! | mass conservation with a cut cylinder | 48 x 18 | div h/U 4e-10, in/out 2e-14 |
 
 pub mod domain;
 mod par;
