@@ -10,7 +10,7 @@
 use dpisim::Vec3;
 use dpisim::fluid::{
     FluidDomain, FluidError, FluidParams, FluidSolver, FluidState, Limiter, PatchBc, PoissonParams, PoissonSolver, Side,
-    StepInfo,
+    SteadyParams, StepInfo,
 };
 
 // ----- helpers ---------------------------------------------------------------------------------
@@ -504,21 +504,13 @@ fn cavity_vs_ghia(n: usize, re: u32) -> ((f64, f64), (f64, f64), f64) {
     let params = FluidParams { pressure: PoissonParams { relative_tolerance: 1e-6, ..Default::default() }, ..params_nu(1.0 / re as f64) };
     let mut solver = FluidSolver::new(&d).unwrap();
     let mut state = FluidState::at_rest(&d);
-    let mut t = 0.0;
-    let mut change = f64::INFINITY;
-    let (mut steps, mut iterations) = (0, 0);
     let clock = std::time::Instant::now();
-    while change > 1e-5 && t < 100.0 {
-        let before = state.u_face_x.clone();
-        t += 1.0;
-        let (_, s, i) = run_until(&mut solver, &mut state, &params, t);
-        steps += s;
-        iterations += i;
-        change = before.iter().zip(&state.u_face_x).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
-    }
+    // steady when max|du/dt| < 1e-5 U^2/L (U = L = 1)
+    let steady = SteadyParams { tolerance_per_s: 1e-5, max_steps: 100_000, max_time_s: 200.0 };
+    let report = solver.run_to_steady(&mut state, &params, &steady).expect("steady cavity");
+    let (steps, t) = (report.steps, report.time_s);
     println!(
-        "cavity {n}^2 Re {re}: {steps} steps, {:.1} pressure iterations per step, {:.2} s, {} levels",
-        iterations as f64 / steps as f64,
+        "cavity {n}^2 Re {re}: {steps} steps to t = {t:.1}, {:.2} s, {} levels",
         clock.elapsed().as_secs_f64(),
         solver.pressure_levels()
     );

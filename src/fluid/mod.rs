@@ -1,7 +1,6 @@
 //! Fluid solver: incompressible Navier-Stokes on a staggered Cartesian grid with an embedded
 //! boundary (DESIGN.md §4). This is the laminar core, a library with its verification tests;
-//! k-omega SST, wall functions, the volume-averaged (particle-laden) form, steady pseudo-time
-//! mode and the wiring into case files and `dpisim run` come later (issue 3).
+//! k-omega SST, wall functions, the volume-averaged (particle-laden) form and the wiring into case files and `dpisim run` come later (issue 3).
 //!
 //! - [`domain`]: the grid and the embedded boundary as plain arrays ([`FluidDomain`]): cell fluid
 //!   fractions, face apertures, the signed distance at cell centres, and one patch id per boundary
@@ -9,7 +8,8 @@
 //! - [`solver`]: the state ([`FluidState`], plain data) apart from the workspace ([`FluidSolver`]),
 //!   and the step: Heun (RK2) with a projection per stage, van Leer / Koren TVD advection,
 //!   explicit interior viscosity, Crank-Nicolson wall shear from the wall distance, adaptive dt
-//!   (CFL, viscous limit, cap). The equations and their discretisation are in its docs.
+//!   (CFL, viscous limit, cap); a steady mode (the same step as pseudo-time, stopped on a relative
+//!   rate of change). The equations and their discretisation are in its docs.
 //! - [`poisson`]: the pressure Poisson equation with aperture coefficients, by conjugate gradients
 //!   preconditioned with a geometric multigrid V-cycle.
 //!
@@ -45,7 +45,7 @@ pub mod solver;
 
 pub use domain::{FluidDomain, PatchBc, Side};
 pub use poisson::{PoissonParams, PoissonReport, PoissonSolver};
-pub use solver::{DtLimit, FluidParams, FluidSolver, FluidState, Limiter, StepInfo};
+pub use solver::{DtLimit, FluidParams, FluidSolver, FluidState, Limiter, SteadyParams, SteadyReport, StepInfo};
 
 /// Errors of the fluid solver.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -54,6 +54,8 @@ pub enum FluidError {
     NoConvergence { residual: f64, iterations: usize },
     #[error("non-finite {field} at index {index:?} (position {position_m:?} m) at time {time_s} s")]
     NonFinite { field: &'static str, index: [usize; 3], position_m: [f64; 3], time_s: f64 },
+    #[error("no steady state by t = {time_s} s: relative rate of change {change_rate_per_s:e} /s")]
+    NotSteady { time_s: f64, change_rate_per_s: f64 },
     #[error("invalid fluid domain: {0}")]
     InvalidDomain(String),
     #[error("invalid fluid parameters: {0}")]

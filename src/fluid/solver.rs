@@ -179,6 +179,25 @@ impl FluidState {
     }
 }
 
+/// Convergence control of `FluidSolver::run_to_steady`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SteadyParams {
+    /// Stop when max|du/dt| / max|u| (1/s) is below this.
+    pub tolerance_per_s: f64,
+    pub max_steps: usize,
+    /// Give up at this (pseudo-)time (s).
+    pub max_time_s: f64,
+}
+
+/// Outcome of a converged steady run.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SteadyReport {
+    pub steps: usize,
+    pub time_s: f64,
+    /// max|du/dt| / max|u| at the last step (1/s).
+    pub change_rate_per_s: f64,
+}
+
 /// Which limit set the step.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum DtLimit {
@@ -760,6 +779,36 @@ impl FluidSolver {
             pressure_iterations: iterations,
             pressure_residual: residual,
         })
+    }
+
+    /// Steady mode: steps (the same transient step, used as pseudo-time) until the relative rate
+    /// of change `max_f |u^{n+1}_f - u^n_f| / (dt max_f |u_f|)` (1/s) falls below
+    /// `steady.tolerance_per_s`. The criterion is scale-free in velocity; in time it is a rate, so
+    /// pick it against the flow's time scale (e.g. 1e-4 U/L).
+    pub fn run_to_steady(
+        &mut self,
+        state: &mut FluidState,
+        params: &FluidParams,
+        steady: &SteadyParams,
+    ) -> Result<SteadyReport, FluidError> {
+        let mut rate = f64::INFINITY;
+        for steps in 1..=steady.max_steps {
+            let info = self.step(state, params)?;
+            let mut change: f64 = 0.0;
+            for a in 0..3 {
+                for (new, old) in state.velocity(a).iter().zip(&self.work.u_n[a]) {
+                    change = change.max((new - old).abs());
+                }
+            }
+            rate = change / (info.dt_s * info.max_face_speed_m_s.max(f64::MIN_POSITIVE));
+            if rate < steady.tolerance_per_s {
+                return Ok(SteadyReport { steps, time_s: state.time_s, change_rate_per_s: rate });
+            }
+            if state.time_s >= steady.max_time_s {
+                break;
+            }
+        }
+        Err(FluidError::NotSteady { time_s: state.time_s, change_rate_per_s: rate })
     }
 
     /// Net aperture-weighted outflow of each cell (m/s; times h^2 it is m^3/s) into `out`.
