@@ -1001,3 +1001,55 @@ fn tvd_advection_keeps_a_top_hat_bounded() {
         assert!(hi > 0.9, "the top hat survives one period (peak {hi})");
     }
 }
+
+/// Law: hydrostatic balance. Fluid under gravity in a closed container, here with a tilted
+/// embedded wall cutting the cells, started at rest with p = 0: the first projection finds the
+/// hydrostatic pressure, the fluid stays at rest, and the pressure difference between the bottom
+/// and top walls is rho g H. Tolerances: pressure difference within 1e-9 relative (the field is
+/// linear and the face pressures are extrapolated linearly; measured exact to 1e-9 Pa); speed
+/// below 1e-5 g dt and decaying: the point-implicit wall shear divides the first step's
+/// unbalanced g by (1 + dt nu / (theta h^2)) next to walls, which is not a gradient, so a
+/// remnant of order (dt nu / (theta h^2)) g dt (<= 0.06 g dt here, mostly projected out) is left
+/// and then decays by viscosity (measured 3.6e-6 g dt). Fails if the projection and the momentum
+/// step use different gradients (O(1) g dt), if the body force has a wrong sign or factor, or
+/// if the wall pressure is taken at the cell centre (off by rho g h/2 on each wall).
+#[test]
+fn hydrostatic_fluid_stays_at_rest() {
+    let n = 16;
+    let height = 0.02;
+    let h = height / n as f64;
+    let mut d = FluidDomain::new_box([n, n, 1], h, Vec3::zeros());
+    d.periodic = [false, false, true];
+    let bottom = d.add_patch(PatchBc::Wall);
+    let top = d.add_patch(PatchBc::Wall);
+    d.set_side(Side::YMin, bottom);
+    d.set_side(Side::YMax, top);
+    // fluid to the left of a tilted plane x < 0.7 L + 0.3 (y - L/2)
+    embed(&mut d, &|x: Vec3| ((0.7 * height + 0.3 * (x.y - 0.5 * height)) - x.x) / (1.0f64 + 0.09).sqrt());
+    let g = 9.81;
+    let params = FluidParams {
+        density_kg_m3: 1000.0,
+        viscosity_pa_s: 1e-3,
+        body_acceleration_m_s2: Vec3::new(0.0, -g, 0.0),
+        dt_max_s: 1e-3,
+        pressure: PoissonParams { relative_tolerance: 1e-12, ..Default::default() },
+        ..Default::default()
+    };
+    let mut solver = FluidSolver::new(&d).unwrap();
+    let mut state = FluidState::at_rest(&d);
+    let mut speeds = Vec::new();
+    for _ in 0..20 {
+        let info = solver.step(&mut state, &params).unwrap();
+        speeds.push(info.max_face_speed_m_s / (g * info.dt_s));
+    }
+    let worst = speeds.iter().cloned().fold(0.0, f64::max);
+    let dp = solver.patch_mean_pressure_pa(&state, bottom) - solver.patch_mean_pressure_pa(&state, top);
+    let dp_exact = params.density_kg_m3 * g * height;
+    println!(
+        "hydrostatic: max speed / (g dt) {:.3e} after the first step, {:.3e} after 20, dp {dp:.9} Pa, rho g H {dp_exact:.9} Pa",
+        speeds[0], speeds[19]
+    );
+    assert!(worst < 1e-5, "spurious velocity {worst} g dt");
+    assert!(speeds.windows(2).all(|w| w[1] <= w[0]), "the start-up remnant decays: {speeds:?}");
+    assert!((dp / dp_exact - 1.0).abs() < 1e-9, "dp {dp} vs {dp_exact}");
+}

@@ -56,7 +56,12 @@
 //!
 //! i.e. Heun for `F` and Crank-Nicolson for `W` (second order; A-stable for the stiff wall term
 //! when `theta` is small), with the incremental pressure in each predictor (the projection then
-//! only solves for the increment). Each stage ends divergence-free, which makes the velocity
+//! only solves for the increment).
+//! The implicit factor divides the whole predictor, `-G p / rho` included, which keeps the
+//! steady state independent of dt; where the pressure is out of balance with the forcing (the
+//! first step from p = 0) the divided predictor next to a wall is not exactly a gradient, and a
+//! remnant of order `dt nu / (theta h^2)` of the imbalance survives the projection and then
+//! decays (measured: 3.6e-6 g dt, test `hydrostatic_fluid_stays_at_rest`). Each stage ends divergence-free, which makes the velocity
 //! second order in time (Sanderse & Koren, J. Comput. Phys. 231 (2012) 3041). Prescribed
 //! pressures are taken at `t^{n+1}` in both stages (the pressure is the Lagrange multiplier of the
 //! constraint, not a state).
@@ -385,12 +390,14 @@ impl FluidSolver {
             _ => 0.0,
         };
         for a in 0..3 {
+            // only faces named in the link lists carry patch values: reset and refill those
             let c = &mut self.comps[a];
-            c.wall_src.iter_mut().for_each(|v| *v = 0.0);
+            for &(f, _, _) in &c.wall_links {
+                c.wall_src[f as usize] = 0.0;
+            }
             for &(f, p, w) in &c.wall_links {
                 c.wall_src[f as usize] += w * vel(p, a);
             }
-            c.fixed_value.iter_mut().for_each(|v| *v = 0.0);
             for &(f, p) in &c.fixed_links {
                 c.fixed_value[f as usize] = vel(p, a);
             }
@@ -987,9 +994,11 @@ impl FluidSolver {
         (0..u.len()).filter(|f| comp.coords(*f)[axis] == index).map(|f| comp.aperture[f] * u[f] * h2).sum()
     }
 
-    /// Area-weighted mean pressure (Pa) on the boundary faces of `patch`: the prescribed value on
-    /// a pressure patch, the adjacent cell pressure elsewhere.
+    /// Aperture-weighted mean pressure (Pa) on the boundary faces of `patch`: the prescribed value
+    /// on a pressure patch; elsewhere the cell pressures extrapolated linearly to the face from the
+    /// two cells inwards (the adjacent cell alone where the next one is closed).
     pub fn patch_mean_pressure_pa(&self, state: &FluidState, patch: u16) -> f64 {
+        let n = self.domain.n_cells;
         let mut s = 0.0;
         let mut w = 0.0;
         for side in Side::ALL {
@@ -1004,9 +1013,23 @@ impl FluidSolver {
                 let on_side = if side.is_max() { c[a] == n_a } else { c[a] == 0 };
                 if on_side && comp.boundary_patch[f] == patch {
                     let cell = if side.is_max() { comp.cell_lo[f] } else { comp.cell_hi[f] } as usize;
+                    // the next cell inwards, for a linear extrapolation to the face
+                    let stride = [1, n[0], n[0] * n[1]][a];
+                    let inner = if n_a < 2 {
+                        None
+                    } else if side.is_max() {
+                        Some(cell - stride)
+                    } else {
+                        Some(cell + stride)
+                    };
                     let p = match self.domain.patches[patch as usize] {
                         PatchBc::Pressure { .. } => self.patch_pressure_pa[patch as usize],
-                        _ => state.p_cell_pa[cell],
+                        _ => match inner {
+                            Some(c2) if self.poisson.is_unknown(c2) && self.poisson.is_unknown(cell) => {
+                                1.5 * state.p_cell_pa[cell] - 0.5 * state.p_cell_pa[c2]
+                            }
+                            _ => state.p_cell_pa[cell],
+                        },
                     };
                     s += comp.aperture[f] * p;
                     w += comp.aperture[f];
