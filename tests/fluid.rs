@@ -1053,3 +1053,87 @@ fn hydrostatic_fluid_stays_at_rest() {
     assert!(speeds.windows(2).all(|w| w[1] <= w[0]), "the start-up remnant decays: {speeds:?}");
     assert!((dp / dp_exact - 1.0).abs() < 1e-9, "dp {dp} vs {dp_exact}");
 }
+
+// ----- eddy viscosity --------------------------------------------------------------------------
+
+/// Channel of the plane Poiseuille test with nu(y) = nu0 (1 + 2 s), s = (y - y_lo)/H, through an
+/// eddy viscosity nu_t = 2 nu0 s at the cell centres; returns q / q_exact - 1, with the exact
+/// q = -g int (y_hi - t)(t - y*)/nu(t) dt, y* = int t/nu / int 1/nu (from nu u' = -g (y - y*),
+/// u = 0 on both walls), by Simpson's rule on 20000 intervals.
+fn variable_viscosity_channel_error(cells_across: usize) -> f64 {
+    let height = 1e-3;
+    let nu0 = 1.5e-5;
+    let h = height / cells_across as f64;
+    let g = 8.0 * nu0 * 0.05 / (height * height);
+    let mut d = FluidDomain::new_box([2, cells_across + 2, 1], h, Vec3::zeros());
+    d.periodic = [true, false, true];
+    let y_lo = 0.7 * h;
+    let y_hi = y_lo + height;
+    embed(&mut d, &|x: Vec3| (x.y - y_lo).min(y_hi - x.y));
+    let mut params = params_nu(nu0);
+    params.body_acceleration_m_s2 = Vec3::new(g, 0.0, 0.0);
+    let mut solver = FluidSolver::new(&d).unwrap();
+    let s_of = |y: f64| ((y - y_lo) / height).clamp(0.0, 1.0);
+    let nu_t: Vec<f64> = (0..d.n_cells_total())
+        .map(|c| {
+            let j = (c / 2) % (cells_across + 2);
+            2.0 * nu0 * s_of((j as f64 + 0.5) * h)
+        })
+        .collect();
+    solver.set_eddy_viscosity(&nu_t).unwrap();
+    let mut state = FluidState::at_rest(&d);
+    // slowest decay at the smallest viscosity: 1.6 H^2/nu0 leaves < 1e-6
+    run_until(&mut solver, &mut state, &params, 1.6 * height * height / nu0);
+    let q = solver.plane_flux_m3_s(&state, 0, 0) / h;
+    let nu = |y: f64| nu0 * (1.0 + 2.0 * s_of(y));
+    let simpson = |f: &dyn Fn(f64) -> f64| {
+        let m = 20_000;
+        let dy = height / m as f64;
+        (0..=m)
+            .map(|i| {
+                let w = if i == 0 || i == m { 1.0 } else if i % 2 == 1 { 4.0 } else { 2.0 };
+                w * f(y_lo + i as f64 * dy)
+            })
+            .sum::<f64>()
+            * dy
+            / 3.0
+    };
+    let y_star = simpson(&|t| t / nu(t)) / simpson(&|t| 1.0 / nu(t));
+    let q_exact = -g * simpson(&|t| (y_hi - t) * (t - y_star) / nu(t));
+    q / q_exact - 1.0
+}
+
+/// Law: steady channel flow with a viscosity varying across it, nu(y) = nu0 (1 + 2 s), given as an
+/// eddy viscosity at the cell centres: q from the exact profile of nu u' = -g (y - y*), walls at
+/// cell fractions 0.3 and 0.7. Tolerance 2% at 10 cells across; order at least 1.7 between 20 and
+/// 40 cells. Measured: -1.17%, -0.37%, -0.10% at 10, 20, 40 (orders 1.68, 1.84; 1.92 to 80 in
+/// the ignored study): second order, approached from below because the wall term takes nu_t at
+/// the face rather than between the face and the wall, an O(h) local error whose weight fades.
+/// Fails if the eddy viscosity is taken at the wrong place on the links (at the face instead of
+/// the edge shifts the profile by half a cell: first order), if the wall term ignores it (the
+/// top wall, where nu = 3 nu0, then has a third of its shear), or if the diffusion limit ignores
+/// it (unstable).
+#[test]
+fn variable_viscosity_channel_flow_rate() {
+    let e10 = variable_viscosity_channel_error(10);
+    let e20 = variable_viscosity_channel_error(20);
+    let e40 = variable_viscosity_channel_error(40);
+    let (o1, o2) = (observed_order(e10.abs(), e20.abs(), 2.0), observed_order(e20.abs(), e40.abs(), 2.0));
+    println!("variable viscosity channel: error {e10:+.3e} / {e20:+.3e} / {e40:+.3e} at 10/20/40 cells, orders {o1:.2}, {o2:.2}");
+    assert!(e10.abs() < 0.02, "error {e10}");
+    assert!(o2 > 1.7, "order {o2}");
+}
+
+#[test]
+#[ignore]
+fn variable_viscosity_convergence_study() {
+    let mut prev: Option<f64> = None;
+    for n in [10, 20, 40, 80] {
+        let e = variable_viscosity_channel_error(n);
+        match prev {
+            Some(p) => println!("{n:3} cells: error {e:+.3e}, order {:.2}", observed_order(p.abs(), e.abs(), 2.0)),
+            None => println!("{n:3} cells: error {e:+.3e}"),
+        }
+        prev = Some(e);
+    }
+}

@@ -32,6 +32,11 @@
 //!   (2002) 205): the term becomes the wall shear `(u_w - u_f) / (theta h^2)`. This is first order
 //!   locally and second order in the solution (measured: `tests/fluid.rs`). `theta` is clipped at
 //!   `THETA_MIN`. At a pressure side the tangential velocity has zero normal gradient.
+//! - *Eddy viscosity.* With a cell field `nu_t` (`set_eddy_viscosity`), each link of the
+//!   Laplacian carries `nu + nu_t` at the point it crosses (the cell centre along the component's
+//!   own axis, the mean of the four cells around the edge otherwise) and the wall term `nu_t` of
+//!   the face: `div((nu + nu_t) grad u)`. The transpose part `div(nu_t (grad u)^T)` is not included
+//!   yet; it vanishes for unidirectional flows (the test) and is to come with k-omega SST.
 //! - *Advection* (`div(u u)`): conservative fluxes on the faces of each velocity control volume;
 //!   advecting velocity the mean of the two neighbouring normal velocities, transported velocity
 //!   reconstructed from the upwind side with a TVD limiter (van Leer 1974 or Koren 1993), so the
@@ -285,6 +290,9 @@ pub struct FluidSolver {
     work: Work,
     patch_pressure_pa: Vec<f64>,
     pressure_functions: Vec<Option<Box<dyn Fn(f64) -> f64 + Send + Sync>>>,
+    /// Eddy viscosity at cell centres (m^2/s), written by a turbulence model; zero when laminar.
+    eddy_viscosity_cell_m2_s: Vec<f64>,
+    eddy_viscosity_max_m2_s: f64,
 }
 
 /// Wraps (periodic) or rejects a coordinate along an axis of extent `dim`; `n` cells.
@@ -333,6 +341,8 @@ impl FluidSolver {
             work,
             patch_pressure_pa: vec![0.0; domain.patches.len()],
             pressure_functions: (0..domain.patches.len()).map(|_| None).collect(),
+            eddy_viscosity_cell_m2_s: vec![0.0; cells],
+            eddy_viscosity_max_m2_s: 0.0,
         };
         s.refresh_patch_values();
         Ok(s)
@@ -362,6 +372,36 @@ impl FluidSolver {
         self.domain.patches[patch as usize] = bc;
         self.refresh_patch_values();
         Ok(())
+    }
+
+    /// Sets the eddy viscosity nu_t at cell centres (m^2/s, finite, >= 0) added to the molecular
+    /// viscosity in the viscous term (a turbulence model's output; zero, the default, is laminar).
+    pub fn set_eddy_viscosity(&mut self, nu_t_cell_m2_s: &[f64]) -> Result<(), FluidError> {
+        if nu_t_cell_m2_s.len() != self.eddy_viscosity_cell_m2_s.len() {
+            return Err(FluidError::InvalidParams(format!(
+                "eddy viscosity has {} entries, the grid {} cells",
+                nu_t_cell_m2_s.len(),
+                self.eddy_viscosity_cell_m2_s.len()
+            )));
+        }
+        if let Some(v) = nu_t_cell_m2_s.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
+            return Err(FluidError::InvalidParams(format!("eddy viscosity {v} is not finite and >= 0")));
+        }
+        self.eddy_viscosity_cell_m2_s.copy_from_slice(nu_t_cell_m2_s);
+        self.eddy_viscosity_max_m2_s = nu_t_cell_m2_s.iter().fold(0.0, |m: f64, v| m.max(*v));
+        Ok(())
+    }
+
+    /// Eddy viscosity on face f of `comp`: the mean of its (one or two) cells.
+    #[inline]
+    fn face_eddy_viscosity(comp: &Component, nu_t: &[f64], f: usize) -> f64 {
+        let (lo, hi) = (comp.cell_lo[f], comp.cell_hi[f]);
+        match (lo != NONE, hi != NONE) {
+            (true, true) => 0.5 * (nu_t[lo as usize] + nu_t[hi as usize]),
+            (true, false) => nu_t[lo as usize],
+            (false, true) => nu_t[hi as usize],
+            _ => 0.0,
+        }
     }
 
     /// Makes a pressure patch follow `p(t)` (Pa), evaluated at the end time of each step.
@@ -593,6 +633,34 @@ impl FluidSolver {
         let stride_a = [1isize, da[0] as isize, (da[0] * da[1]) as isize];
         let nx_f = da[0];
         let ny_f = da[1];
+        let eddy = self.eddy_viscosity_max_m2_s > 0.0;
+        let nu_t = &self.eddy_viscosity_cell_m2_s;
+        let cell_stride = [1usize, n[0], n[0] * n[1]];
+        // Eddy viscosity on the link from face f in direction `dir` (-x, +x, -y, ...): at the cell
+        // centre crossed along the component's own axis, else the mean of the four cells around
+        // the edge crossed.
+        let link_eddy = |f: usize, c: [usize; 3], dir: usize| -> f64 {
+            let dd = dir / 2;
+            let up = dir % 2 == 1;
+            if dd == a {
+                let cell = if up { comp.cell_hi[f] } else { comp.cell_lo[f] };
+                return if cell != NONE { nu_t[cell as usize] } else { Self::face_eddy_viscosity(comp, nu_t, f) };
+            }
+            let x = c[dd] as isize + if up { 1 } else { -1 };
+            let shift: isize = match wrap(x, n[dd], n[dd], per[dd]) {
+                Some(xn) => (xn as isize - c[dd] as isize) * cell_stride[dd] as isize,
+                None => 0,
+            };
+            let mut s = 0.0;
+            let mut m = 0.0;
+            for cell in [comp.cell_lo[f], comp.cell_hi[f]] {
+                if cell != NONE {
+                    s += nu_t[cell as usize] + nu_t[(cell as isize + shift) as usize];
+                    m += 2.0;
+                }
+            }
+            s / m
+        };
         for_rows(out, nx_f, |row, o| {
             let (j, k) = (row % ny_f, row / ny_f);
             for (i, oi) in o.iter_mut().enumerate() {
@@ -646,12 +714,21 @@ impl FluidSolver {
                     div += flux(adv_hi, q[1], q[2], q[3], q[4]) - flux(adv_lo, q[0], q[1], q[2], q[3]);
                 }
                 let mut lap = 0.0;
-                for nb in comp.lap_nbr[f] {
-                    if nb != NONE {
-                        lap += ua[nb as usize] - ua[f];
+                if eddy {
+                    for (dir, nb) in comp.lap_nbr[f].iter().enumerate() {
+                        if *nb != NONE {
+                            lap += (nu + link_eddy(f, c, dir)) * (ua[*nb as usize] - ua[f]);
+                        }
                     }
+                } else {
+                    for nb in comp.lap_nbr[f] {
+                        if nb != NONE {
+                            lap += ua[nb as usize] - ua[f];
+                        }
+                    }
+                    lap *= nu;
                 }
-                *oi = -div / h + nu * lap / (h * h) + g;
+                *oi = -div / h + lap / (h * h) + g;
             }
         });
     }
@@ -673,7 +750,7 @@ impl FluidSolver {
     pub fn stable_dt(&self, state: &FluidState, params: &FluidParams) -> (f64, DtLimit, f64) {
         let umax = max_abs(&state.u_face_x).max(max_abs(&state.v_face_y)).max(max_abs(&state.w_face_z));
         let h = self.domain.cell_size_m;
-        let nu = params.kinematic_viscosity_m2_s();
+        let nu = params.kinematic_viscosity_m2_s() + self.eddy_viscosity_max_m2_s;
         let dims = self.domain.n_cells.iter().filter(|n| **n > 1).count().max(1) as f64;
         let dt_adv = if umax > 0.0 { params.cfl * h / umax } else { f64::INFINITY };
         let dt_diff = if nu > 0.0 { params.diffusion_number * h * h / (2.0 * dims * nu) } else { f64::INFINITY };
@@ -706,7 +783,9 @@ impl FluidSolver {
         }
         let h = self.domain.cell_size_m;
         let rho = params.density_kg_m3;
-        let kappa = params.kinematic_viscosity_m2_s() / (h * h);
+        let nu = params.kinematic_viscosity_m2_s();
+        let kappa = nu / (h * h);
+        let eddy = self.eddy_viscosity_max_m2_s > 0.0;
         let mut iterations = 0;
         let mut residual: f64 = 0.0;
 
@@ -719,6 +798,7 @@ impl FluidSolver {
         }
         for a in 0..3 {
             let comp = &self.comps[a];
+            let nu_t = &self.eddy_viscosity_cell_m2_s;
             let (un, fnn) = (&self.work.u_n[a], &self.work.f_n[a]);
             let p = &state.p_cell_pa;
             let pp = &self.patch_pressure_pa;
@@ -729,6 +809,7 @@ impl FluidSolver {
             };
             for_each(u, |f, uf| {
                 if comp.active[f] {
+                    let kappa = if eddy { (nu + Self::face_eddy_viscosity(comp, nu_t, f)) / (h * h) } else { kappa };
                     let gp = Self::grad_p(comp, p, pp, h, f);
                     let rhs = un[f] + dt * (fnn[f] - gp / rho) + dt * kappa * comp.wall_src[f];
                     *uf = rhs / (1.0 + dt * kappa * comp.wall_coef[f]);
@@ -748,6 +829,7 @@ impl FluidSolver {
         }
         for a in 0..3 {
             let comp = &self.comps[a];
+            let nu_t = &self.eddy_viscosity_cell_m2_s;
             let (un, fnn, f1) = (&self.work.u_n[a], &self.work.f_n[a], &self.work.f_1[a]);
             let p = &state.p_cell_pa;
             let pp = &self.patch_pressure_pa;
@@ -758,6 +840,7 @@ impl FluidSolver {
             };
             for_each(u, |f, uf| {
                 if comp.active[f] {
+                    let kappa = if eddy { (nu + Self::face_eddy_viscosity(comp, nu_t, f)) / (h * h) } else { kappa };
                     let gp = Self::grad_p(comp, p, pp, h, f);
                     let w_n = kappa * (comp.wall_src[f] - comp.wall_coef[f] * un[f]);
                     let rhs = un[f] + 0.5 * dt * (fnn[f] + f1[f]) + 0.5 * dt * w_n + 0.5 * dt * kappa * comp.wall_src[f]
@@ -780,7 +863,7 @@ impl FluidSolver {
             time_s: t_new,
             dt_limit,
             courant: dt * umax0 / h,
-            diffusion_number: dt * kappa,
+            diffusion_number: dt * (nu + self.eddy_viscosity_max_m2_s) / (h * h),
             max_face_speed_m_s: umax,
             divergence_max_per_s: self.divergence_max_per_s(state),
             pressure_iterations: iterations,
