@@ -70,9 +70,6 @@ struct Level {
     coef: [Vec<f64>; 3],
     /// Diagonal of K (1 on cells that are not unknowns).
     diag: Vec<f64>,
-    /// Coefficients of the six neighbours (-x, +x, -y, +y, -z, +z) of each cell; used away from
-    /// the box sides, where the neighbours sit at fixed offsets.
-    stencil: Vec<[f64; 6]>,
     unknown: Vec<bool>,
     x: Vec<f64>,
     b: Vec<f64>,
@@ -111,7 +108,6 @@ impl Level {
             periodic,
             coef,
             diag: vec![0.0; cells],
-            stencil: vec![[0.0; 6]; cells],
             unknown: vec![false; cells],
             x: vec![0.0; cells],
             b: vec![0.0; cells],
@@ -150,17 +146,6 @@ impl Level {
                     });
                     l.unknown[c] = d > 0.0;
                     l.diag[c] = if d > 0.0 { d } else { 1.0 };
-                    let mut st = [0.0; 6];
-                    for a in 0..3 {
-                        if n[a] == 1 {
-                            continue; // neighbour is the cell itself (periodic) or none
-                        }
-                        let mut cc = [i, j, k];
-                        st[2 * a] = l.coef[a][face_index(n, a, cc)];
-                        cc[a] += 1;
-                        st[2 * a + 1] = l.coef[a][face_index(n, a, cc)];
-                    }
-                    l.stencil[c] = st;
                 }
             }
         }
@@ -237,10 +222,21 @@ impl Level {
     #[inline]
     fn neighbour_sum(&self, x: &[f64], i: usize, j: usize, k: usize, c: usize, off: &[isize; 6]) -> f64 {
         if self.interior(i, j, k) {
-            let st = &self.stencil[c];
+            // faces of the cell on the three face grids, read where they lie (no wrap needed)
+            let [nx, ny, nz] = self.n;
             let mut s = 0.0;
-            for d in 0..6 {
-                s += st[d] * x[(c as isize + off[d]) as usize];
+            if nx > 1 {
+                let fx = i + (nx + 1) * (j + ny * k);
+                s += self.coef[0][fx] * x[c - 1] + self.coef[0][fx + 1] * x[c + 1];
+            }
+            if ny > 1 {
+                let fy = i + nx * (j + (ny + 1) * k);
+                s += self.coef[1][fy] * x[(c as isize + off[2]) as usize] + self.coef[1][fy + nx] * x[(c as isize + off[3]) as usize];
+            }
+            if nz > 1 {
+                let fz = c;
+                s += self.coef[2][fz] * x[(c as isize + off[4]) as usize]
+                    + self.coef[2][fz + nx * ny] * x[(c as isize + off[5]) as usize];
             }
             s
         } else {

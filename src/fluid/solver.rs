@@ -513,6 +513,13 @@ impl FluidSolver {
                 comp.active[f] = open;
             }
         }
+        // A periodic mirror face is face 0: same aperture (whatever the caller filled in).
+        let stride_a = [1, dims[0], dims[0] * dims[1]][a];
+        for f in 0..size {
+            if comp.mirror[f] {
+                comp.aperture[f] = comp.aperture[f - n[a] * stride_a];
+            }
+        }
         // Neighbour classification of the unknowns.
         for f in 0..size {
             if !comp.active[f] {
