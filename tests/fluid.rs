@@ -505,8 +505,8 @@ fn cavity_vs_ghia(n: usize, re: u32) -> ((f64, f64), (f64, f64), f64) {
     let mut solver = FluidSolver::new(&d).unwrap();
     let mut state = FluidState::at_rest(&d);
     let clock = std::time::Instant::now();
-    // steady when max|du/dt| < 1e-5 U^2/L (U = L = 1)
-    let steady = SteadyParams { tolerance_per_s: 1e-5, max_steps: 100_000, max_time_s: 200.0 };
+    // steady when max|du/dt| < 1e-4 U^2/L (U = L = 1): the slowest mode then leaves < 1e-3 U
+    let steady = SteadyParams { tolerance_per_s: 1e-4, max_steps: 100_000, max_time_s: 200.0 };
     let report = solver.run_to_steady(&mut state, &params, &steady).expect("steady cavity");
     let (steps, t) = (report.steps, report.time_s);
     println!(
@@ -543,7 +543,7 @@ fn cavity_vs_ghia(n: usize, re: u32) -> ((f64, f64), (f64, f64), f64) {
 /// Law: the steady lid-driven cavity at Re = 100 (Ghia, Ghia & Shin 1982, their 129^2
 /// multigrid solution, tables I and II) on a 48^2 grid. Tolerances: max deviation 0.02 and RMS
 /// 0.01 of the lid speed on both centrelines (a second-order scheme at 48^2 lies within ~1% of
-/// Ghia). Measured: u max 0.0050, RMS 0.0019; v max 0.0071, RMS 0.0038 (steady by t = 19). Fails on a wrong lid condition (moving wall half a cell above the
+/// Ghia). Measured: u max 0.0049, RMS 0.0019; v max 0.0070, RMS 0.0038 (steady by t = 13.7). Fails on a wrong lid condition (moving wall half a cell above the
 /// last u), on wrong corner or wall shear, on a projection that leaves divergence (the vortex
 /// centre shifts), or on excessive numerical diffusion (first-order upwind at 48^2 misses the
 /// minimum of u by ~0.03).
@@ -559,7 +559,8 @@ fn lid_driven_cavity_re100_matches_ghia() {
 /// point at x = 0.9063 of table II is skipped: the file header names it a misprint). Same
 /// tolerances as at Re = 100, max 0.02 and RMS 0.01: the thinner wall layers at Re = 400 are
 /// resolved by 2-3 cells at 64^2, which a second-order scheme handles to ~1%. Measured: u max
-/// 0.0086, RMS 0.0045; v max 0.0073, RMS 0.0042 (steady by t = 43).
+/// 0.0089, RMS 0.0047; v max 0.0074, RMS 0.0044 (steady by t = 33). At 128^2 (ignored test):
+/// u max 0.0022, RMS 0.0013; v max 0.0040, RMS 0.0019.
 #[test]
 fn lid_driven_cavity_re400_matches_ghia() {
     let v_file = "ghia1982_v_horizontal_centreline.csv";
@@ -970,6 +971,49 @@ fn velocity_inlet_flux_leaves_through_pressure_outlet() {
     assert!((q_out - q_in).abs() < 1e-8 * q_in, "outflow {q_out} inflow {q_in}");
     // the pressure at the inlet rises above the outlet's to push the flow
     assert!(solver.patch_mean_pressure_pa(&state, inlet) > 0.0);
+    // flow-rate driving (eq. A1 style): the prescribed inflow changes between steps and the
+    // outflow follows within the same step (incompressible)
+    for k in 1..=5 {
+        let u_k = u_in * (1.0 + 0.2 * k as f64);
+        solver.set_patch(inlet, PatchBc::Velocity { velocity_m_s: Vec3::new(u_k, 0.0, 0.0) }).unwrap();
+        solver.step(&mut state, &params).unwrap();
+        let q_out = solver.boundary_flux_m3_s(&state, outlet);
+        assert!((q_out - u_k * open_area).abs() < 1e-8 * q_out, "step {k}: outflow {q_out} for {}", u_k * open_area);
+    }
+    // the kind of a patch cannot change under a built solver
+    assert!(matches!(solver.set_patch(inlet, PatchBc::Wall), Err(FluidError::InvalidDomain(_))));
+}
+
+/// A flow that cannot become steady within its budget is reported as `NotSteady` with the last
+/// rate of change, not returned as if converged: a Taylor-Green vortex decays for ever at the
+/// relative rate 2 nu (here 0.1 /s), above the requested 1e-3 /s.
+#[test]
+fn steady_mode_reports_a_decaying_flow_as_not_steady() {
+    let n = 16;
+    let h = 2.0 * std::f64::consts::PI / n as f64;
+    let mut d = FluidDomain::new_box([n, n, 1], h, Vec3::zeros());
+    d.periodic = [true, true, true];
+    let mut solver = FluidSolver::new(&d).unwrap();
+    let mut state = FluidState::at_rest(&d);
+    for j in 0..n {
+        for i in 0..=n {
+            state.u_face_x[i + (n + 1) * j] = (i as f64 * h).sin() * ((j as f64 + 0.5) * h).cos();
+        }
+    }
+    for j in 0..=n {
+        for i in 0..n {
+            state.v_face_y[i + n * j] = -((i as f64 + 0.5) * h).cos() * (j as f64 * h).sin();
+        }
+    }
+    let steady = SteadyParams { tolerance_per_s: 1e-3, max_steps: 1000, max_time_s: 2.0 };
+    match solver.run_to_steady(&mut state, &params_nu(0.05), &steady) {
+        Err(FluidError::NotSteady { time_s, change_rate_per_s }) => {
+            println!("Taylor-Green in steady mode: not steady at t = {time_s:.3}, rate {change_rate_per_s:.4} /s");
+            assert!(time_s >= 2.0);
+            assert!((change_rate_per_s / 0.1 - 1.0).abs() < 0.1, "rate {change_rate_per_s}, expected ~2 nu = 0.1");
+        }
+        other => panic!("expected NotSteady, got {other:?}"),
+    }
 }
 
 /// Law: bounded (TVD) advection. An inviscid shear wave v(x - U t) with u = U uniform is an exact

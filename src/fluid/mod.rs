@@ -33,7 +33,10 @@
 //! | same, pressure inlet/outlet | 10 across | identical to body force |
 //! | Hagen-Poiseuille in an SDF pipe | 10.6, 21.2, 42.4 across | +0.149%, +0.063%, +0.016% |
 //! | start-up, channel (Fourier) / pipe (Bessel) | 20 / 10.6 across | max 0.13% / 0.13% of Q_s |
-//! | Ghia cavity Re 100 / 400 | 48^2 / 64^2 | max 0.0071 / 0.0086 of U |
+//! | Ghia cavity Re 100 / 400 | 48^2 / 64^2 / 128^2 | max 0.0070 / 0.0089 / 0.0040 of U |
+//! | channel with nu(y) = nu0 (1 + 2 s) as eddy viscosity | 10, 20, 40 | -1.17%, -0.37%, -0.10% |
+//! | hydrostatic balance with a tilted cut wall | 16^2 | dp exact to 6e-11, remnant 3.6e-6 g dt |
+//! | TVD: top hat advected one period | 64 | stays in [0, 1] |
 //! | Taylor-Green decay, space | 16-32-64 | orders 2.7, 3.1 (pre-asymptotic, limiter) |
 //! | Taylor-Green, time | 32^2, dt 0.08-0.02 | orders 2.02, 2.09 |
 //! | mass conservation with a cut cylinder | 48 x 18 | div h/U 4e-10, in/out 2e-14 |
