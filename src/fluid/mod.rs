@@ -8,7 +8,8 @@
 //! - [`solver`]: the state ([`FluidState`], plain data) apart from the workspace ([`FluidSolver`]),
 //!   and the step: Heun (RK2) with a projection per stage, van Leer / Koren TVD advection,
 //!   explicit interior viscosity, Crank-Nicolson wall shear from the wall distance, adaptive dt
-//!   (CFL, viscous limit, cap); a steady mode (the same step as pseudo-time, stopped on a relative
+//!   (CFL, viscous limit, cap); an eddy-viscosity field and per-face momentum sources with an
+//!   implicit drag part (hooks for the turbulence model and the particle coupling); a steady mode (the same step as pseudo-time, stopped on a relative
 //!   rate of change). The equations and their discretisation are in its docs.
 //! - [`poisson`]: the pressure Poisson equation with aperture coefficients, by conjugate gradients
 //!   preconditioned with a geometric multigrid V-cycle.
@@ -37,6 +38,7 @@
 //! | channel with nu(y) = nu0 (1 + 2 s) as eddy viscosity | 10, 20, 40 | -1.17%, -0.37%, -0.10% |
 //! | hydrostatic balance with a tilted cut wall | 16^2 | dp exact to 6e-11, remnant 3.6e-6 g dt |
 //! | TVD: top hat advected one period | 64 | stays in [0, 1] |
+//! | Brinkman channel, implicit drag source (m H = 6; stiff m H = 100) | 10-80; 20 | +1.2e-4 ... +1.2e-5; Darcy speed exact |
 //! | Taylor-Green decay, space | 16-32-64 | orders 2.7, 3.1 (pre-asymptotic, limiter) |
 //! | Taylor-Green, time | 32^2, dt 0.08-0.02 | orders 2.02, 2.09 |
 //! | mass conservation with a cut cylinder | 48 x 18 | div h/U 4e-10, in/out 2e-14 |

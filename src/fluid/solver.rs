@@ -37,6 +37,9 @@
 //!   own axis, the mean of the four cells around the edge otherwise) and the wall term `nu_t` of
 //!   the face: `div((nu + nu_t) grad u)`. The transpose part `div(nu_t (grad u)^T)` is not included
 //!   yet; it vanishes for unidirectional flows (the test) and is to come with k-omega SST.
+//! - *Momentum sources* (`set_momentum_source`): `s_f - beta_f u_f` per face, for the particle
+//!   drag of the coupling (DESIGN.md §4: semi-implicit drag) or a porous resistance; `beta u` is
+//!   implicit with the wall shear.
 //! - *Advection* (`div(u u)`): conservative fluxes on the faces of each velocity control volume;
 //!   advecting velocity the mean of the two neighbouring normal velocities, transported velocity
 //!   reconstructed from the upwind side with a TVD limiter (van Leer 1974 or Koren 1993), so the
@@ -293,6 +296,10 @@ pub struct FluidSolver {
     /// Eddy viscosity at cell centres (m^2/s), written by a turbulence model; zero when laminar.
     eddy_viscosity_cell_m2_s: Vec<f64>,
     eddy_viscosity_max_m2_s: f64,
+    /// Momentum source per face (m/s^2), explicit part; empty until set.
+    source_face_m_s2: [Vec<f64>; 3],
+    /// Momentum source per face, implicit coefficient beta (1/s): the source is -beta u.
+    drag_face_per_s: [Vec<f64>; 3],
 }
 
 /// Wraps (periodic) or rejects a coordinate along an axis of extent `dim`; `n` cells.
@@ -343,6 +350,8 @@ impl FluidSolver {
             pressure_functions: (0..domain.patches.len()).map(|_| None).collect(),
             eddy_viscosity_cell_m2_s: vec![0.0; cells],
             eddy_viscosity_max_m2_s: 0.0,
+            source_face_m_s2: Default::default(),
+            drag_face_per_s: Default::default(),
         };
         s.refresh_patch_values();
         Ok(s)
@@ -390,6 +399,38 @@ impl FluidSolver {
         self.eddy_viscosity_cell_m2_s.copy_from_slice(nu_t_cell_m2_s);
         self.eddy_viscosity_max_m2_s = nu_t_cell_m2_s.iter().fold(0.0, |m: f64, v| m.max(*v));
         Ok(())
+    }
+
+    /// Sets a momentum source on the faces of component `axis` (a particle drag, a porous
+    /// resistance): the acceleration `explicit_m_s2[f] - implicit_per_s[f] u_f`. The first part is
+    /// explicit, the second implicit like the wall shear (backward Euler in stage 1, Crank-Nicolson
+    /// in stage 2), so a stiff drag (beta dt >> 1, a packed bed) stays stable. Arrays are on the
+    /// face grid of `axis`; `implicit_per_s` must be finite and >= 0.
+    pub fn set_momentum_source(&mut self, axis: usize, explicit_m_s2: &[f64], implicit_per_s: &[f64]) -> Result<(), FluidError> {
+        let size = self.comps.get(axis).map(|c| c.active.len()).ok_or_else(|| FluidError::InvalidParams(format!("axis {axis}")))?;
+        if explicit_m_s2.len() != size || implicit_per_s.len() != size {
+            return Err(FluidError::InvalidParams(format!(
+                "momentum source on axis {axis}: {} and {} entries, the face grid has {size}",
+                explicit_m_s2.len(),
+                implicit_per_s.len()
+            )));
+        }
+        if explicit_m_s2.iter().any(|v| !v.is_finite()) || implicit_per_s.iter().any(|v| !(v.is_finite() && *v >= 0.0)) {
+            return Err(FluidError::InvalidParams(format!("momentum source on axis {axis} is not finite (or beta < 0)")));
+        }
+        self.source_face_m_s2[axis].clear();
+        self.source_face_m_s2[axis].extend_from_slice(explicit_m_s2);
+        self.drag_face_per_s[axis].clear();
+        self.drag_face_per_s[axis].extend_from_slice(implicit_per_s);
+        Ok(())
+    }
+
+    /// Removes all momentum sources.
+    pub fn clear_momentum_sources(&mut self) {
+        for a in 0..3 {
+            self.source_face_m_s2[a].clear();
+            self.drag_face_per_s[a].clear();
+        }
     }
 
     /// Eddy viscosity on face f of `comp`: the mean of its (one or two) cells.
@@ -807,6 +848,8 @@ impl FluidSolver {
             let comp = &self.comps[a];
             let nu_t = &self.eddy_viscosity_cell_m2_s;
             let (un, fnn) = (&self.work.u_n[a], &self.work.f_n[a]);
+            let (src, drag) = (&self.source_face_m_s2[a], &self.drag_face_per_s[a]);
+            let coupled = !src.is_empty();
             let p = &state.p_cell_pa;
             let pp = &self.patch_pressure_pa;
             let u = match a {
@@ -818,8 +861,13 @@ impl FluidSolver {
                 if comp.active[f] {
                     let kappa = if eddy { (nu + Self::face_eddy_viscosity(comp, nu_t, f)) / (h * h) } else { kappa };
                     let gp = Self::grad_p(comp, p, pp, h, f);
-                    let rhs = un[f] + dt * (fnn[f] - gp / rho) + dt * kappa * comp.wall_src[f];
-                    *uf = rhs / (1.0 + dt * kappa * comp.wall_coef[f]);
+                    let mut rhs = un[f] + dt * (fnn[f] - gp / rho) + dt * kappa * comp.wall_src[f];
+                    let mut den = 1.0 + dt * kappa * comp.wall_coef[f];
+                    if coupled {
+                        rhs += dt * src[f];
+                        den += dt * drag[f];
+                    }
+                    *uf = rhs / den;
                 }
             });
             Self::sync_mirrors(comp, u);
@@ -838,6 +886,8 @@ impl FluidSolver {
             let comp = &self.comps[a];
             let nu_t = &self.eddy_viscosity_cell_m2_s;
             let (un, fnn, f1) = (&self.work.u_n[a], &self.work.f_n[a], &self.work.f_1[a]);
+            let (src, drag) = (&self.source_face_m_s2[a], &self.drag_face_per_s[a]);
+            let coupled = !src.is_empty();
             let p = &state.p_cell_pa;
             let pp = &self.patch_pressure_pa;
             let u = match a {
@@ -850,9 +900,14 @@ impl FluidSolver {
                     let kappa = if eddy { (nu + Self::face_eddy_viscosity(comp, nu_t, f)) / (h * h) } else { kappa };
                     let gp = Self::grad_p(comp, p, pp, h, f);
                     let w_n = kappa * (comp.wall_src[f] - comp.wall_coef[f] * un[f]);
-                    let rhs = un[f] + 0.5 * dt * (fnn[f] + f1[f]) + 0.5 * dt * w_n + 0.5 * dt * kappa * comp.wall_src[f]
+                    let mut rhs = un[f] + 0.5 * dt * (fnn[f] + f1[f]) + 0.5 * dt * w_n + 0.5 * dt * kappa * comp.wall_src[f]
                         - dt * gp / rho;
-                    *uf = rhs / (1.0 + 0.5 * dt * kappa * comp.wall_coef[f]);
+                    let mut den = 1.0 + 0.5 * dt * kappa * comp.wall_coef[f];
+                    if coupled {
+                        rhs += dt * src[f] - 0.5 * dt * drag[f] * un[f];
+                        den += 0.5 * dt * drag[f];
+                    }
+                    *uf = rhs / den;
                 }
             });
             Self::sync_mirrors(comp, u);
