@@ -494,14 +494,15 @@ fn interpolate(points: &[(f64, f64)], x: f64) -> f64 {
 }
 
 /// 2D cavity [0,1]^2 (one periodic cell in z), lid u = 1 at y = 1, nu = 1/Re, run to a steady
-/// state. Returns (max, rms) deviation from Ghia of u on x = 1/2 and of v on y = 1/2.
+/// state. Pressure tolerance 1e-4 relative to each projection's right-hand side (the increment's:
+/// the profiles agree with a 1e-6 run to the four digits quoted, at a third less cost). Returns (max, rms) deviation from Ghia of u on x = 1/2 and of v on y = 1/2.
 fn cavity_vs_ghia(n: usize, re: u32) -> ((f64, f64), (f64, f64), f64) {
     let h = 1.0 / n as f64;
     let mut d = FluidDomain::new_box([n, n, 1], h, Vec3::zeros());
     d.periodic = [false, false, true];
     let lid = d.add_patch(PatchBc::Velocity { velocity_m_s: Vec3::new(1.0, 0.0, 0.0) });
     d.set_side(Side::YMax, lid);
-    let params = FluidParams { pressure: PoissonParams { relative_tolerance: 1e-6, ..Default::default() }, ..params_nu(1.0 / re as f64) };
+    let params = FluidParams { pressure: PoissonParams { relative_tolerance: 1e-4, ..Default::default() }, ..params_nu(1.0 / re as f64) };
     let mut solver = FluidSolver::new(&d).unwrap();
     let mut state = FluidState::at_rest(&d);
     let clock = std::time::Instant::now();
