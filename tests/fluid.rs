@@ -918,20 +918,29 @@ fn fluid_cell_steps_per_second_cavity_64_cubed() {
     let clock = std::time::Instant::now();
     let mut iterations = 0;
     let mut last = None;
+    let mut stages = [0.0; 3];
     for _ in 0..steps {
         let info = solver.step(&mut state, &params).unwrap();
         iterations += info.pressure_iterations;
+        stages[0] += info.stage_times.momentum_s;
+        stages[1] += info.stage_times.pressure_s;
+        stages[2] += info.stage_times.checks_s;
         last = Some(info);
     }
     let wall = clock.elapsed().as_secs_f64();
     let cells = (n * n * n) as f64;
     println!(
         "64^3 cavity: {steps} steps in {wall:.2} s, {:.3e} cell-steps/s, {:.1} pressure iterations per step (2 solves), \
-         {} threads, last {:?}",
+         {} threads; stages: momentum {:.2} s, pressure {:.2} s, checks {:.2} s; last dt {:.3e} s ({:?}), Co {:.3}",
         cells * steps as f64 / wall,
         iterations as f64 / steps as f64,
         rayon::current_num_threads(),
-        last.unwrap()
+        stages[0],
+        stages[1],
+        stages[2],
+        last.unwrap().dt_s,
+        last.unwrap().dt_limit,
+        last.unwrap().courant
     );
 }
 

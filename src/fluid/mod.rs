@@ -50,7 +50,9 @@ pub mod solver;
 
 pub use domain::{FluidDomain, PatchBc, Side};
 pub use poisson::{PoissonParams, PoissonReport, PoissonSolver};
-pub use solver::{DtLimit, FluidParams, FluidSolver, FluidState, Limiter, SteadyParams, SteadyReport, StepInfo};
+pub use solver::{
+    DtLimit, FluidParams, FluidSolver, FluidState, Limiter, StageTimes, SteadyParams, SteadyReport, StepInfo,
+};
 
 /// Errors of the fluid solver.
 #[derive(Debug, thiserror::Error, PartialEq)]

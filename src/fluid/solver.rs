@@ -238,6 +238,19 @@ pub struct StepInfo {
     pub pressure_iterations: usize,
     /// Largest relative residual of the two pressure solves.
     pub pressure_residual: f64,
+    /// Wall time of the stages of this step.
+    pub stage_times: StageTimes,
+}
+
+/// Wall time (s) spent in the stages of one step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StageTimes {
+    /// Explicit terms and predictors of both stages.
+    pub momentum_s: f64,
+    /// Both projections (Poisson solves and corrections).
+    pub pressure_s: f64,
+    /// Input and output checks (finiteness, divergence, dt).
+    pub checks_s: f64,
 }
 
 /// Geometry of one velocity component's face grid.
@@ -819,6 +832,14 @@ impl FluidSolver {
     pub fn step(&mut self, state: &mut FluidState, params: &FluidParams) -> Result<StepInfo, FluidError> {
         self.check_params(params)?;
         self.check_sizes(state)?;
+        let clock = std::time::Instant::now();
+        let mut times = StageTimes::default();
+        let lap = |acc: &mut f64, since: &mut std::time::Instant| {
+            let now = std::time::Instant::now();
+            *acc += (now - *since).as_secs_f64();
+            *since = now;
+        };
+        let mut since = clock;
         self.check_finite(state)?;
         // Stage 0: drive. Boundary values at the end of the step.
         Self::apply_fixed(&self.comps, state);
@@ -837,6 +858,7 @@ impl FluidSolver {
         let mut iterations = 0;
         let mut residual: f64 = 0.0;
 
+        lap(&mut times.checks_s, &mut since);
         // Stage 1: explicit terms at t^n, predictor with implicit wall shear, projection.
         for a in 0..3 {
             self.work.u_n[a].copy_from_slice(state.velocity(a));
@@ -872,9 +894,11 @@ impl FluidSolver {
             });
             Self::sync_mirrors(comp, u);
         }
+        lap(&mut times.momentum_s, &mut since);
         let r = self.project(state, dt, rho, umax0, params)?;
         iterations += r.0;
         residual = residual.max(r.1);
+        lap(&mut times.pressure_s, &mut since);
 
         // Stage 2: explicit terms at u1, Heun average, Crank-Nicolson wall shear, projection.
         for a in 0..3 {
@@ -912,14 +936,18 @@ impl FluidSolver {
             });
             Self::sync_mirrors(comp, u);
         }
+        lap(&mut times.momentum_s, &mut since);
         let r = self.project(state, dt, rho, umax0, params)?;
         iterations += r.0;
         residual = residual.max(r.1);
+        lap(&mut times.pressure_s, &mut since);
         state.time_s = t_new;
 
         // Stage 3: NaN check and report.
         self.check_finite(state)?;
         let umax = max_abs(&state.u_face_x).max(max_abs(&state.v_face_y)).max(max_abs(&state.w_face_z));
+        let divergence_max_per_s = self.divergence_max_per_s(state);
+        lap(&mut times.checks_s, &mut since);
         Ok(StepInfo {
             dt_s: dt,
             time_s: t_new,
@@ -927,9 +955,10 @@ impl FluidSolver {
             courant: dt * umax0 / h,
             diffusion_number: dt * (nu + self.eddy_viscosity_max_m2_s) / (h * h),
             max_face_speed_m_s: umax,
-            divergence_max_per_s: self.divergence_max_per_s(state),
+            divergence_max_per_s,
             pressure_iterations: iterations,
             pressure_residual: residual,
+            stage_times: times,
         })
     }
 
