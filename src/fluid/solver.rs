@@ -30,8 +30,9 @@
 //!   value, 1/2 for a wall on a side of the box), and the neighbour is replaced by the linear
 //!   extrapolation through the wall value `u_w` (Gibou, Fedkiw, Cheng & Kang, J. Comput. Phys. 176
 //!   (2002) 205): the term becomes the wall shear `(u_w - u_f) / (theta h^2)`. This is first order
-//!   locally and second order in the solution (measured: `tests/fluid.rs`). `theta` is clipped at
-//!   `THETA_MIN`. At a pressure side the tangential velocity has zero normal gradient.
+//!   locally and second order in the solution (measured in `tests/fluid.rs`: 1.97-1.99 for a plane
+//!   channel with cut walls; 1.2-1.9 for a round pipe, whose cut pattern changes with h). `theta`
+//!   is clipped at `THETA_MIN`. At a pressure side the tangential velocity has zero normal gradient.
 //! - *Eddy viscosity.* With a cell field `nu_t` (`set_eddy_viscosity`), each link of the
 //!   Laplacian carries `nu + nu_t` at the point it crosses (the cell centre along the component's
 //!   own axis, the mean of the four cells around the edge otherwise) and the wall term `nu_t` of
@@ -39,7 +40,8 @@
 //!   yet; it vanishes for unidirectional flows (the test) and is to come with k-omega SST.
 //! - *Momentum sources* (`set_momentum_source`): `s_f - beta_f u_f` per face, for the particle
 //!   drag of the coupling (DESIGN.md §4: semi-implicit drag) or a porous resistance; `beta u` is
-//!   implicit with the wall shear.
+//!   implicit with the wall shear (Crank-Nicolson in stage 2: stable for any `beta dt`, but for
+//!   `beta dt >> 2` a drag transient decays by only `|1 - beta dt/2| / (1 + beta dt/2)` per step).
 //! - *Advection* (`div(u u)`): conservative fluxes on the faces of each velocity control volume;
 //!   advecting velocity the mean of the two neighbouring normal velocities, transported velocity
 //!   reconstructed from the upwind side with a TVD limiter (van Leer 1974 or Koren 1993), so the
@@ -69,14 +71,14 @@
 //! steady state independent of dt; where the pressure is out of balance with the forcing (the
 //! first step from p = 0) the divided predictor next to a wall is not exactly a gradient, and a
 //! remnant of order `dt nu / (theta h^2)` of the imbalance survives the projection and then
-//! decays (measured: 3.6e-6 g dt, test `hydrostatic_fluid_stays_at_rest`). Each stage ends divergence-free, which makes the velocity
-//! second order in time (Sanderse & Koren, J. Comput. Phys. 231 (2012) 3041). Prescribed
+//! decays (measured: 3.6e-6 g dt, test `hydrostatic_fluid_stays_at_rest`).
+//! Each stage ends divergence-free, which makes the velocity second order in time (Sanderse & Koren, J. Comput. Phys. 231 (2012) 3041). Prescribed
 //! pressures are taken at `t^{n+1}` in both stages (the pressure is the Lagrange multiplier of the
 //! constraint, not a state).
 //!
 //! ## Time step
-//! `dt = min(dt_max, cfl h / max|u_f|, diffusion_number h^2 / (2 D nu))`, `D` the number of axes
-//! with more than one cell: the explicit advection limit of Heun with TVD fluxes, and the stability
+//! `dt = min(dt_max, cfl h / max|u_f|, diffusion_number h^2 / (2 D (nu + max nu_t)))`, `D` the
+//! number of axes with more than one cell: the explicit advection limit of Heun with TVD fluxes, and the stability
 //! limit of the explicit interior Laplacian (the wall terms are implicit). The limit that bound
 //! the step is reported.
 
