@@ -1258,3 +1258,69 @@ fn brinkman_channel_with_implicit_drag() {
     let (_, centre) = brinkman_channel(20, 100.0);
     assert!((centre - 1.0).abs() < 1e-6, "Darcy speed at the centre: {centre}");
 }
+
+/// Invariant: the discretisation treats the three axes alike. The same 2D Taylor-Green vortex
+/// set in the x-y, y-z and z-x planes (the third axis one periodic cell) gives the same kinetic
+/// energy history and the same velocity field up to the relabelling of the axes, to round-off
+/// (1e-12 relative). Fails on any axis-specific index or stride error (e.g. in z, which the 2D
+/// tests never exercise), in the advection, viscosity, projection or multigrid.
+#[test]
+fn results_are_invariant_under_axis_permutation() {
+    let n = 24;
+    let h = 2.0 * std::f64::consts::PI / n as f64;
+    // plane (p, q): u_p = sin x_p cos x_q, u_q = -cos x_p sin x_q
+    let run = |p: usize, q: usize| {
+        let mut dims = [1usize; 3];
+        dims[p] = n;
+        dims[q] = n;
+        let mut d = FluidDomain::new_box(dims, h, Vec3::zeros());
+        d.periodic = [true; 3];
+        let mut solver = FluidSolver::new(&d).unwrap();
+        let mut state = FluidState::at_rest(&d);
+        for (axis, sign) in [(p, 1.0), (q, -1.0)] {
+            let fd = d.face_dims(axis);
+            let vel = state.velocity_mut(axis);
+            for k in 0..fd[2] {
+                for j in 0..fd[1] {
+                    for i in 0..fd[0] {
+                        let c = [i, j, k];
+                        let pos = |b: usize| if b == axis { c[b] as f64 * h } else { (c[b] as f64 + 0.5) * h };
+                        let (xp, xq) = (pos(p), pos(q));
+                        vel[i + fd[0] * (j + fd[1] * k)] =
+                            if sign > 0.0 { xp.sin() * xq.cos() } else { -xp.cos() * xq.sin() };
+                    }
+                }
+            }
+        }
+        let params = params_nu(0.05);
+        let mut energy = Vec::new();
+        for _ in 0..20 {
+            solver.step(&mut state, &params).unwrap();
+            energy.push(solver.kinetic_energy_j(&state, 1.0));
+        }
+        // velocity samples u_p, u_q at face (a, b) of the plane, in plane coordinates
+        let sample = |axis: usize, a: usize, b: usize| {
+            let fd = d.face_dims(axis);
+            let mut c = [0usize; 3];
+            c[p] = a;
+            c[q] = b;
+            state.velocity(axis)[c[0] + fd[0] * (c[1] + fd[1] * c[2])]
+        };
+        let mut field = Vec::new();
+        for b in 0..n {
+            for a in 0..n {
+                field.push(sample(p, a, b));
+                field.push(sample(q, a, b));
+            }
+        }
+        (energy, field)
+    };
+    let (e_xy, f_xy) = run(0, 1);
+    for (p, q) in [(1, 2), (2, 0)] {
+        let (e, f) = run(p, q);
+        let de = e.iter().zip(&e_xy).map(|(a, b)| (a - b).abs() / b).fold(0.0, f64::max);
+        let df = f.iter().zip(&f_xy).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        println!("axis permutation ({p},{q}) vs (0,1): energy {de:.1e}, field {df:.1e}");
+        assert!(de < 1e-12 && df < 1e-12, "plane ({p},{q}) differs: energy {de}, field {df}");
+    }
+}
