@@ -9,7 +9,7 @@
 
 use dpisim::Vec3;
 use dpisim::fluid::{
-    FluidDomain, FluidError, FluidParams, FluidSolver, FluidState, Limiter, PatchBc, PoissonParams, PoissonSolver, Side,
+    FluidDomain, FluidError, FluidParams, FluidSolver, FluidState, KOmegaSst, Limiter, PatchBc, PoissonParams, PoissonSolver, Side, SstConstants, TurbulenceState,
     SteadyParams, StepInfo,
 };
 
@@ -1322,5 +1322,191 @@ fn results_are_invariant_under_axis_permutation() {
         let df = f.iter().zip(&f_xy).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
         println!("axis permutation ({p},{q}) vs (0,1): energy {de:.1e}, field {df:.1e}");
         assert!(de < 1e-12 && df < 1e-12, "plane ({p},{q}) differs: energy {de}, field {df}");
+    }
+}
+
+// ----- k-omega SST -----------------------------------------------------------------------------
+
+/// Law: decay of homogeneous turbulence without production (no walls: F1 = 0, beta = beta2):
+/// omega = omega0 / (1 + beta2 omega0 t), k = k0 (1 + beta2 omega0 t)^(-beta*/beta2). The
+/// point-implicit sink reproduces omega exactly (to round-off: the update is the exact solution
+/// of the Riccati equation) and k to first order in dt: a local error of
+/// beta* omega^2 dt^2 (beta* - beta2) / 2 in ln k per step, 3e-5 over this run; tolerance 1e-4.
+/// Fails on a wrong constant, a wrong blending far from walls (beta1 instead of beta2: 10% off)
+/// or an explicit sink.
+#[test]
+fn sst_homogeneous_decay_matches_analytic() {
+    let mut d = FluidDomain::new_box([4, 4, 4], 0.01, Vec3::zeros());
+    d.periodic = [true; 3];
+    let fluid = FluidState::at_rest(&d);
+    let constants = SstConstants::default();
+    let mut sst = KOmegaSst::new(&d, constants.clone()).unwrap();
+    let (k0, w0) = (1.0, 10.0);
+    let mut turb = TurbulenceState::uniform(&d, k0, w0);
+    let dt = 1e-3;
+    for _ in 0..1000 {
+        sst.update(&fluid, &mut turb, dt, 1.5e-5).unwrap();
+    }
+    let t = 1.0;
+    let (b2, bs) = (constants.beta2, constants.beta_star);
+    let w_exact = w0 / (1.0 + b2 * w0 * t);
+    let k_exact = k0 * (1.0 + b2 * w0 * t).powf(-bs / b2);
+    let (k, w) = (turb.k_cell_m2_s2[17], turb.omega_cell_per_s[17]);
+    println!("SST decay: k {k:.6} vs {k_exact:.6} ({:+.1e}), omega {w:.6} vs {w_exact:.6} ({:+.1e})", k / k_exact - 1.0, w / w_exact - 1.0);
+    assert!((w / w_exact - 1.0).abs() < 1e-10);
+    assert!((k / k_exact - 1.0).abs() < 1e-4);
+    assert!(sst.blending_f1().iter().all(|f| *f < 1e-12), "F1 = 0 far from walls");
+    // nu_t = k / omega where the strain rate is zero
+    let nu_t = sst.eddy_viscosity()[17];
+    assert!((nu_t / (k / w) - 1.0).abs() < 1e-3, "nu_t {nu_t}, k/omega {}", k / w);
+}
+
+/// Law: Spalding's law of the wall, y+ = u+ + e^{-kappa B} (e^{kappa u+} - 1 - kappa u+ -
+/// (kappa u+)^2/2 - (kappa u+)^3/6), is inverted for the friction velocity from a speed and a
+/// distance in the viscous sublayer, the buffer layer and the log layer (u+ = 1 ... 25,
+/// y+ = 1 ... 5000) to 1e-10. Fails if the Newton iteration stops early or diverges.
+#[test]
+fn spalding_law_inversion_round_trips() {
+    let c = SstConstants::default();
+    let nu = 1.5e-5;
+    let y = 1e-4;
+    for u_plus in [1.0, 3.0, 8.0, 12.0, 16.0, 20.0, 25.0] {
+        let y_plus = c.spalding_y_plus(u_plus);
+        let u_tau = y_plus * nu / y;
+        let got = c.friction_velocity(u_plus * u_tau, y, nu);
+        assert!((got / u_tau - 1.0).abs() < 1e-10, "u+ {u_plus}: {got} vs {u_tau}");
+    }
+}
+
+/// Turbulent channel with k-omega SST and wall functions: returns (C_f / C_f,Dean - 1, U_b/u_tau).
+fn sst_channel(re_tau: f64, cells_across: usize) -> (f64, f64) {
+    let delta = 0.5e-2; // half-height
+    let nu = 1.5e-5;
+    let u_tau = re_tau * nu / delta;
+    let g = u_tau * u_tau / delta; // body force balancing the wall shear
+    let height = 2.0 * delta;
+    let h = height / cells_across as f64;
+    let mut d = FluidDomain::new_box([2, cells_across + 2, 1], h, Vec3::zeros());
+    d.periodic = [true, false, true];
+    let y_lo = 0.7 * h;
+    let y_hi = y_lo + height;
+    embed(&mut d, &|x: Vec3| (x.y - y_lo).min(y_hi - x.y));
+    let mut params = params_nu(nu);
+    params.body_acceleration_m_s2 = Vec3::new(g, 0.0, 0.0);
+    params.pressure.relative_tolerance = 1e-8;
+    let mut solver = FluidSolver::new(&d).unwrap();
+    let mut sst = KOmegaSst::new(&d, SstConstants::default()).unwrap();
+    let mut state = FluidState::at_rest(&d);
+    // start from a plug at the expected bulk speed with moderate turbulence
+    let u0 = 18.0 * u_tau;
+    for (f, u) in state.u_face_x.iter_mut().enumerate() {
+        if solver.is_active_face(0, f) {
+            *u = u0;
+        }
+    }
+    let k0 = 1.0 * u_tau * u_tau;
+    let mut turb = TurbulenceState::uniform(&d, k0, k0.sqrt() / (0.09f64.powf(0.25) * 0.1 * delta));
+    let t_end = 200.0 * delta / u_tau;
+    while state.time_s < t_end {
+        let info = solver.step(&mut state, &params).unwrap();
+        sst.update(&state, &mut turb, info.dt_s, nu).unwrap();
+        solver.set_eddy_viscosity(sst.eddy_viscosity()).unwrap();
+    }
+    if std::env::var("SST_PROFILE").is_ok() {
+        for j in 0..cells_across + 2 {
+            let c = d.cell_index(0, j, 0);
+            let y = d.wall_distance_cell_m[c];
+            let u = state.u_face_x[3 * j];
+            println!(
+                "j {j:2} y+ {:7.1} u+ {:6.2} k/ut2 {:6.3} nut/(kappa ut y) {:6.3} F1 {:.3}",
+                y * u_tau / nu,
+                u / u_tau,
+                turb.k_cell_m2_s2[c] / (u_tau * u_tau),
+                sst.eddy_viscosity()[c] / (0.41 * u_tau * y.max(1e-30)),
+                sst.blending_f1()[c]
+            );
+        }
+    }
+    let q = solver.plane_flux_m3_s(&state, 0, 0) / h;
+    let u_b = q / height;
+    let re_m = u_b * height / nu;
+    let cf = 2.0 * (u_tau / u_b).powi(2);
+    let cf_dean = 0.073 * re_m.powf(-0.25);
+    (cf / cf_dean - 1.0, u_b / u_tau)
+}
+
+/// Law: friction of a fully developed turbulent channel, Dean's correlation
+/// C_f = 0.073 Re_m^(-1/4) (Re_m = U_b 2 delta / nu), with k-omega SST and the wall treatment
+/// (Spalding nu_t, blended wall omega, law-of-the-wall production in the wall cells). Periodic
+/// channel driven by g = u_tau^2 / delta at Re_tau = 395 (Re_m ~ 1.4e4), 20 cells across the
+/// height, walls cutting cells at fractions 0.3 and 0.7 (first cell centres at y+ = 32 and 8),
+/// from a plug to t = 200 delta/u_tau. Tolerance 5% in C_f (the issue's; Dean's correlation
+/// itself scatters by a few per cent). Measured +2.2% (U_b/u_tau = 16.99); the ignored study
+/// gives -0.2% at Re_tau = 1000 with 40 cells and -0.2% at Re_tau = 395 with 40 cells. Fails
+/// without the wall production (k near the wall 10x too large, C_f +28% measured), with wrong
+/// SST constants, blending or limiter, or if the eddy viscosity does not reach the momentum
+/// equation.
+#[test]
+fn sst_turbulent_channel_friction_matches_dean() {
+    let (e, ub) = sst_channel(395.0, 20);
+    println!("SST channel Re_tau 395, 20 cells: C_f / Dean - 1 = {e:+.3e}, U_b/u_tau {ub:.3}");
+    assert!(e.abs() < 0.05, "C_f off Dean by {e}");
+}
+
+#[test]
+#[ignore]
+fn sst_turbulent_channel_study() {
+    for (re_tau, n) in [(395.0, 20), (395.0, 40), (1000.0, 40)] {
+        let (e, ub) = sst_channel(re_tau, n);
+        println!("SST channel Re_tau {re_tau}, {n} cells: C_f / Dean - 1 = {e:+.3e}, U_b/u_tau {ub:.3}");
+    }
+}
+
+/// Turbulent pipe (SDF, off-grid axis) with k-omega SST: returns (f / f_Blasius - 1, Re).
+fn sst_pipe(re_tau: f64, cells_across_diameter: f64) -> (f64, f64) {
+    let radius = 0.5e-2;
+    let nu = 1.5e-5;
+    let u_tau = re_tau * nu / radius;
+    let g = 2.0 * u_tau * u_tau / radius;
+    let h = 2.0 * radius / cells_across_diameter;
+    let n = (cells_across_diameter.ceil() as usize) + 2;
+    let mut d = FluidDomain::new_box([2, n, n], h, Vec3::zeros());
+    d.periodic = [true, false, false];
+    let centre = Vec3::new(0.0, 0.5 * n as f64 * h + 0.13 * h, 0.5 * n as f64 * h - 0.29 * h);
+    embed(&mut d, &|x: Vec3| radius - ((x.y - centre.y).powi(2) + (x.z - centre.z).powi(2)).sqrt());
+    let mut params = params_nu(nu);
+    params.body_acceleration_m_s2 = Vec3::new(g, 0.0, 0.0);
+    params.pressure.relative_tolerance = 1e-8;
+    let mut solver = FluidSolver::new(&d).unwrap();
+    let mut sst = KOmegaSst::new(&d, SstConstants::default()).unwrap();
+    let mut state = FluidState::at_rest(&d);
+    let u0 = 16.0 * u_tau;
+    for (f, u) in state.u_face_x.iter_mut().enumerate() {
+        if solver.is_active_face(0, f) {
+            *u = u0;
+        }
+    }
+    let k0 = u_tau * u_tau;
+    let mut turb = TurbulenceState::uniform(&d, k0, k0.sqrt() / (0.09f64.powf(0.25) * 0.1 * radius));
+    let t_end = 200.0 * radius / u_tau;
+    while state.time_s < t_end {
+        let info = solver.step(&mut state, &params).unwrap();
+        sst.update(&state, &mut turb, info.dt_s, nu).unwrap();
+        solver.set_eddy_viscosity(sst.eddy_viscosity()).unwrap();
+    }
+    let area = std::f64::consts::PI * radius * radius;
+    let u_b = solver.plane_flux_m3_s(&state, 0, 0) / area;
+    let re = u_b * 2.0 * radius / nu;
+    let f = 8.0 * (u_tau / u_b).powi(2);
+    let f_blasius = 0.3164 * re.powf(-0.25);
+    (f / f_blasius - 1.0, re)
+}
+
+#[test]
+#[ignore]
+fn sst_turbulent_pipe_study() {
+    for (re_tau, n) in [(500.0, 20.6), (1000.0, 30.6)] {
+        let (e, re) = sst_pipe(re_tau, n);
+        println!("SST pipe Re_tau {re_tau}, {n} cells across: Re {re:.0}, f / Blasius - 1 = {e:+.3e}");
     }
 }

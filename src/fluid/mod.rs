@@ -1,6 +1,7 @@
 //! Fluid solver: incompressible Navier-Stokes on a staggered Cartesian grid with an embedded
-//! boundary (DESIGN.md §4). This is the laminar core, a library with its verification tests;
-//! k-omega SST, wall functions, the volume-averaged (particle-laden) form and the wiring into case files and `dpisim run` come later (issue 3).
+//! boundary (DESIGN.md §4), with k-omega SST: a library with its verification tests. The
+//! volume-averaged (particle-laden) continuity, the wiring into case files and `dpisim run`, and
+//! the inhaler calibration come later (issue 3).
 //!
 //! - [`domain`]: the grid and the embedded boundary as plain arrays ([`FluidDomain`]): cell fluid
 //!   fractions, face apertures, the signed distance at cell centres, and one patch id per boundary
@@ -11,6 +12,9 @@
 //!   (CFL, viscous limit, cap); an eddy-viscosity field and per-face momentum sources with an
 //!   implicit drag part (hooks for the turbulence model and the particle coupling); a steady mode (the same step as pseudo-time, stopped on a relative
 //!   rate of change). The equations and their discretisation are in its docs.
+//! - [`turbulence`]: k-omega SST (Menter 2003) on the cell centres with Spalding wall functions
+//!   and the automatic wall omega ([`KOmegaSst`], state [`TurbulenceState`]); it hands an eddy
+//!   viscosity to the solver (`FluidSolver::set_eddy_viscosity`) after each step.
 //! - [`poisson`]: the pressure Poisson equation with aperture coefficients, by conjugate gradients
 //!   preconditioned with a geometric multigrid V-cycle.
 //!
@@ -39,6 +43,9 @@
 //! | hydrostatic balance with a tilted cut wall | 16^2 | dp exact to 6e-11, remnant 3.6e-6 g dt |
 //! | TVD: top hat advected one period | 64 | stays in [0, 1] |
 //! | Brinkman channel, implicit drag source (m H = 6; stiff m H = 100) | 10-80; 20 | +1.2e-4 ... +1.2e-5; Darcy speed exact |
+//! | SST homogeneous decay (exact) / Spalding inversion | 4^3 | k 1.8e-5, omega 1e-16 / 1e-10 |
+//! | SST channel friction vs Dean | Re_tau 395, 20; 1000, 40 | +2.2%; -0.2% |
+//! | SST pipe friction vs Blasius (ignored, 8 min) | Re 1.7e4, 20.6; 3.8e4, 30.6 | +1.7%; -3.1% |
 //! | Taylor-Green decay, space | 16-32-64 | orders 2.7, 3.1 (pre-asymptotic, limiter) |
 //! | Taylor-Green, time | 32^2, dt 0.08-0.02 | orders 2.02, 2.09 |
 //! | mass conservation with a cut cylinder | 48 x 18 | div h/U 4e-10, in/out 2e-14 |
@@ -47,12 +54,14 @@ pub mod domain;
 mod par;
 pub mod poisson;
 pub mod solver;
+pub mod turbulence;
 
 pub use domain::{FluidDomain, PatchBc, Side};
 pub use poisson::{PoissonParams, PoissonReport, PoissonSolver};
 pub use solver::{
     DtLimit, FluidParams, FluidSolver, FluidState, Limiter, StageTimes, SteadyParams, SteadyReport, StepInfo,
 };
+pub use turbulence::{KOmegaSst, SstConstants, TurbulenceState};
 
 /// Errors of the fluid solver.
 #[derive(Debug, thiserror::Error, PartialEq)]

@@ -37,7 +37,7 @@
 //!   Laplacian carries `nu + nu_t` at the point it crosses (the cell centre along the component's
 //!   own axis, the mean of the four cells around the edge otherwise) and the wall term `nu_t` of
 //!   the face: `div((nu + nu_t) grad u)`. The transpose part `div(nu_t (grad u)^T)` is not included
-//!   yet; it vanishes for unidirectional flows (the test) and is to come with k-omega SST.
+//!   yet; it vanishes for unidirectional flows (the tests: variable-viscosity and SST channels).
 //! - *Momentum sources* (`set_momentum_source`): `s_f - beta_f u_f` per face, for the particle
 //!   drag of the coupling (DESIGN.md §4: semi-implicit drag) or a porous resistance; `beta u` is
 //!   implicit with the wall shear (Crank-Nicolson in stage 2: stable for any `beta dt`, but for

@@ -1,0 +1,443 @@
+//! k-omega SST (Menter, Kuntz & Langtry, "Ten years of industrial experience with the SST
+//! turbulence model", Turbulence, Heat and Mass Transfer 4, 2003) on the cell centres, with the
+//! wall treatment of the paper's solver: omega in the wall cells from the automatic (viscous/log
+//! blended) value, nu_t there from Spalding's law (OpenFOAM's `omegaWallFunction` and
+//! `nutUSpaldingWallFunction`).
+//!
+//! ## Equations
+//! ```text
+//!   dk/dt + div(u k) = P - beta* k omega + div((nu + sigma_k nu_t) grad k)
+//!   domega/dt + div(u omega) = gamma P / nu_t - beta omega^2 + div((nu + sigma_w nu_t) grad omega)
+//!                              + 2 (1 - F1) sigma_w2 grad k . grad omega / omega
+//!   nu_t = a1 k / max(a1 omega, S F2),   P = min(nu_t S^2, 10 beta* k omega),   S = sqrt(2 S_ij S_ij)
+//! ```
+//! with each coefficient `phi = F1 phi_1 + (1 - F1) phi_2`,
+//! `F1 = tanh(min(max(sqrt(k)/(beta* omega y), 500 nu/(y^2 omega)), 4 sigma_w2 k/(CD y^2))^4)`,
+//! `CD = max(2 sigma_w2 grad k . grad omega / omega, 1e-10)`,
+//! `F2 = tanh(max(2 sqrt(k)/(beta* omega y), 500 nu/(y^2 omega))^2)`, `y` the wall distance (the
+//! SDF at the cell centres).
+//!
+//! ## Discretisation
+//! Finite volume on the cells whose centre is in the fluid (cut cells with their centre inside
+//! the wall are closed to k and omega: nu_t = 0 there), fluxes through the faces weighted by their
+//! apertures (closed faces carry nothing: zero flux of k and omega into walls), first-order upwind
+//! advection with the face velocities of the MAC grid (bounded; TVD to come), diffusion with the
+//! face mean of the diffusivity, sinks point-implicit (`k <- (k + dt (T + P)) / (1 + dt beta*
+//! omega)`), so k and omega stay positive; explicit in time with the fluid step's dt (whose viscous
+//! limit includes max nu_t). `S` from the cell-centred velocity gradient (central differences of
+//! the cell-centre velocities, the face difference along each component's own axis).
+//!
+//! ## Wall treatment
+//! Wall cells are the fluid cells within one spacing of the wall (0 < SDF < h). There, from the
+//! cell-centre speed `|u|` and distance `y`, Spalding's law gives `u_tau` (bisection), and
+//! - omega is set to `sqrt(omega_vis^2 + omega_log^2)`, `omega_vis = 6 nu/(beta1 y^2)`,
+//!   `omega_log = u_tau/(sqrt(beta*) kappa y)` (automatic wall treatment);
+//! - the production of k is the law of the wall's, `tau_w dU/dy nu_t/(nu + nu_t)` with
+//!   `nu + nu_t = nu Y'(u+)` from Spalding (-> u_tau^3/(kappa y) in the log layer, -> 0 in the
+//!   sublayer), not the resolved `nu_t S^2`, which the wall cell cannot represent;
+//! - nu_t is `y u_tau^2 / |u| - nu`, so that the solver's wall term `(nu + nu_t) u / y` carries the
+//!   wall shear `u_tau^2` of the law of the wall (the paper's `nutUSpaldingWallFunction`).
+//!
+//! Not yet: the transpose part of the Reynolds stress in the momentum equation (see `solver`), TVD
+//! advection of k and omega, rayon over the cells (the update is serial), box sides as walls (the
+//! wall distance is the SDF of the embedded walls only).
+//!
+//! Verification (`tests/fluid.rs`): homogeneous decay against the exact solution (k to 1.8e-5,
+//! omega to round-off), Spalding's inversion, channel friction against Dean (+2.2% at
+//! Re_tau = 395 with 20 cells; -0.2% at 1000 with 40), pipe friction against Blasius (ignored
+//! study: +1.7% at Re = 1.7e4 with 20.6 cells across, -3.1% at 3.8e4 with 30.6).
+
+use serde::{Deserialize, Serialize};
+
+use super::FluidError;
+use super::domain::FluidDomain;
+use super::solver::FluidState;
+
+/// Model constants (Menter 2003) and the law-of-the-wall constants.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SstConstants {
+    pub sigma_k1: f64,
+    pub sigma_omega1: f64,
+    pub beta1: f64,
+    pub sigma_k2: f64,
+    pub sigma_omega2: f64,
+    pub beta2: f64,
+    pub beta_star: f64,
+    pub a1: f64,
+    pub kappa: f64,
+    /// Log-law intercept B in u+ = ln(y+)/kappa + B (Spalding's law).
+    pub log_law_b: f64,
+}
+
+impl Default for SstConstants {
+    fn default() -> Self {
+        SstConstants {
+            sigma_k1: 0.85,
+            sigma_omega1: 0.5,
+            beta1: 0.075,
+            sigma_k2: 1.0,
+            sigma_omega2: 0.856,
+            beta2: 0.0828,
+            beta_star: 0.09,
+            a1: 0.31,
+            kappa: 0.41,
+            log_law_b: 5.2,
+        }
+    }
+}
+
+impl SstConstants {
+    fn gamma1(&self) -> f64 {
+        self.beta1 / self.beta_star - self.sigma_omega1 * self.kappa.powi(2) / self.beta_star.sqrt()
+    }
+    fn gamma2(&self) -> f64 {
+        self.beta2 / self.beta_star - self.sigma_omega2 * self.kappa.powi(2) / self.beta_star.sqrt()
+    }
+
+    /// Spalding (1961): y+ as a function of u+.
+    pub fn spalding_y_plus(&self, u_plus: f64) -> f64 {
+        let ku = self.kappa * u_plus;
+        u_plus + (-self.kappa * self.log_law_b).exp() * (ku.exp() - 1.0 - ku - ku * ku / 2.0 - ku.powi(3) / 6.0)
+    }
+
+    /// Friction velocity (m/s) from Spalding's law for a speed `u` (m/s) at wall distance `y` (m).
+    /// `g(u_tau) = y u_tau / nu - Y(u / u_tau)` increases with u_tau; its root lies between the
+    /// viscous-sublayer value sqrt(nu u / y) (where g <= 0, since Y(u+) >= u+) and u (u+ = 1),
+    /// found by bisection in log u_tau (robust where Newton overshoots on the exponential).
+    pub fn friction_velocity(&self, u: f64, y: f64, nu: f64) -> f64 {
+        if u <= 0.0 || y <= 0.0 {
+            return 0.0;
+        }
+        let g = |ut: f64| y * ut / nu - self.spalding_y_plus(u / ut);
+        let mut lo = (nu * u / y).sqrt();
+        let mut hi = u.max(lo);
+        if g(hi) <= 0.0 {
+            return hi; // y u / nu < 1: the wall point is inside the sublayer at u+ <= 1
+        }
+        for _ in 0..100 {
+            let mid = (lo * hi).sqrt();
+            if g(mid) > 0.0 {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+            if hi / lo - 1.0 < 1e-14 {
+                break;
+            }
+        }
+        (lo * hi).sqrt()
+    }
+}
+
+/// The turbulence state: k (m^2/s^2) and omega (1/s) at the cell centres. Plain data.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TurbulenceState {
+    pub k_cell_m2_s2: Vec<f64>,
+    pub omega_cell_per_s: Vec<f64>,
+}
+
+impl TurbulenceState {
+    pub fn uniform(domain: &FluidDomain, k_m2_s2: f64, omega_per_s: f64) -> TurbulenceState {
+        let n = domain.n_cells_total();
+        TurbulenceState { k_cell_m2_s2: vec![k_m2_s2; n], omega_cell_per_s: vec![omega_per_s; n] }
+    }
+}
+
+const K_MIN: f64 = 1e-14;
+const OMEGA_MIN: f64 = 1e-8;
+
+/// Workspace of the SST model; buffers sized in `new`.
+pub struct KOmegaSst {
+    n: [usize; 3],
+    h: f64,
+    origin_m: crate::Vec3,
+    periodic: [bool; 3],
+    /// Apertures of the faces between two cells (0 on the non-periodic box sides).
+    open: [Vec<f64>; 3],
+    fluid: Vec<bool>,
+    wall_distance_m: Vec<f64>,
+    wall_cell: Vec<bool>,
+    nu_t: Vec<f64>,
+    f1: Vec<f64>,
+    strain2: Vec<f64>,
+    cross: Vec<f64>,
+    u_cell: [Vec<f64>; 3],
+    k_new: Vec<f64>,
+    omega_new: Vec<f64>,
+    /// Wall cells: production of k, omega and nu_t from the law of the wall.
+    wall_production: Vec<f64>,
+    wall_omega: Vec<f64>,
+    wall_nu_t: Vec<f64>,
+    constants: SstConstants,
+}
+
+impl KOmegaSst {
+    pub fn new(domain: &FluidDomain, constants: SstConstants) -> Result<KOmegaSst, FluidError> {
+        domain.validate()?;
+        let n = domain.n_cells;
+        let h = domain.cell_size_m;
+        let cells = domain.n_cells_total();
+        let open = [0, 1, 2].map(|a| {
+            let d = domain.face_dims(a);
+            let mut v = domain.aperture(a).to_vec();
+            if !domain.periodic[a] {
+                for (f, x) in v.iter_mut().enumerate() {
+                    let c = [f % d[0], (f / d[0]) % d[1], f / (d[0] * d[1])];
+                    if c[a] == 0 || c[a] == n[a] {
+                        *x = 0.0;
+                    }
+                }
+            }
+            v
+        });
+        // Turbulence lives on the cells whose centre is in the fluid; cut cells with their centre
+        // inside the wall are closed to it (zero flux, nu_t = 0).
+        let fluid: Vec<bool> =
+            (0..cells).map(|c| domain.fluid_fraction_cell[c] > 0.0 && domain.wall_distance_cell_m[c] > 0.0).collect();
+        let wall_cell: Vec<bool> = (0..cells).map(|c| fluid[c] && domain.wall_distance_cell_m[c] < h).collect();
+        let wall_distance_m = domain.wall_distance_cell_m.iter().map(|y| y.max(0.05 * h)).collect();
+        Ok(KOmegaSst {
+            n,
+            h,
+            origin_m: domain.origin_m,
+            periodic: domain.periodic,
+            open,
+            fluid,
+            wall_distance_m,
+            wall_cell,
+            nu_t: vec![0.0; cells],
+            f1: vec![0.0; cells],
+            strain2: vec![0.0; cells],
+            cross: vec![0.0; cells],
+            u_cell: [vec![0.0; cells], vec![0.0; cells], vec![0.0; cells]],
+            k_new: vec![0.0; cells],
+            omega_new: vec![0.0; cells],
+            wall_production: vec![0.0; cells],
+            wall_omega: vec![0.0; cells],
+            wall_nu_t: vec![0.0; cells],
+            constants,
+        })
+    }
+
+    /// Eddy viscosity at the cell centres (m^2/s) from the last `update`, for
+    /// `FluidSolver::set_eddy_viscosity`.
+    pub fn eddy_viscosity(&self) -> &[f64] {
+        &self.nu_t
+    }
+
+    /// Blending function F1 at the cell centres from the last `update`.
+    pub fn blending_f1(&self) -> &[f64] {
+        &self.f1
+    }
+
+    fn cell(&self, c: [usize; 3]) -> usize {
+        c[0] + self.n[0] * (c[1] + self.n[1] * c[2])
+    }
+
+    /// Neighbour of cell c along axis a in direction s (+1/-1): wrapped, or clamped to c.
+    fn nb(&self, c: [usize; 3], a: usize, s: isize) -> [usize; 3] {
+        let mut q = c;
+        let x = c[a] as isize + s;
+        q[a] = if x >= 0 && (x as usize) < self.n[a] {
+            x as usize
+        } else if self.periodic[a] {
+            x.rem_euclid(self.n[a] as isize) as usize
+        } else {
+            c[a]
+        };
+        q
+    }
+
+    fn face(&self, a: usize, c: [usize; 3]) -> usize {
+        let mut d = self.n;
+        d[a] += 1;
+        c[0] + d[0] * (c[1] + d[1] * c[2])
+    }
+
+    /// Advances k and omega by `dt` (s) in the velocity field of `fluid`, with molecular
+    /// kinematic viscosity `nu` (m^2/s), and updates the eddy viscosity.
+    pub fn update(&mut self, fluid: &FluidState, turb: &mut TurbulenceState, dt: f64, nu: f64) -> Result<(), FluidError> {
+        let n = self.n;
+        let h = self.h;
+        let cells = n[0] * n[1] * n[2];
+        let cs = self.constants.clone();
+        // cell-centre velocities
+        for k in 0..n[2] {
+            for j in 0..n[1] {
+                for i in 0..n[0] {
+                    let c = [i, j, k];
+                    let ci = self.cell(c);
+                    for a in 0..3 {
+                        let mut q = c;
+                        let lo = self.face(a, q);
+                        q[a] += 1;
+                        let hi = self.face(a, q);
+                        let v = fluid.velocity(a);
+                        self.u_cell[a][ci] = 0.5 * (v[lo] + v[hi]);
+                    }
+                }
+            }
+        }
+        // strain rate S^2 = 2 S_ij S_ij, cross-diffusion grad k . grad omega / omega, F1, nu_t
+        let (kf, wf) = (&turb.k_cell_m2_s2, &turb.omega_cell_per_s);
+        for k in 0..n[2] {
+            for j in 0..n[1] {
+                for i in 0..n[0] {
+                    let c = [i, j, k];
+                    let ci = self.cell(c);
+                    if !self.fluid[ci] {
+                        self.nu_t[ci] = 0.0;
+                        continue;
+                    }
+                    let mut grad = [[0.0; 3]; 3]; // grad[a][b] = d u_a / d x_b
+                    let mut gk = [0.0; 3];
+                    let mut gw = [0.0; 3];
+                    for b in 0..3 {
+                        if n[b] == 1 {
+                            continue;
+                        }
+                        let (m, p) = (self.nb(c, b, -1), self.nb(c, b, 1));
+                        let span = (p[b] as f64 - m[b] as f64).rem_euclid(n[b] as f64).max(1.0) * h;
+                        let span = if self.periodic[b] && n[b] == 2 { 2.0 * h } else { span };
+                        let (mi, pi) = (self.cell(m), self.cell(p));
+                        for a in 0..3 {
+                            grad[a][b] = if a == b {
+                                let v = fluid.velocity(a);
+                                let mut q = c;
+                                let lo = self.face(a, q);
+                                q[a] += 1;
+                                (v[self.face(a, q)] - v[lo]) / h
+                            } else {
+                                (self.u_cell[a][pi] - self.u_cell[a][mi]) / span
+                            };
+                        }
+                        gk[b] = (kf[pi] - kf[mi]) / span;
+                        gw[b] = (wf[pi] - wf[mi]) / span;
+                    }
+                    let mut s2 = 0.0;
+                    for a in 0..3 {
+                        for b in 0..3 {
+                            let sab = 0.5 * (grad[a][b] + grad[b][a]);
+                            s2 += 2.0 * sab * sab;
+                        }
+                    }
+                    self.strain2[ci] = s2;
+                    let (kk, ww) = (kf[ci].max(K_MIN), wf[ci].max(OMEGA_MIN));
+                    let dot = gk[0] * gw[0] + gk[1] * gw[1] + gk[2] * gw[2];
+                    self.cross[ci] = dot / ww;
+                    let y = self.wall_distance_m[ci];
+                    let cd = (2.0 * cs.sigma_omega2 * dot / ww).max(1e-10);
+                    let a1 = ((kk.sqrt() / (cs.beta_star * ww * y)).max(500.0 * nu / (y * y * ww)))
+                        .min(4.0 * cs.sigma_omega2 * kk / (cd * y * y));
+                    self.f1[ci] = (a1.powi(4)).tanh();
+                    let a2 = (2.0 * kk.sqrt() / (cs.beta_star * ww * y)).max(500.0 * nu / (y * y * ww));
+                    let f2 = (a2 * a2).tanh();
+                    self.nu_t[ci] = cs.a1 * kk / (cs.a1 * ww).max(s2.sqrt() * f2);
+                }
+            }
+        }
+        // wall cells: the law of the wall (Spalding) at the cell-centre speed and distance gives
+        // u_tau, the local total viscosity nu Y'(u+), the production tau_w dU/dy nu_t/(nu + nu_t),
+        // omega = sqrt(omega_vis^2 + omega_log^2) and the wall-function nu_t = y u_tau^2/|u| - nu
+        for ci in 0..cells {
+            if !self.wall_cell[ci] {
+                continue;
+            }
+            let y = self.wall_distance_m[ci];
+            let speed = (self.u_cell[0][ci].powi(2) + self.u_cell[1][ci].powi(2) + self.u_cell[2][ci].powi(2)).sqrt();
+            let ut = cs.friction_velocity(speed, y, nu);
+            let w_vis = 6.0 * nu / (cs.beta1 * y * y);
+            let w_log = ut / (cs.beta_star.sqrt() * cs.kappa * y);
+            self.wall_omega[ci] = (w_vis * w_vis + w_log * w_log).sqrt();
+            self.wall_nu_t[ci] = if speed > 0.0 { (y * ut * ut / speed - nu).max(0.0) } else { 0.0 };
+            self.wall_production[ci] = if ut > 0.0 {
+                let ku = cs.kappa * speed / ut;
+                let dy_du = 1.0 + (-cs.kappa * cs.log_law_b).exp() * cs.kappa * (ku.exp() - 1.0 - ku - ku * ku / 2.0);
+                let du_dy = ut * ut / (nu * dy_du);
+                ut * ut * du_dy * (dy_du - 1.0) / dy_du
+            } else {
+                0.0
+            };
+        }
+        // transport and sources
+        let blend = |f1: f64, p1: f64, p2: f64| f1 * p1 + (1.0 - f1) * p2;
+        for k in 0..n[2] {
+            for j in 0..n[1] {
+                for i in 0..n[0] {
+                    let c = [i, j, k];
+                    let ci = self.cell(c);
+                    if !self.fluid[ci] {
+                        self.k_new[ci] = kf[ci];
+                        self.omega_new[ci] = wf[ci];
+                        continue;
+                    }
+                    let mut tk = 0.0;
+                    let mut tw = 0.0;
+                    let f1c = self.f1[ci];
+                    for a in 0..3 {
+                        if n[a] == 1 && self.periodic[a] {
+                            continue;
+                        }
+                        for s in [-1isize, 1] {
+                            let mut q = c;
+                            if s > 0 {
+                                q[a] += 1;
+                            }
+                            let f = self.face(a, q);
+                            let ap = self.open[a][f];
+                            if ap == 0.0 {
+                                continue;
+                            }
+                            let nbc = self.nb(c, a, s);
+                            let ni = self.cell(nbc);
+                            if !self.fluid[ni] || ni == ci {
+                                continue;
+                            }
+                            // outward velocity and upwind values
+                            let un = fluid.velocity(a)[f] * s as f64;
+                            let (k_up, w_up) = if un > 0.0 { (kf[ci], wf[ci]) } else { (kf[ni], wf[ni]) };
+                            let f1f = 0.5 * (f1c + self.f1[ni]);
+                            let ntf = 0.5 * (self.nu_t[ci] + self.nu_t[ni]);
+                            let gk = nu + blend(f1f, cs.sigma_k1, cs.sigma_k2) * ntf;
+                            let gw = nu + blend(f1f, cs.sigma_omega1, cs.sigma_omega2) * ntf;
+                            tk += ap * (-un * k_up + gk * (kf[ni] - kf[ci]) / h) / h;
+                            tw += ap * (-un * w_up + gw * (wf[ni] - wf[ci]) / h) / h;
+                        }
+                    }
+                    let (kk, ww) = (kf[ci].max(K_MIN), wf[ci].max(OMEGA_MIN));
+                    let nut = self.nu_t[ci];
+                    let s2 = self.strain2[ci];
+                    let prod = if self.wall_cell[ci] {
+                        self.wall_production[ci]
+                    } else {
+                        (nut * s2).min(10.0 * cs.beta_star * kk * ww)
+                    };
+                    let gamma = blend(f1c, cs.gamma1(), cs.gamma2());
+                    let beta = blend(f1c, cs.beta1, cs.beta2);
+                    let prod_w = if nut > 0.0 { gamma * prod / nut } else { gamma * s2 };
+                    let cdw = 2.0 * (1.0 - f1c) * cs.sigma_omega2 * self.cross[ci];
+                    self.k_new[ci] = ((kf[ci] + dt * (tk + prod)) / (1.0 + dt * cs.beta_star * ww)).max(K_MIN);
+                    let (src, sink) = if cdw >= 0.0 { (cdw, 0.0) } else { (0.0, -cdw / ww) };
+                    self.omega_new[ci] = ((wf[ci] + dt * (tw + prod_w + src)) / (1.0 + dt * (beta * ww + sink))).max(OMEGA_MIN);
+                }
+            }
+        }
+        for ci in 0..cells {
+            if self.wall_cell[ci] {
+                self.omega_new[ci] = self.wall_omega[ci];
+                self.nu_t[ci] = self.wall_nu_t[ci];
+            }
+        }
+        for ci in 0..cells {
+            if !(self.k_new[ci].is_finite() && self.omega_new[ci].is_finite() && self.nu_t[ci].is_finite()) {
+                let c = [ci % n[0], (ci / n[0]) % n[1], ci / (n[0] * n[1])];
+                let field = if !self.k_new[ci].is_finite() { "k_cell_m2_s2" } else { "omega_cell_per_s" };
+                let x = |a: usize| self.origin_m[a] + (c[a] as f64 + 0.5) * h;
+                return Err(FluidError::NonFinite { field, index: c, position_m: [x(0), x(1), x(2)], time_s: fluid.time_s });
+            }
+        }
+        turb.k_cell_m2_s2.copy_from_slice(&self.k_new);
+        turb.omega_cell_per_s.copy_from_slice(&self.omega_new);
+        Ok(())
+    }
+}
