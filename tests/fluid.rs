@@ -1443,9 +1443,11 @@ fn sst_channel(re_tau: f64, cells_across: usize) -> (f64, f64) {
 /// from a plug to t = 200 delta/u_tau. Tolerance 5% in C_f (the issue's; Dean's correlation
 /// itself scatters by a few per cent). Measured +2.2% (U_b/u_tau = 16.99); the ignored study
 /// gives -0.2% at Re_tau = 1000 with 40 cells and -0.2% at Re_tau = 395 with 40 cells. Fails
-/// without the wall production (k near the wall 10x too large, C_f +28% measured), with wrong
-/// SST constants, blending or limiter, or if the eddy viscosity does not reach the momentum
-/// equation.
+/// on a wrong wall treatment (the first version, with the resolved production nu_t S^2 in the
+/// wall cells and the cut cells whose centre lies in the wall counted as wall cells, had k 10x
+/// too large near the wall and C_f +28%), with wrong SST constants, blending or limiter, or if
+/// the eddy viscosity does not reach the momentum equation.
+/// The pipe version (Blasius) is `sst_turbulent_pipe_study` (ignored: 8 min).
 #[test]
 fn sst_turbulent_channel_friction_matches_dean() {
     let (e, ub) = sst_channel(395.0, 20);
