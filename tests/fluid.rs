@@ -560,7 +560,8 @@ fn lid_driven_cavity_re100_matches_ghia() {
 /// point at x = 0.9063 of table II is skipped: the file header names it a misprint). Same
 /// tolerances as at Re = 100, max 0.02 and RMS 0.01: the thinner wall layers at Re = 400 are
 /// resolved by 2-3 cells at 64^2, which a second-order scheme handles to ~1%. Measured: u max
-/// 0.0089, RMS 0.0047; v max 0.0074, RMS 0.0044 (steady by t = 33). At 128^2 (ignored test):
+/// 0.0089, RMS 0.0047; v max 0.0074, RMS 0.0044 (steady by t = 33); at 48^2 it would be u max
+/// 0.0196, RMS 0.0100, v max 0.0193, RMS 0.0121, hence 64^2. At 128^2 (ignored test):
 /// u max 0.0022, RMS 0.0013; v max 0.0040, RMS 0.0019.
 #[test]
 fn lid_driven_cavity_re400_matches_ghia() {
