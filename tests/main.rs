@@ -2,6 +2,7 @@
 
 mod cli;
 mod dem;
+mod fluid;
 mod geometry;
 mod output;
 mod profile;
