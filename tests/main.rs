@@ -5,3 +5,6 @@ mod dem;
 mod geometry;
 mod output;
 mod profile;
+// Real peers (a Python eclipse-zenoh subscriber); needs the `zenoh` feature (on by default).
+#[cfg(feature = "zenoh")]
+mod stream;

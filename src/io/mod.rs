@@ -1,7 +1,8 @@
 //! Outputs and inputs at the edge of the solver: the output folder (summary.json, series.csv),
-//! PNG figures; later the rerun recording and the zenoh / ROS 2 sinks.
+//! PNG figures, and the live stream sinks ([`sinks`]: zenoh; later ROS 2 and the rerun recording).
 
 pub mod output;
 pub mod plot;
+pub mod sinks;
 
 pub use output::{OutputDir, OutputError, SeriesWriter, Summary};

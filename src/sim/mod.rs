@@ -48,14 +48,14 @@ impl Stage {
     /// them.
     pub fn availability(self) -> Availability {
         match self {
-            Stage::Drive | Stage::Observe => Availability::Implemented,
+            // Publish: the sinks a build lacks (ROS 2, rerun) are refused by `SinkSet::from_case`.
+            Stage::Drive | Stage::Observe | Stage::Publish => Availability::Implemented,
             Stage::Fluid => Availability::Missing("the fluid solver (RANS k-omega SST) is not implemented yet"),
             Stage::CouplingToParticles | Stage::CouplingToFluid => {
                 Availability::Missing("fluid-particle coupling is not implemented yet")
             }
             Stage::Dem => Availability::Missing("the DEM stage is not wired into `dpisim run` yet"),
             Stage::Tracers => Availability::Missing("the fine-particle tracers are not implemented yet"),
-            Stage::Publish => Availability::Missing("the zenoh / ROS 2 / rerun sinks are not implemented yet"),
         }
     }
 }
@@ -152,6 +152,8 @@ pub enum SimError {
     Profile(#[from] crate::profile::ProfileError),
     #[error(transparent)]
     Output(#[from] crate::io::OutputError),
+    #[error(transparent)]
+    Sinks(#[from] crate::io::sinks::SinkError),
 }
 
 /// What the drive and observe stages know at the current time.
@@ -225,6 +227,9 @@ impl Simulation {
             match stage {
                 Stage::Drive => self.drive_stage(),
                 Stage::Observe => self.observe_stage(dt_s, before),
+                // The frame is offered by `run` once per output interval (the sinks belong to
+                // the run); that time is booked under this stage there.
+                Stage::Publish => continue,
                 // `new` refuses schedules with stages this build lacks.
                 _ => unreachable!("stage {stage} is not available and was refused at construction"),
             }
@@ -275,15 +280,12 @@ impl Simulation {
     /// solver step of its own), writing series.csv as it goes and summary.json at the end.
     pub fn run(&mut self, out: &crate::io::OutputDir) -> Result<crate::io::Summary, SimError> {
         let wall = std::time::Instant::now();
-        let mut series = crate::io::SeriesWriter::create(&out.file("series.csv"), &Self::SERIES_COLUMNS)?;
-        series.write_row(&self.series_row())?;
-        let interval = self.case.output.interval_s;
-        let n = (self.case.case.end_time_s / interval).round().max(1.0) as u64;
-        for k in 1..=n {
-            let t_next = (k as f64 * interval).min(self.case.case.end_time_s);
-            self.step(t_next - self.clock.time_s);
-            series.write_row(&self.series_row())?;
-        }
+        // Sinks first: one this build lacks is refused before anything is written.
+        let mut sinks = crate::io::sinks::SinkSet::from_case(&self.case)?;
+        let stepped = self.run_steps(out, wall, &mut sinks);
+        // Finished also on error: the workers flush and join, and what was sent stays sent.
+        let stream_stats = sinks.finish();
+        stepped?;
         let mut summary = crate::io::Summary::new(&self.case.case.name);
         summary.set("device_model", "lumped: dp = (R Q)^2 + I dQ/dt");
         summary.set("final_pressure_drop_pa", self.state.pressure_drop_pa);
@@ -295,8 +297,63 @@ impl Simulation {
         for (stage, seconds) in self.timers.totals() {
             summary.set(&format!("stage_{}_wall_time_s", stage.name()), *seconds);
         }
+        let stream_total = |f: fn(&crate::io::sinks::SinkStats) -> u64| stream_stats.iter().map(f).sum::<u64>();
+        summary.set("stream_frames_sent", stream_total(|s| s.frames_sent));
+        summary.set("stream_frames_dropped", stream_total(|s| s.frames_dropped));
+        for s in &stream_stats {
+            summary.set(&format!("stream_{}_frames_sent", s.name), s.frames_sent);
+            summary.set(&format!("stream_{}_frames_dropped", s.name), s.frames_dropped);
+            summary.set(&format!("stream_{}_write_errors", s.name), s.write_errors);
+            if let Some(e) = &s.first_error {
+                summary.set(&format!("stream_{}_first_error", s.name), e.as_str());
+            }
+        }
         summary.finish(self.clock.time_s, wall.elapsed().as_secs_f64(), &[("drive", self.clock.step)]);
         summary.write(&out.file("summary.json"))?;
         Ok(summary)
+    }
+
+    /// The steps of `run`: a series.csv row and a frame for the sinks per output interval.
+    fn run_steps(
+        &mut self,
+        out: &crate::io::OutputDir,
+        wall: std::time::Instant,
+        sinks: &mut crate::io::sinks::SinkSet,
+    ) -> Result<(), SimError> {
+        let mut series = crate::io::SeriesWriter::create(&out.file("series.csv"), &Self::SERIES_COLUMNS)?;
+        series.write_row(&self.series_row())?;
+        let mut protector_announced = false;
+        self.publish(sinks, wall, &mut protector_announced, false);
+        let interval = self.case.output.interval_s;
+        let n = (self.case.case.end_time_s / interval).round().max(1.0) as u64;
+        for k in 1..=n {
+            let t_next = (k as f64 * interval).min(self.case.case.end_time_s);
+            self.step(t_next - self.clock.time_s);
+            series.write_row(&self.series_row())?;
+            self.publish(sinks, wall, &mut protector_announced, k == n);
+        }
+        Ok(())
+    }
+
+    /// Stage 8: the frame of the current state handed to the sinks (never waits on a network).
+    fn publish(&mut self, sinks: &mut crate::io::sinks::SinkSet, wall: std::time::Instant, protector_announced: &mut bool, last: bool) {
+        use crate::io::sinks::{Event, Frame, Quantity};
+        if sinks.is_empty() {
+            return;
+        }
+        let started = std::time::Instant::now();
+        let mut frame = Frame::new(self.clock.time_s, self.clock.step, wall.elapsed().as_secs_f64())
+            .with_scalar(Quantity::PressureDrop, self.state.pressure_drop_pa)
+            .with_scalar(Quantity::FlowRate, self.state.flow_rate_m3_s)
+            .with_scalar(Quantity::InhaledVolume, self.observed.inhaled_volume_m3);
+        if let (Some(time_s), false) = (self.state.dose_protector_opened_s, *protector_announced) {
+            frame.events.push(Event::DoseProtectorOpened { time_s });
+            *protector_announced = true;
+        }
+        if last {
+            frame.events.push(Event::RunFinished { time_s: self.clock.time_s, step: self.clock.step });
+        }
+        sinks.offer(frame);
+        self.timers.add(Stage::Publish, started.elapsed().as_secs_f64());
     }
 }

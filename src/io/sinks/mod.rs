@@ -1,0 +1,541 @@
+//! Sinks at the edge of the solver (DESIGN.md §3 step 8, §7; STYLE.md "Sinks at the edge").
+//!
+//! The solver knows nothing of zenoh, ROS 2 or rerun. Once per output interval it builds a
+//! [`Frame`] (simulated time, step, wall time, named scalars with units, particle states when a
+//! sink wants them, events) and calls [`SinkSet::offer`]. Each enabled sink runs on its own worker
+//! thread, fed through a bounded channel (`std::sync::mpsc::sync_channel`, [`CHANNEL_CAPACITY`]
+//! frames):
+//!
+//! - a visual or stream sink ([`Delivery::DropWhenFull`], e.g. zenoh) never makes the solver
+//!   wait: when its channel is full the frame is dropped and counted. Events are never dropped
+//!   with it: they ride on the next frame that gets through (or on the flush in
+//!   [`SinkSet::finish`]);
+//! - a recording sink ([`Delivery::Lossless`], e.g. an MCAP or rerun file, later) loses nothing:
+//!   a full channel makes `offer` wait for the writer (disk, never a network).
+//!
+//! Rates: every offered frame carries the scalars (one per output interval); particle states are
+//! decimated per sink to `stream.particle_rate_hz` of simulated time ([`SinkSet::wants_particles`]
+//! tells the solver whether to copy them at all).
+//!
+//! [`SinkSet::finish`] sends what is pending, closes the channels, joins the workers and returns
+//! per-sink [`SinkStats`] (frames sent, frames dropped), which the run writes into summary.json.
+
+pub mod cdr;
+#[cfg(feature = "zenoh")]
+pub mod zenoh;
+
+use std::sync::Arc;
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::thread::JoinHandle;
+
+use crate::Vec3;
+use crate::case::Case;
+use crate::dem::ParticleSet;
+
+/// Frames a sink's channel holds before a stream sink drops (or a recording sink waits).
+pub const CHANNEL_CAPACITY: usize = 64;
+
+/// A scalar the solver reports, with its unit (SI, DESIGN.md §7).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Quantity {
+    /// Inlet-outlet pressure drop, Pa.
+    PressureDrop,
+    /// Volumetric flow rate through the device, m^3/s.
+    FlowRate,
+    /// Volume of air drawn through the device since t = 0, m^3.
+    InhaledVolume,
+}
+
+impl Quantity {
+    /// Name with its unit, as in summary.json.
+    pub fn name(self) -> &'static str {
+        match self {
+            Quantity::PressureDrop => "pressure_drop_pa",
+            Quantity::FlowRate => "flow_rate_m3_s",
+            Quantity::InhaledVolume => "inhaled_volume_m3",
+        }
+    }
+
+    pub fn unit(self) -> &'static str {
+        match self {
+            Quantity::PressureDrop => "Pa",
+            Quantity::FlowRate => "m^3/s",
+            Quantity::InhaledVolume => "m^3",
+        }
+    }
+
+    /// Topic under `dpisim/<run>/`.
+    pub fn topic(self) -> &'static str {
+        match self {
+            Quantity::PressureDrop => "pressure_drop",
+            Quantity::FlowRate => "flow_rate",
+            Quantity::InhaledVolume => "inhaled_volume",
+        }
+    }
+
+    pub const ALL: [Quantity; 3] = [Quantity::PressureDrop, Quantity::FlowRate, Quantity::InhaledVolume];
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Scalar {
+    pub quantity: Quantity,
+    pub value: f64,
+}
+
+/// Particle states of one frame (struct of arrays, SI: m, m/s).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct ParticleStates {
+    pub id: Vec<u64>,
+    pub position: Vec<Vec3>,
+    pub velocity: Vec<Vec3>,
+    pub diameter_m: Vec<f64>,
+}
+
+impl ParticleStates {
+    pub fn from_set(set: &ParticleSet) -> Self {
+        Self {
+            id: set.id.clone(),
+            position: set.position.clone(),
+            velocity: set.velocity.clone(),
+            diameter_m: set.radius.iter().map(|r| 2.0 * r).collect(),
+        }
+    }
+
+    pub fn len(&self) -> usize {
+        self.id.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.id.is_empty()
+    }
+}
+
+/// Something that happened during the run, published on `events`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Event {
+    /// The dose protector retracted (the powder is exposed) at `time_s`; at t = 0 when the case
+    /// has no dose protector.
+    DoseProtectorOpened { time_s: f64 },
+    /// The run reached its end time; the last frame of the run carries it.
+    RunFinished { time_s: f64, step: u64 },
+}
+
+impl Event {
+    pub fn name(self) -> &'static str {
+        match self {
+            Event::DoseProtectorOpened { .. } => "dose_protector_opened",
+            Event::RunFinished { .. } => "run_finished",
+        }
+    }
+
+    /// The event as one JSON object: `{"event": NAME, "time_s": T[, "step": N]}`.
+    pub fn to_json(self) -> String {
+        let value = match self {
+            Event::DoseProtectorOpened { time_s } => serde_json::json!({ "event": self.name(), "time_s": time_s }),
+            Event::RunFinished { time_s, step } => {
+                serde_json::json!({ "event": self.name(), "time_s": time_s, "step": step })
+            }
+        };
+        value.to_string()
+    }
+}
+
+/// What the solver hands to the sinks once per output interval.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Frame {
+    /// Simulated time, s.
+    pub time_s: f64,
+    pub step: u64,
+    /// Wall time since the run started, s.
+    pub wall_time_s: f64,
+    pub scalars: Vec<Scalar>,
+    /// Particle states; None when the scene has none or no sink is due for them.
+    pub particles: Option<Arc<ParticleStates>>,
+    /// Events since the previous frame.
+    pub events: Vec<Event>,
+}
+
+impl Frame {
+    pub fn new(time_s: f64, step: u64, wall_time_s: f64) -> Self {
+        Self { time_s, step, wall_time_s, scalars: Vec::new(), particles: None, events: Vec::new() }
+    }
+
+    pub fn with_scalar(mut self, quantity: Quantity, value: f64) -> Self {
+        self.scalars.push(Scalar { quantity, value });
+        self
+    }
+
+    pub fn scalar(&self, quantity: Quantity) -> Option<f64> {
+        self.scalars.iter().find(|s| s.quantity == quantity).map(|s| s.value)
+    }
+
+    /// Simulated seconds per wall second (0 before any wall time has passed).
+    pub fn real_time_factor(&self) -> f64 {
+        if self.wall_time_s > 0.0 { self.time_s / self.wall_time_s } else { 0.0 }
+    }
+}
+
+/// What a sink does when its channel is full.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Delivery {
+    /// Visual and network streams: drop the frame and count it; the solver never waits.
+    DropWhenFull,
+    /// Recorded outputs: wait for the writer; nothing is lost.
+    Lossless,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum SinkError {
+    #[error("stream sink '{sink}' is not available in this build: {why}")]
+    Unavailable { sink: &'static str, why: &'static str },
+    #[error("stream.run_name '{run_name}' cannot be used in a zenoh key (no '*', '$', '#', '?', spaces or empty '/' segments): {why}")]
+    BadRunName { run_name: String, why: String },
+    #[error("zenoh: {what}: {why}")]
+    Zenoh { what: String, why: String },
+    #[error("stream sink '{sink}' worker thread could not be started: {source}")]
+    Spawn { sink: &'static str, source: std::io::Error },
+}
+
+/// A sink: runs on its own worker thread, receives the frames in order.
+pub trait Sink: Send {
+    fn name(&self) -> &'static str;
+    fn delivery(&self) -> Delivery;
+    /// Publishes or records one frame. An error is counted by the worker; a stream sink goes on
+    /// with the next frame.
+    fn write(&mut self, frame: &Frame) -> Result<(), SinkError>;
+    /// Called once after the last frame: flush and close.
+    fn finish(&mut self) -> Result<(), SinkError>;
+}
+
+/// Per-sink figures for summary.json.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct SinkStats {
+    pub name: &'static str,
+    /// Frames the sink published or recorded.
+    pub frames_sent: u64,
+    /// Frames dropped because the channel was full (stream sinks only).
+    pub frames_dropped: u64,
+    /// Frames the sink's `write` failed on (counted, not retried).
+    pub write_errors: u64,
+    /// Of the frames sent, those with particle states.
+    pub particle_frames_sent: u64,
+    /// The first error, if any (`write` or `finish`).
+    pub first_error: Option<String>,
+}
+
+/// What the worker thread reports when it ends.
+#[derive(Debug, Default)]
+struct WorkerStats {
+    frames_sent: u64,
+    write_errors: u64,
+    particle_frames_sent: u64,
+    first_error: Option<String>,
+}
+
+fn worker(mut sink: Box<dyn Sink>, frames: Receiver<Frame>) -> WorkerStats {
+    let mut stats = WorkerStats::default();
+    for frame in frames {
+        match sink.write(&frame) {
+            Ok(()) => {
+                stats.frames_sent += 1;
+                stats.particle_frames_sent += u64::from(frame.particles.is_some());
+            }
+            Err(e) => {
+                stats.write_errors += 1;
+                stats.first_error.get_or_insert_with(|| e.to_string());
+            }
+        }
+    }
+    if let Err(e) = sink.finish() {
+        stats.first_error.get_or_insert_with(|| e.to_string());
+    }
+    stats
+}
+
+/// The solver side of one sink.
+struct Channel {
+    name: &'static str,
+    delivery: Delivery,
+    tx: Option<SyncSender<Frame>>,
+    thread: Option<JoinHandle<WorkerStats>>,
+    /// Simulated time from which the next particle frame is due, s.
+    next_particles_s: f64,
+    particle_interval_s: f64,
+    /// Events of dropped frames, sent with the next frame that gets through.
+    pending_events: Vec<Event>,
+    dropped: u64,
+}
+
+impl Channel {
+    fn particles_due(&self, time_s: f64) -> bool {
+        // A relative tolerance so that t = k / rate lands on its own slot despite rounding.
+        time_s >= self.next_particles_s - 1e-9 * self.particle_interval_s
+    }
+
+    fn offer(&mut self, frame: &Frame) {
+        let Some(tx) = &self.tx else { return };
+        let with_particles = frame.particles.is_some() && self.particles_due(frame.time_s);
+        let mut events = std::mem::take(&mut self.pending_events);
+        events.extend_from_slice(&frame.events);
+        let own = Frame {
+            time_s: frame.time_s,
+            step: frame.step,
+            wall_time_s: frame.wall_time_s,
+            scalars: frame.scalars.clone(),
+            particles: if with_particles { frame.particles.clone() } else { None },
+            events,
+        };
+        let sent = match self.delivery {
+            Delivery::Lossless => tx.send(own).map_err(|e| e.0),
+            Delivery::DropWhenFull => match tx.try_send(own) {
+                Ok(()) => Ok(()),
+                Err(TrySendError::Full(own)) => {
+                    self.dropped += 1;
+                    Err(own)
+                }
+                Err(TrySendError::Disconnected(own)) => Err(own),
+            },
+        };
+        match sent {
+            Ok(()) if with_particles => {
+                let k = (frame.time_s / self.particle_interval_s + 1e-9).floor() + 1.0;
+                self.next_particles_s = k * self.particle_interval_s;
+            }
+            Ok(()) => {}
+            Err(own) => self.pending_events = own.events,
+        }
+    }
+
+    fn finish(mut self, last: Option<&Frame>) -> SinkStats {
+        // The flush may wait: the run is over, and the events must go out.
+        if let (Some(tx), false) = (&self.tx, self.pending_events.is_empty()) {
+            if let Some(last) = last {
+                let frame = Frame {
+                    scalars: Vec::new(),
+                    particles: None,
+                    events: std::mem::take(&mut self.pending_events),
+                    ..last.clone()
+                };
+                let _ = tx.send(frame);
+            }
+        }
+        drop(self.tx.take());
+        let worker = match self.thread.take().map(JoinHandle::join) {
+            Some(Ok(stats)) => stats,
+            Some(Err(_)) => WorkerStats { first_error: Some("the worker thread panicked".into()), ..Default::default() },
+            None => WorkerStats::default(),
+        };
+        SinkStats {
+            name: self.name,
+            frames_sent: worker.frames_sent,
+            frames_dropped: self.dropped,
+            write_errors: worker.write_errors,
+            particle_frames_sent: worker.particle_frames_sent,
+            first_error: worker.first_error,
+        }
+    }
+}
+
+/// The enabled sinks of a run, one worker thread each.
+#[derive(Default)]
+pub struct SinkSet {
+    channels: Vec<Channel>,
+    /// The last frame offered (its time and step stamp the final flush).
+    last: Option<Frame>,
+}
+
+impl SinkSet {
+    /// The sinks the case enables (`[stream.zenoh]`); none when nothing is enabled. A sink this
+    /// build lacks (ROS 2, rerun, or zenoh built without the `zenoh` feature) is refused here,
+    /// before anything is computed.
+    pub fn from_case(case: &Case) -> Result<Self, SinkError> {
+        let stream = &case.stream;
+        if stream.ros2.enabled {
+            return Err(SinkError::Unavailable { sink: "ros2", why: "the ROS 2 (DDS) sink is not implemented yet" });
+        }
+        if case.output.rerun {
+            return Err(SinkError::Unavailable { sink: "rerun", why: "the rerun recording is not implemented yet" });
+        }
+        let particle_interval_s = 1.0 / stream.particle_rate_hz;
+        let mut set = Self::default();
+        if stream.zenoh.enabled {
+            #[cfg(feature = "zenoh")]
+            {
+                let run_name = if stream.run_name.is_empty() { &case.case.name } else { &stream.run_name };
+                let sink = zenoh::ZenohSink::open(&stream.zenoh, run_name)?;
+                set.add(Box::new(sink), particle_interval_s)?;
+            }
+            #[cfg(not(feature = "zenoh"))]
+            return Err(SinkError::Unavailable { sink: "zenoh", why: "dpisim was built without the `zenoh` cargo feature" });
+        }
+        Ok(set)
+    }
+
+    /// Adds a sink with its own worker thread; particle frames at most every
+    /// `particle_interval_s` of simulated time.
+    pub fn add(&mut self, sink: Box<dyn Sink>, particle_interval_s: f64) -> Result<(), SinkError> {
+        let name = sink.name();
+        let delivery = sink.delivery();
+        let (tx, rx) = sync_channel(CHANNEL_CAPACITY);
+        let thread = std::thread::Builder::new()
+            .name(format!("sink-{name}"))
+            .spawn(move || worker(sink, rx))
+            .map_err(|source| SinkError::Spawn { sink: name, source })?;
+        self.channels.push(Channel {
+            name,
+            delivery,
+            tx: Some(tx),
+            thread: Some(thread),
+            next_particles_s: f64::NEG_INFINITY,
+            particle_interval_s,
+            pending_events: Vec::new(),
+            dropped: 0,
+        });
+        Ok(())
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.channels.is_empty()
+    }
+
+    /// Whether any sink takes particle states at `time_s`: the solver copies them only then.
+    pub fn wants_particles(&self, time_s: f64) -> bool {
+        self.channels.iter().any(|c| c.particles_due(time_s))
+    }
+
+    /// Hands a frame to every sink. Never waits on a stream sink: a full channel drops the frame
+    /// (counted); only a [`Delivery::Lossless`] sink may make it wait for its writer.
+    pub fn offer(&mut self, frame: Frame) {
+        if self.channels.is_empty() {
+            return;
+        }
+        for channel in &mut self.channels {
+            channel.offer(&frame);
+        }
+        self.last = Some(frame);
+    }
+
+    /// Sends pending events, closes every channel, joins the workers; per-sink figures.
+    pub fn finish(mut self) -> Vec<SinkStats> {
+        let last = self.last.take();
+        std::mem::take(&mut self.channels).into_iter().map(|c| c.finish(last.as_ref())).collect()
+    }
+}
+
+impl Drop for SinkSet {
+    /// A set dropped without `finish` (a panic unwinding) still closes and joins its workers.
+    fn drop(&mut self) {
+        let last = self.last.take();
+        for channel in std::mem::take(&mut self.channels) {
+            channel.finish(last.as_ref());
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    //! The channel contract with an in-process sink that records what it gets (the zenoh sink
+    //! itself is tested against a real Python peer in tests/stream.rs).
+    use super::*;
+    use std::sync::{Barrier, Mutex};
+
+    struct Recorder {
+        delivery: Delivery,
+        got: Arc<Mutex<Vec<Frame>>>,
+        /// Before its first write the worker meets the test at the first barrier, then waits at
+        /// the second: the channel fills while it is held.
+        gate: Option<(Arc<Barrier>, Arc<Barrier>)>,
+    }
+
+    impl Sink for Recorder {
+        fn name(&self) -> &'static str {
+            "recorder"
+        }
+        fn delivery(&self) -> Delivery {
+            self.delivery
+        }
+        fn write(&mut self, frame: &Frame) -> Result<(), SinkError> {
+            if let Some((entered, release)) = self.gate.take() {
+                entered.wait();
+                release.wait();
+            }
+            self.got.lock().unwrap().push(frame.clone());
+            Ok(())
+        }
+        fn finish(&mut self) -> Result<(), SinkError> {
+            Ok(())
+        }
+    }
+
+    fn frame(step: u64) -> Frame {
+        Frame::new(step as f64 * 1e-3, step, 0.0).with_scalar(Quantity::PressureDrop, step as f64)
+    }
+
+    /// Law: a stream sink's channel holds CHANNEL_CAPACITY frames; beyond that `offer` drops
+    /// (and counts) instead of waiting, and an event on a dropped frame is delivered anyway.
+    /// Fails if `offer` blocks (the test hangs), if drops are miscounted, or if events are lost.
+    #[test]
+    fn a_full_stream_channel_drops_and_counts_but_keeps_events() {
+        let got = Arc::new(Mutex::new(Vec::new()));
+        let (entered, release) = (Arc::new(Barrier::new(2)), Arc::new(Barrier::new(2)));
+        let mut set = SinkSet::default();
+        let gate = Some((entered.clone(), release.clone()));
+        set.add(Box::new(Recorder { delivery: Delivery::DropWhenFull, got: got.clone(), gate }), 1.0).unwrap();
+        set.offer(frame(0));
+        entered.wait(); // the worker holds frame 0 and is parked
+        let n = CHANNEL_CAPACITY as u64 + 50;
+        for step in 1..n {
+            let mut f = frame(step);
+            if step == n - 10 {
+                f.events.push(Event::DoseProtectorOpened { time_s: 0.5 });
+            }
+            set.offer(f);
+        }
+        release.wait();
+        let stats = set.finish();
+        let got = got.lock().unwrap();
+        let s = &stats[0];
+        assert_eq!(s.frames_sent, got.len() as u64);
+        // Frame 0, a full channel, then the flush frame of `finish` carrying the pending event.
+        assert_eq!(s.frames_sent, 1 + CHANNEL_CAPACITY as u64 + 1, "{s:?}");
+        assert_eq!(s.frames_dropped, n - 1 - CHANNEL_CAPACITY as u64, "{s:?}");
+        let events: Vec<_> = got.iter().flat_map(|f| f.events.clone()).collect();
+        assert_eq!(events, vec![Event::DoseProtectorOpened { time_s: 0.5 }], "the dropped frame's event still arrives");
+        let steps: Vec<u64> = got.iter().map(|f| f.step).collect();
+        assert!(steps.windows(2).all(|w| w[0] <= w[1]), "frames arrive in order: {steps:?}");
+    }
+
+    #[test]
+    fn a_lossless_sink_gets_every_frame() {
+        let got = Arc::new(Mutex::new(Vec::new()));
+        let mut set = SinkSet::default();
+        set.add(Box::new(Recorder { delivery: Delivery::Lossless, got: got.clone(), gate: None }), 1.0).unwrap();
+        let n = 10 * CHANNEL_CAPACITY as u64;
+        for step in 0..n {
+            set.offer(frame(step));
+        }
+        let stats = set.finish();
+        assert_eq!((stats[0].frames_sent, stats[0].frames_dropped), (n, 0));
+        let steps: Vec<u64> = got.lock().unwrap().iter().map(|f| f.step).collect();
+        assert_eq!(steps, (0..n).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn particle_frames_are_decimated_to_the_rate() {
+        let got = Arc::new(Mutex::new(Vec::new()));
+        let mut set = SinkSet::default();
+        // 250 Hz of simulated time; frames every 1 ms: every 4th frame carries particles.
+        set.add(Box::new(Recorder { delivery: Delivery::Lossless, got: got.clone(), gate: None }), 1.0 / 250.0).unwrap();
+        let states = Arc::new(ParticleStates { id: vec![0], position: vec![Vec3::zeros()], velocity: vec![Vec3::zeros()], diameter_m: vec![3e-4] });
+        for step in 0..=20u64 {
+            let mut f = frame(step);
+            if set.wants_particles(f.time_s) {
+                f.particles = Some(states.clone());
+            }
+            set.offer(f);
+        }
+        set.finish();
+        let with: Vec<u64> = got.lock().unwrap().iter().filter(|f| f.particles.is_some()).map(|f| f.step).collect();
+        assert_eq!(with, vec![0, 4, 8, 12, 16, 20]);
+    }
+}

@@ -1,0 +1,329 @@
+//! Live streaming with a real peer (DESIGN.md §7): a Python process using the `eclipse-zenoh`
+//! package (viz/zenoh_subscriber.py, peer mode, multicast and gossip scouting off, loopback only)
+//! receives what `dpisim run` publishes and decodes it with the documented layouts.
+//!
+//! Contract: every `pressure_drop` sample the peer receives equals, bit for bit, the
+//! `pressure_drop_pa` of the series.csv row of the same step (the attachment names the step; CSV
+//! and JSON both print the shortest round-trip decimal, so equality is exact, no tolerance);
+//! `flow_rate` is the same row's L/min in m^3/s (one division: 1e-12 relative); `status` names
+//! the same step and time as the attachment; exactly one dose-protector event arrives, carrying
+//! summary.json's `dose_protector_time_s`, and `run_finished` comes last with the step count.
+//!
+//! Which frames arrive: the drive-only solver is far faster than the stream (14 001 frames in a
+//! few tens of ms), so the sink's bounded channel drops most of them and summary.json counts
+//! them; sent + dropped must account for every frame. The peer listens and dpisim connects:
+//! zenoh's open then waits for the peer's declarations, so the peer is attached before the first
+//! frame and must receive every frame the sink sent (no missed first frames in this direction).
+//! A peer that connects to dpisim's listen endpoint instead misses what was sent before it
+//! attached; the run here is too short to test that direction reliably. The solver never waits
+//! on the network: a run with nobody on its listen endpoint, or with a connect endpoint where
+//! nothing answers, still finishes and accounts for every frame. The particle layout
+//! (PointCloud2) is checked through the library, since `dpisim run` has no particle scene yet:
+//! the peer decodes each cloud from its own field table, and every value must be the f32 of ours.
+//!
+//! These fail if a payload layout changes without the decoder, if frames are mislabelled,
+//! reordered or lost between sink and peer, if events are lost, or if the solver blocks on the
+//! network. They need `python3 -m pip install eclipse-zenoh==1.10.2` (.ci/run does it); without
+//! it they fail, loudly.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+fn python() -> String {
+    std::env::var("DPISIM_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
+fn subscriber_script() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("viz/zenoh_subscriber.py")
+}
+
+fn lumped_case() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("cases/lumped_60lpm_0.3s.toml")
+}
+
+/// A loopback port that was free a moment ago.
+fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind a loopback port");
+    l.local_addr().expect("local addr").port()
+}
+
+/// The Python subscriber, listening on `tcp/127.0.0.1:<port>`, until `run_finished`.
+struct Peer {
+    child: Child,
+    out: PathBuf,
+    _dir: tempfile::TempDir,
+}
+
+impl Peer {
+    fn listen(port: u16, run: &str) -> Peer {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let out = dir.path().join("received.jsonl");
+        let ready = dir.path().join("ready");
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let mut child = Command::new(python())
+            .arg(subscriber_script())
+            .args(["--listen", &endpoint, "--run", run, "--until-finished", "--timeout", "60", "--quiet"])
+            .arg("--out")
+            .arg(&out)
+            .arg("--ready")
+            .arg(&ready)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("python3 runs (set DPISIM_PYTHON to choose the interpreter)");
+        let started = Instant::now();
+        while !ready.exists() {
+            if let Ok(Some(status)) = child.try_wait() {
+                let o = child.wait_with_output().expect("output");
+                panic!(
+                    "the Python zenoh peer exited ({status}) before subscribing — is eclipse-zenoh==1.10.2 installed \
+                     (python3 -m pip install eclipse-zenoh==1.10.2)? stderr: {}",
+                    String::from_utf8_lossy(&o.stderr)
+                );
+            }
+            assert!(started.elapsed() < Duration::from_secs(60), "the Python peer did not subscribe within 60 s");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Peer { child, out, _dir: dir }
+    }
+
+    /// Waits for the peer to exit (it does after `run_finished`); the samples it received.
+    fn received(mut self) -> Vec<Value> {
+        let started = Instant::now();
+        let status = loop {
+            if let Some(status) = self.child.try_wait().expect("wait") {
+                break status;
+            }
+            if started.elapsed() > Duration::from_secs(90) {
+                let _ = self.child.kill();
+                panic!("the Python peer did not receive run_finished within 90 s");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let o = self.child.wait_with_output().expect("output");
+        assert!(status.success(), "the Python peer failed ({status}): {}", String::from_utf8_lossy(&o.stderr));
+        let text = std::fs::read_to_string(&self.out).expect("the peer wrote its samples");
+        text.lines().map(|l| serde_json::from_str(l).expect("one JSON object per line")).collect()
+    }
+}
+
+struct Run {
+    summary: Value,
+    /// series.csv by column name.
+    series: BTreeMap<String, Vec<f64>>,
+    wall: Duration,
+}
+
+fn dpisim_run(sets: &[String]) -> Run {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_dpisim"));
+    cmd.arg("run").arg(lumped_case()).arg("--out").arg(dir.path());
+    for s in sets {
+        cmd.args(["--set", s]);
+    }
+    let started = Instant::now();
+    let o = cmd.output().expect("dpisim runs");
+    let wall = started.elapsed();
+    assert!(o.status.success(), "dpisim run failed: {}", String::from_utf8_lossy(&o.stderr));
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).expect("summary.json")).expect("json");
+    let mut reader = csv::Reader::from_path(dir.path().join("series.csv")).expect("series.csv");
+    let headers: Vec<String> = reader.headers().expect("header").iter().map(String::from).collect();
+    let mut series: BTreeMap<String, Vec<f64>> = headers.iter().map(|h| (h.clone(), Vec::new())).collect();
+    for row in reader.records() {
+        let row = row.expect("row");
+        for (h, v) in headers.iter().zip(row.iter()) {
+            series.get_mut(h).expect("column").push(v.parse().expect("a number"));
+        }
+    }
+    Run { summary, series, wall }
+}
+
+fn u64_of(v: &Value, key: &str) -> u64 {
+    v[key].as_u64().unwrap_or_else(|| panic!("summary.json has no integer '{key}': {v}"))
+}
+
+fn samples<'a>(received: &'a [Value], key: &str) -> Vec<&'a Value> {
+    received.iter().filter(|r| r["key"] == key).collect()
+}
+
+const RUN: &str = "lumped_60lpm_0.3s";
+
+fn zenoh_sets(extra: &[String]) -> Vec<String> {
+    let mut sets = vec!["stream.zenoh.enabled=true".to_string()];
+    sets.extend_from_slice(extra);
+    sets
+}
+
+/// Checks every received scalar against series.csv; returns the number of pressure_drop samples.
+fn assert_scalars_match_series(received: &[Value], run: &Run) -> usize {
+    let dp = &run.series["pressure_drop_pa"];
+    let t = &run.series["time_s"];
+    let q_lpm = &run.series["flow_rate_lpm"];
+    let pressure = samples(received, &format!("dpisim/{RUN}/pressure_drop"));
+    let mut last_step = None;
+    for s in &pressure {
+        let step = s["step"].as_u64().expect("attachment step") as usize;
+        assert!(step < dp.len(), "step {step} beyond series.csv ({} rows)", dp.len());
+        assert_eq!(s["value"].as_f64(), Some(dp[step]), "pressure_drop at step {step} vs series.csv");
+        assert_eq!(s["time_s"].as_f64(), Some(t[step]), "time_s at step {step} vs series.csv");
+        assert!(last_step.is_none_or(|l| l < step), "samples in step order: {last_step:?} then {step}");
+        last_step = Some(step);
+    }
+    for s in samples(received, &format!("dpisim/{RUN}/flow_rate")) {
+        let step = s["step"].as_u64().expect("attachment step") as usize;
+        let q_m3_s = s["value"].as_f64().expect("a number");
+        let expected = q_lpm[step] / 60_000.0;
+        assert!((q_m3_s - expected).abs() <= 1e-12 * expected.abs(), "flow_rate at step {step}: {q_m3_s} vs {expected}");
+    }
+    pressure.len()
+}
+
+fn assert_events(received: &[Value], run: &Run) {
+    let events: Vec<&Value> = samples(received, &format!("dpisim/{RUN}/events")).into_iter().map(|s| &s["value"]).collect();
+    let opened: Vec<_> = events.iter().filter(|e| e["event"] == "dose_protector_opened").collect();
+    assert_eq!(opened.len(), 1, "one dose_protector_opened event: {events:?}");
+    assert_eq!(opened[0]["time_s"], run.summary["dose_protector_time_s"], "event time vs summary.json");
+    let last = events.last().expect("events arrived");
+    assert_eq!(last["event"], "run_finished", "run_finished comes last: {events:?}");
+    assert_eq!(last["step"].as_u64(), Some(u64_of(&run.summary, "drive_steps")));
+}
+
+#[test]
+fn zenoh_peer_receives_the_pressure_drop_series_of_the_run() {
+    let port = free_port();
+    let peer = Peer::listen(port, RUN);
+    // 1.4 s at 0.1 ms: 14 001 frames (step 0 included). The drive-only solver outruns the stream
+    // (the channel drops most frames); a few thousand still go out.
+    let run = dpisim_run(&zenoh_sets(&[
+        "output.interval_s=0.0001".into(),
+        "stream.zenoh.listen=[]".into(),
+        format!("stream.zenoh.connect=[\"tcp/127.0.0.1:{port}\"]"),
+    ]));
+    let received = peer.received();
+    let frames = run.series["time_s"].len() as u64;
+    assert_eq!(frames, 14_001);
+    let sent = u64_of(&run.summary, "stream_frames_sent");
+    let dropped = u64_of(&run.summary, "stream_frames_dropped");
+    // The frames the channel dropped are counted; their events ride on a later frame.
+    assert!(sent + dropped >= frames, "every frame accounted for: sent {sent} + dropped {dropped} vs {frames}");
+    let n = assert_scalars_match_series(&received, &run);
+    // The sink's frames all carry pressure_drop except a final events-only flush.
+    assert!(n as u64 == sent || n as u64 + 1 == sent, "the peer, attached from the start, got every frame sent: {n} of {sent}");
+    assert!(n >= 200, "a few hundred frames go out and arrive: {n}");
+    eprintln!("{frames} frames: {sent} sent, {dropped} dropped by the channel, {n} received");
+    assert_events(&received, &run);
+    let status = samples(&received, &format!("dpisim/{RUN}/status"));
+    assert_eq!(status.len() as u64, sent, "one status per frame sent");
+    for s in status {
+        assert_eq!(s["value"]["step"], s["step"], "status step vs attachment");
+        assert_eq!(s["value"]["sim_time_s"], s["time_s"], "status time vs attachment");
+    }
+}
+
+#[test]
+fn run_finishes_with_no_subscriber_on_its_listen_endpoint() {
+    let port = free_port();
+    let run = dpisim_run(&zenoh_sets(&[format!("stream.zenoh.listen=[\"tcp/127.0.0.1:{port}\"]")]));
+    let frames = run.series["time_s"].len() as u64;
+    let sent = u64_of(&run.summary, "stream_frames_sent");
+    let dropped = u64_of(&run.summary, "stream_frames_dropped");
+    assert!(sent + dropped == frames || sent + dropped == frames + 1, "sent {sent} + dropped {dropped} vs {frames}");
+    assert!(sent > 0);
+    assert_eq!(u64_of(&run.summary, "stream_zenoh_write_errors"), 0);
+    assert!(run.wall < Duration::from_secs(20), "the run took {:?}", run.wall);
+}
+
+#[test]
+fn run_finishes_when_nothing_answers_on_its_connect_endpoint() {
+    let port = free_port(); // nobody listens there
+    let run = dpisim_run(&zenoh_sets(&[
+        "stream.zenoh.listen=[]".into(),
+        format!("stream.zenoh.connect=[\"tcp/127.0.0.1:{port}\"]"),
+    ]));
+    let frames = run.series["time_s"].len() as u64;
+    let sent = u64_of(&run.summary, "stream_frames_sent");
+    let dropped = u64_of(&run.summary, "stream_frames_dropped");
+    assert!(sent + dropped == frames || sent + dropped == frames + 1, "sent {sent} + dropped {dropped} vs {frames}");
+    // zenoh's open waits at most its scouting delay (0.5 s) for a peer, then retries in the
+    // background: the run itself never waits.
+    assert!(run.wall < Duration::from_secs(20), "the run took {:?}", run.wall);
+}
+
+#[test]
+fn zenoh_peer_decodes_the_particle_point_cloud() {
+    use dpisim::Vec3;
+    use dpisim::case::ZenohConfig;
+    use dpisim::io::sinks::zenoh::ZenohSink;
+    use dpisim::io::sinks::{Event, Frame, ParticleStates, Quantity, SinkSet};
+    use std::sync::Arc;
+
+    let run = "cloud_check";
+    let port = free_port();
+    let peer = Peer::listen(port, run);
+    let cfg = ZenohConfig {
+        enabled: true,
+        listen: vec![],
+        connect: vec![format!("tcp/127.0.0.1:{port}")],
+        multicast_scouting: false,
+    };
+    let sink = ZenohSink::open(&cfg, run).expect("zenoh session");
+    let mut set = SinkSet::default();
+    set.add(Box::new(sink), 1e-3).expect("sink added");
+    let n = 300usize;
+    let states = Arc::new(ParticleStates {
+        id: (0..n as u64).map(|i| 1000 + 7 * i).collect(),
+        position: (0..n).map(|i| Vec3::new(1e-3 * i as f64, -2e-4 * i as f64, 0.05 + 1e-5 * i as f64)).collect(),
+        velocity: (0..n).map(|i| Vec3::new(0.5, -(i as f64) * 0.01, 3.0)).collect(),
+        diameter_m: (0..n).map(|i| 212e-6 + 1e-7 * i as f64).collect(),
+    });
+    let frames = 5u64;
+    for step in 0..frames {
+        let mut f = Frame::new(step as f64 * 1e-3, step, 0.0).with_scalar(Quantity::PressureDrop, step as f64);
+        assert!(set.wants_particles(f.time_s));
+        f.particles = Some(states.clone());
+        if step == frames - 1 {
+            f.events.push(Event::RunFinished { time_s: f.time_s, step });
+        }
+        set.offer(f);
+    }
+    let stats = set.finish();
+    assert_eq!(stats[0].particle_frames_sent, frames, "{stats:?}");
+    let received = peer.received();
+    let clouds = samples(&received, &format!("dpisim/{run}/state/particles"));
+    assert_eq!(clouds.len() as u64, frames, "every cloud arrived");
+    for (k, c) in clouds.iter().enumerate() {
+        let v = &c["value"];
+        assert_eq!(c["step"].as_u64(), Some(k as u64));
+        assert_eq!(v["frame_id"], "device");
+        assert_eq!((v["height"].as_u64(), v["width"].as_u64()), (Some(1), Some(n as u64)));
+        assert_eq!(v["point_step"].as_u64(), Some(36));
+        assert!((v["stamp_s"].as_f64().unwrap() - k as f64 * 1e-3).abs() < 1e-9);
+        let names: Vec<&str> = v["fields"].as_array().unwrap().iter().map(|f| f["name"].as_str().unwrap()).collect();
+        assert_eq!(names, ["x", "y", "z", "vx", "vy", "vz", "diameter", "speed", "id"]);
+        let points = v["points"].as_array().unwrap();
+        assert_eq!(points.len(), n);
+        for (i, p) in points.iter().enumerate() {
+            let (x, u) = (states.position[i], states.velocity[i]);
+            let expect = [
+                ("x", x.x),
+                ("y", x.y),
+                ("z", x.z),
+                ("vx", u.x),
+                ("vy", u.y),
+                ("vz", u.z),
+                ("diameter", states.diameter_m[i]),
+                ("speed", u.norm()),
+            ];
+            for (name, value) in expect {
+                // FLOAT32 on the wire: the peer's value is the f32 of ours, exactly.
+                assert_eq!(p[name].as_f64(), Some(value as f32 as f64), "point {i} field {name}");
+            }
+            assert_eq!(p["id"].as_u64(), Some(states.id[i]), "point {i} id");
+        }
+    }
+}
