@@ -327,3 +327,22 @@ fn zenoh_peer_decodes_the_particle_point_cloud() {
         }
     }
 }
+
+#[test]
+fn a_sink_this_build_lacks_is_refused_before_any_output() {
+    for (set, sink) in [("stream.ros2.enabled=true", "ros2"), ("output.rerun=true", "rerun")] {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let o = Command::new(env!("CARGO_BIN_EXE_dpisim"))
+            .arg("run")
+            .arg(lumped_case())
+            .arg("--out")
+            .arg(dir.path())
+            .args(["--set", set])
+            .output()
+            .expect("dpisim runs");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && o.status.code() != Some(101), "{set}: refused, no panic: {err}");
+        assert!(err.contains(&format!("'{sink}'")), "{set}: the message names the sink: {err}");
+        assert!(!dir.path().join("series.csv").exists(), "{set}: nothing computed, no series.csv");
+    }
+}

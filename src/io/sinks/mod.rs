@@ -308,16 +308,9 @@ impl Channel {
 
     fn finish(mut self, last: Option<&Frame>) -> SinkStats {
         // The flush may wait: the run is over, and the events must go out.
-        if let (Some(tx), false) = (&self.tx, self.pending_events.is_empty()) {
-            if let Some(last) = last {
-                let frame = Frame {
-                    scalars: Vec::new(),
-                    particles: None,
-                    events: std::mem::take(&mut self.pending_events),
-                    ..last.clone()
-                };
-                let _ = tx.send(frame);
-            }
+        if let (Some(tx), Some(last), false) = (&self.tx, last, self.pending_events.is_empty()) {
+            let events = std::mem::take(&mut self.pending_events);
+            let _ = tx.send(Frame { scalars: Vec::new(), particles: None, events, ..last.clone() });
         }
         drop(self.tx.take());
         let worker = match self.thread.take().map(JoinHandle::join) {
@@ -334,6 +327,16 @@ impl Channel {
             first_error: worker.first_error,
         }
     }
+}
+
+#[cfg(feature = "zenoh")]
+fn open_zenoh(cfg: &crate::case::ZenohConfig, run_name: &str) -> Result<Box<dyn Sink>, SinkError> {
+    Ok(Box::new(zenoh::ZenohSink::open(cfg, run_name)?))
+}
+
+#[cfg(not(feature = "zenoh"))]
+fn open_zenoh(_cfg: &crate::case::ZenohConfig, _run_name: &str) -> Result<Box<dyn Sink>, SinkError> {
+    Err(SinkError::Unavailable { sink: "zenoh", why: "dpisim was built without the `zenoh` cargo feature" })
 }
 
 /// The enabled sinks of a run, one worker thread each.
@@ -359,14 +362,8 @@ impl SinkSet {
         let particle_interval_s = 1.0 / stream.particle_rate_hz;
         let mut set = Self::default();
         if stream.zenoh.enabled {
-            #[cfg(feature = "zenoh")]
-            {
-                let run_name = if stream.run_name.is_empty() { &case.case.name } else { &stream.run_name };
-                let sink = zenoh::ZenohSink::open(&stream.zenoh, run_name)?;
-                set.add(Box::new(sink), particle_interval_s)?;
-            }
-            #[cfg(not(feature = "zenoh"))]
-            return Err(SinkError::Unavailable { sink: "zenoh", why: "dpisim was built without the `zenoh` cargo feature" });
+            let run_name = if stream.run_name.is_empty() { &case.case.name } else { &stream.run_name };
+            set.add(open_zenoh(&stream.zenoh, run_name)?, particle_interval_s)?;
         }
         Ok(set)
     }
