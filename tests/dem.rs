@@ -1958,3 +1958,275 @@ fn approaching_piston_launches_sphere_at_twice_its_speed() {
     eprintln!("piston: sphere speed err {err:+.2e}, {rebuilds} neighbour-list rebuilds");
     assert!(err.abs() < 1e-3);
 }
+
+// ---------------------------------------------------------------------------------------------
+// The LIGGGHTS peer scenes (cases/peers/liggghts/README.md, "What dpisim must match"), run from
+// LIGGGHTS' own configurations: scene A (the 517-particle dose `A_dose.dump` falling into the
+// 2 mm cup: floor plane + infinite cylinder r = 2 mm) and scene B (the settled 10,000-particle
+// bed `B_settled.data` in the closed 6 × 6 × 12 mm box). Same materials (Table 3), Hertz +
+// restitution damping + Mindlin history + CDT, clipped normal force, dt = 2e-7 s, skin 35.5 um.
+// Ignored: benchmarks, driven by `cases/peers/liggghts/compare.sh`. Environment:
+//   DEM_SCENE=A|B, DEM_THREADS (rayon threads, default 1), DEM_STEPS (A 300000, B 10000),
+//   DEM_A_DUMP (default cases/peers/liggghts/A_dose.dump), DEM_B_DATA (the settled bed),
+//   DEM_SETTLE=1 (A: then 5,000-step chunks until KE < 1e-4 Σ m g d, as in.fill),
+//   DEM_OUT (write the final state as a LIGGGHTS-style dump for bed.py).
+// Prints one `DPISIM ...` line: loop wall time and loop CPU time (user + sys of the process,
+// from /proc/self/stat, all threads) and particle-steps per second of both.
+// ---------------------------------------------------------------------------------------------
+
+/// Atoms of a LIGGGHTS custom dump (`ITEM: ATOMS` columns by name; needs radius, x, y, z and
+/// mass or density), sorted by id: (radius, density, position, velocity).
+fn read_liggghts_dump(path: &str) -> Vec<(f64, f64, Vec3, Vec3)> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let mut lines = text.lines();
+    let header = lines
+        .by_ref()
+        .find(|l| l.starts_with("ITEM: ATOMS"))
+        .expect("an ITEM: ATOMS section");
+    let cols: Vec<&str> = header.split_whitespace().skip(2).collect();
+    let col = |name: &str| cols.iter().position(|c| *c == name);
+    let (id, r, x, y, z) = (
+        col("id").unwrap(),
+        col("radius").unwrap(),
+        col("x").unwrap(),
+        col("y").unwrap(),
+        col("z").unwrap(),
+    );
+    let (mass, density) = (col("mass"), col("density"));
+    let vel = [col("vx"), col("vy"), col("vz")];
+    let mut atoms: Vec<(u64, (f64, f64, Vec3, Vec3))> = lines
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| {
+            let v: Vec<f64> = l.split_whitespace().map(|s| s.parse().unwrap()).collect();
+            let radius = v[r];
+            let rho = match (density, mass) {
+                (Some(d), _) => v[d],
+                (None, Some(m)) => v[m] / (4.0 / 3.0 * std::f64::consts::PI * radius.powi(3)),
+                _ => panic!("{path}: neither mass nor density"),
+            };
+            let velocity = match vel {
+                [Some(a), Some(b), Some(c)] => Vec3::new(v[a], v[b], v[c]),
+                _ => Vec3::zeros(),
+            };
+            (
+                v[id] as u64,
+                (radius, rho, Vec3::new(v[x], v[y], v[z]), velocity),
+            )
+        })
+        .collect();
+    atoms.sort_by_key(|a| a.0);
+    atoms.into_iter().map(|a| a.1).collect()
+}
+
+/// Atoms of a LAMMPS/LIGGGHTS data file (`atom_style granular`: `Atoms` id type diameter density
+/// x y z, `Velocities` id vx vy vz ωx ωy ωz), sorted by id:
+/// (radius, density, position, velocity, angular velocity).
+fn read_liggghts_data(path: &str) -> Vec<(f64, f64, Vec3, Vec3, Vec3)> {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{path}: {e}"));
+    let mut atoms = std::collections::BTreeMap::new();
+    let mut velocities = std::collections::BTreeMap::new();
+    let mut section = "";
+    for line in text.lines().skip(1) {
+        let line = line.split('#').next().unwrap().trim();
+        if line.is_empty() {
+            continue;
+        }
+        if line.chars().next().unwrap().is_ascii_alphabetic() {
+            section = if line.starts_with("Atoms") {
+                "atoms"
+            } else if line.starts_with("Velocities") {
+                "velocities"
+            } else {
+                ""
+            };
+            continue;
+        }
+        if section.is_empty() {
+            continue;
+        }
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .map(|s| s.parse().unwrap())
+            .collect();
+        match section {
+            "atoms" => {
+                atoms.insert(v[0] as u64, (0.5 * v[2], v[3], Vec3::new(v[4], v[5], v[6])));
+            }
+            "velocities" => {
+                velocities.insert(
+                    v[0] as u64,
+                    (Vec3::new(v[1], v[2], v[3]), Vec3::new(v[4], v[5], v[6])),
+                );
+            }
+            _ => {}
+        }
+    }
+    atoms
+        .into_iter()
+        .map(|(id, (r, rho, x))| {
+            let (v, w) = velocities
+                .get(&id)
+                .copied()
+                .unwrap_or((Vec3::zeros(), Vec3::zeros()));
+            (r, rho, x, v, w)
+        })
+        .collect()
+}
+
+/// Writes the particles as a LIGGGHTS-style dump (id type radius mass x y z vx vy vz), the input
+/// of `cases/peers/liggghts/bed.py`.
+fn write_liggghts_dump(path: &str, state: &DemState) {
+    use std::io::Write;
+    let p = &state.particles;
+    let mut f = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+    writeln!(
+        f,
+        "ITEM: TIMESTEP\n{}\nITEM: NUMBER OF ATOMS\n{}\nITEM: BOX BOUNDS ff ff ff\n0 0\n0 0\n0 0\nITEM: ATOMS id type radius mass x y z vx vy vz",
+        state.steps,
+        p.len()
+    )
+    .unwrap();
+    for i in 0..p.len() {
+        let (x, v) = (p.position[i], p.velocity[i]);
+        writeln!(
+            f,
+            "{} 1 {:.16e} {:.16e} {:.16e} {:.16e} {:.16e} {:.16e} {:.16e} {:.16e}",
+            p.id[i] + 1,
+            p.radius[i],
+            p.mass[i],
+            x.x,
+            x.y,
+            x.z,
+            v.x,
+            v.y,
+            v.z
+        )
+        .unwrap();
+    }
+}
+
+/// User + system CPU seconds of this process (all threads), from /proc/self/stat.
+fn process_cpu_s() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = stat.rsplit(')').next().unwrap_or("");
+    let f: Vec<&str> = after.split_whitespace().collect();
+    // Fields 14 and 15 of stat(5) (utime, stime) are 12 and 13 after the ")".
+    let ticks = |k: usize| f.get(k).and_then(|s| s.parse::<f64>().ok()).unwrap_or(0.0);
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+/// Scene A or B of the LIGGGHTS peer (see above): state, walls, parameters.
+fn liggghts_peer_scene(scene: &str) -> (DemState, WallSet, DemParams) {
+    let mut particles = ParticleSet::new();
+    let mut walls = WallSet::new();
+    match scene {
+        "A" => {
+            let path = std::env::var("DEM_A_DUMP")
+                .unwrap_or_else(|_| "cases/peers/liggghts/A_dose.dump".into());
+            for (r, rho, x, v) in read_liggghts_dump(&path) {
+                let mut s = SphereSpec::at_rest(x, r, rho, 0);
+                s.velocity = v;
+                particles.add_sphere(s);
+            }
+            walls.push(WallShape::plane(Vec3::zeros(), Vec3::z()), 1);
+            let cup_radius = 2e-3;
+            walls.push(
+                WallShape::Sdf(std::sync::Arc::new(move |p: &Vec3| {
+                    let rho = (p.x * p.x + p.y * p.y).sqrt();
+                    let normal = if rho > 0.0 {
+                        Vec3::new(-p.x / rho, -p.y / rho, 0.0)
+                    } else {
+                        Vec3::x()
+                    };
+                    (cup_radius - rho, normal)
+                })),
+                1,
+            );
+        }
+        "B" => {
+            let path = std::env::var("DEM_B_DATA")
+                .unwrap_or_else(|_| "cases/peers/liggghts/out/B_settled.data".into());
+            for (r, rho, x, v, w) in read_liggghts_data(&path) {
+                let mut s = SphereSpec::at_rest(x, r, rho, 0);
+                s.velocity = v;
+                s.angular_velocity = w;
+                particles.add_sphere(s);
+            }
+            walls = WallSet::closed_box(Vec3::zeros(), Vec3::new(6e-3, 6e-3, 12e-3), 1);
+        }
+        other => panic!("DEM_SCENE must be A or B, found {other}"),
+    }
+    let mut params = DemParams::new(
+        2e-7,
+        Vec3::new(0.0, 0.0, -G),
+        ContactModel::default(),
+        dpisim::dem::bench::paper_materials(),
+    );
+    // LIGGGHTS: skin 35.5 um = 0.1 × 355 um.
+    params.neighbour_skin_fraction = 35.5e-6 / (2.0 * particles.max_radius());
+    (DemState::new(particles), walls, params)
+}
+
+#[test]
+#[ignore]
+fn bench_liggghts_peer_scene() {
+    let env = |k: &str| std::env::var(k).ok();
+    let scene = env("DEM_SCENE").unwrap_or_else(|| "B".into());
+    let threads: usize = env("DEM_THREADS").and_then(|s| s.parse().ok()).unwrap_or(1);
+    let default_steps = if scene == "A" { 300_000 } else { 10_000 };
+    let steps: usize = env("DEM_STEPS")
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(default_steps);
+    let settle = env("DEM_SETTLE").is_some_and(|s| s == "1");
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| {
+        let (mut state, walls, params) = liggghts_peer_scene(&scene);
+        let n = state.particles.len();
+        let mut pipeline = DemPipeline::new();
+        let (cpu0, t0) = (process_cpu_s(), std::time::Instant::now());
+        let (mut contacts, mut rebuilds) = (0usize, 0usize);
+        for _ in 0..steps {
+            let info = pipeline.step(&mut state, &walls, &params).unwrap();
+            contacts += info.particle_particle_contacts;
+            rebuilds += usize::from(info.neighbour_list_rebuilt);
+        }
+        let (wall, cpu) = (t0.elapsed().as_secs_f64(), process_cpu_s() - cpu0);
+        let ps = (n * steps) as f64;
+        println!(
+            "DPISIM scene={scene} threads={threads} particles={n} steps={steps} particle_steps={ps:.6e} loop_s={wall:.3} rate={:.4e} loop_cpu_s={cpu:.2} rate_cpu={:.4e} contacts_per_particle={:.3} rebuilds={rebuilds}",
+            ps / wall,
+            ps / cpu,
+            2.0 * contacts as f64 / (steps * n) as f64
+        );
+        if settle {
+            let p = &state.particles;
+            let threshold = 1e-4
+                * (0..n)
+                    .map(|i| p.mass[i] * G * 2.0 * p.radius[i])
+                    .sum::<f64>();
+            let mut settled = false;
+            for _ in 0..100 {
+                for _ in 0..5000 {
+                    pipeline.step(&mut state, &walls, &params).unwrap();
+                }
+                if state.particles.kinetic_energy() < threshold {
+                    settled = true;
+                    break;
+                }
+            }
+            println!(
+                "DPISIM scene={scene} threads={threads} {} step {} (t = {:.4e} s) KE {:.4e} threshold {threshold:.4e}",
+                if settled { "SETTLED" } else { "NOT SETTLED" },
+                state.steps + 1,
+                state.time_s,
+                state.particles.kinetic_energy()
+            );
+        }
+        if let Some(out) = env("DEM_OUT") {
+            write_liggghts_dump(&out, &state);
+        }
+    });
+}

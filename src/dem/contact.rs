@@ -625,29 +625,35 @@ impl<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw> Kernel<N, R,
         let v_t_pred = contact_velocity(&k.velocity_rel_pred, &k.omega_i_pred, &k.omega_j_pred);
 
         // Shear displacement: rotate into the tangent plane keeping its length, then increment.
+        // (One square root for the rescaling, none for a new contact; the Coulomb tests compare
+        // squared lengths and take a root only when the force is scaled down.)
         let old = state.shear_displacement;
-        let old_len = old.norm();
-        let mut s = old - n * old.dot(&n);
-        let len = s.norm();
-        if len > 0.0 {
-            s *= old_len / len;
+        let old_len2 = old.norm_squared();
+        let mut s = old;
+        if old_len2 > 0.0 {
+            s = old - n * old.dot(&n);
+            let len2 = s.norm_squared();
+            if len2 > 0.0 {
+                s *= (old_len2 / len2).sqrt();
+            }
         }
         s += v_t * dt_s;
         let k_t = resp.stiffness_tangential;
         let friction_limit = c.properties.sliding_friction * f_n.abs();
+        let limit2 = friction_limit * friction_limit;
         let mut f_t = s * (-k_t);
-        let spring_len = f_t.norm();
-        if spring_len > friction_limit {
+        let spring_len2 = f_t.norm_squared();
+        if spring_len2 > limit2 {
             // Gross sliding: the spring is shortened to the Coulomb force, no damping.
-            f_t *= friction_limit / spring_len;
+            f_t *= friction_limit / spring_len2.sqrt();
             s = f_t * (-1.0 / k_t);
         } else {
             f_t -= v_t_pred * resp.damping_tangential;
             // The damper must not push the total past the Coulomb limit either (the spring keeps
             // its length).
-            let total = f_t.norm();
-            if total > friction_limit {
-                f_t *= friction_limit / total;
+            let total2 = f_t.norm_squared();
+            if total2 > limit2 {
+                f_t *= friction_limit / total2.sqrt();
             }
         }
         state.shear_displacement = s;

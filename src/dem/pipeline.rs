@@ -26,9 +26,10 @@
 //! ## Determinism
 //! Particles are processed in fixed chunks of [`CHUNK`] indices (the chunking does not depend on
 //! the number of threads); each chunk lists its contacts sorted by `(i, j)` and by `(i, wall)`,
-//! and evaluates them in parallel across chunks. The forces are then accumulated serially in that
-//! order, so the floating-point sums — and therefore the whole trajectory — are bitwise identical
-//! for any thread count. Each pair force is applied as `+f` to i and `-f` to j, so momentum is
+//! and evaluates them in parallel across chunks. The forces are then summed in that order —
+//! serially with one thread, gathered per particle in parallel with more (the same additions in
+//! the same order per particle, see `compute_forces`) — so the floating-point sums, and therefore
+//! the whole trajectory, are bitwise identical for any thread count. Each pair force is applied as `+f` to i and `-f` to j, so momentum is
 //! conserved to round-off.
 //!
 //! ## Contact history
@@ -213,6 +214,10 @@ struct WallContact {
 struct ChunkBuffers {
     pairs: Vec<PairContact>,
     walls: Vec<WallContact>,
+    /// `pair_first[l]..pair_first[l + 1]` indexes `pairs` for the chunk's l-th particle; the
+    /// same for walls (used by the parallel gather).
+    pair_first: Vec<u32>,
+    wall_first: Vec<u32>,
 }
 
 /// Cell list over the bounding box of the particles.
@@ -478,6 +483,10 @@ pub struct DemPipeline {
     omega_pred: Vec<Vec3>,
     new_pairs: Vec<((ParticleId, ParticleId), ContactState)>,
     new_walls: Vec<((ParticleId, usize), ContactState)>,
+    /// Per particle j, the pair contacts `(chunk, index)` in which it is the second body, in
+    /// contact order: `reverse[reverse_start[j]..reverse_start[j + 1]]` (parallel gather).
+    reverse_start: Vec<u32>,
+    reverse: Vec<(u32, u32)>,
 }
 
 struct PassInput<'a> {
@@ -618,12 +627,24 @@ impl DemPipeline {
         };
         dispatch(&params.model, &input, &mut self.chunks[..n_chunks]);
 
-        // Serial accumulation in (i, j) order: bitwise independent of the thread count.
+        // Accumulation in (i, j) order: bitwise independent of the thread count. With one thread,
+        // one serial sweep over the contacts adds the forces and collects the history. With more,
+        // the forces are gathered per particle in parallel: particle k adds its contacts as the
+        // second body j (by increasing i, through a reverse list), then its own pair contacts (by
+        // increasing j), then its walls, starting from gravity plus the external force — the
+        // order in which the serial sweep adds them, so both give the same bits; the history and
+        // the statistics are then collected serially.
         let g = params.gravity_m_s2;
+        let parallel_gather = rayon::current_num_threads() > 1;
+        if parallel_gather {
+            self.gather_forces_parallel(&mut state.particles, g, n_chunks);
+        }
         let p = &mut state.particles;
-        for i in 0..n {
-            p.force[i] = g * p.mass[i] + p.external_force[i];
-            p.torque[i] = Vec3::zeros();
+        if !parallel_gather {
+            for i in 0..n {
+                p.force[i] = g * p.mass[i] + p.external_force[i];
+                p.torque[i] = Vec3::zeros();
+            }
         }
         self.new_pairs.clear();
         self.new_walls.clear();
@@ -633,10 +654,12 @@ impl DemPipeline {
         };
         for chunk in &self.chunks[..n_chunks] {
             for c in &chunk.pairs {
-                p.force[c.i] += c.forces.force_i;
-                p.force[c.j] -= c.forces.force_i;
-                p.torque[c.i] += c.forces.torque_i;
-                p.torque[c.j] += c.forces.torque_j;
+                if !parallel_gather {
+                    p.force[c.i] += c.forces.force_i;
+                    p.force[c.j] -= c.forces.force_i;
+                    p.torque[c.i] += c.forces.torque_i;
+                    p.torque[c.j] += c.forces.torque_j;
+                }
                 self.new_pairs.push(((p.id[c.i], p.id[c.j]), c.state));
                 info.max_overlap_ratio = info.max_overlap_ratio.max(c.overlap_ratio);
                 if c.is_new {
@@ -650,8 +673,10 @@ impl DemPipeline {
                 }
             }
             for c in &chunk.walls {
-                p.force[c.i] += c.forces.force_i;
-                p.torque[c.i] += c.forces.torque_i;
+                if !parallel_gather {
+                    p.force[c.i] += c.forces.force_i;
+                    p.torque[c.i] += c.forces.torque_i;
+                }
                 self.new_walls.push(((p.id[c.i], c.wall), c.state));
                 info.max_overlap_ratio = info.max_overlap_ratio.max(c.overlap_ratio);
                 if c.is_new {
@@ -680,6 +705,72 @@ impl DemPipeline {
             });
         }
         Ok(info)
+    }
+}
+
+impl DemPipeline {
+    /// Forces and torques (gravity and the external force included) gathered per particle in
+    /// parallel, in the order of the serial sweep (see `compute_forces`).
+    fn gather_forces_parallel(&mut self, p: &mut ParticleSet, g: Vec3, n_chunks: usize) {
+        let n = p.len();
+        let chunks = &self.chunks[..n_chunks];
+        self.reverse_start.clear();
+        self.reverse_start.resize(n + 1, 0);
+        let mut total_pairs = 0usize;
+        for chunk in chunks {
+            total_pairs += chunk.pairs.len();
+            for c in &chunk.pairs {
+                self.reverse_start[c.j + 1] += 1;
+            }
+        }
+        for k in 0..n {
+            self.reverse_start[k + 1] += self.reverse_start[k];
+        }
+        self.reverse.clear();
+        self.reverse.resize(total_pairs, (0, 0));
+        // Fill with a cursor per particle, in contact order (so by increasing i for each j).
+        let mut cursor = std::mem::take(&mut self.reverse_start);
+        for (ci, chunk) in chunks.iter().enumerate() {
+            for (e, c) in chunk.pairs.iter().enumerate() {
+                let slot = &mut cursor[c.j];
+                self.reverse[*slot as usize] = (ci as u32, e as u32);
+                *slot += 1;
+            }
+        }
+        // `cursor[k]` is now the end of k's range, the start of k + 1's.
+        cursor.rotate_right(1);
+        cursor[0] = 0;
+        self.reverse_start = cursor;
+        let (reverse_start, reverse) = (&self.reverse_start, &self.reverse);
+        let (mass, external) = (&p.mass, &p.external_force);
+        p.force
+            .par_iter_mut()
+            .zip(p.torque.par_iter_mut())
+            .enumerate()
+            .with_min_len(CHUNK)
+            .for_each(|(k, (f, t))| {
+                let mut force = g * mass[k] + external[k];
+                let mut torque = Vec3::zeros();
+                for &(ci, e) in &reverse[reverse_start[k] as usize..reverse_start[k + 1] as usize] {
+                    let c = &chunks[ci as usize].pairs[e as usize];
+                    force -= c.forces.force_i;
+                    torque += c.forces.torque_j;
+                }
+                let chunk = &chunks[k / CHUNK];
+                let l = k % CHUNK;
+                for c in &chunk.pairs[chunk.pair_first[l] as usize..chunk.pair_first[l + 1] as usize]
+                {
+                    force += c.forces.force_i;
+                    torque += c.forces.torque_i;
+                }
+                for c in &chunk.walls[chunk.wall_first[l] as usize..chunk.wall_first[l + 1] as usize]
+                {
+                    force += c.forces.force_i;
+                    torque += c.forces.torque_i;
+                }
+                *f = force;
+                *t = torque;
+            });
     }
 }
 
@@ -801,6 +892,10 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
         .for_each(|(chunk_index, buf)| {
             buf.pairs.clear();
             buf.walls.clear();
+            buf.pair_first.clear();
+            buf.wall_first.clear();
+            buf.pair_first.push(0);
+            buf.wall_first.push(0);
             let start = chunk_index * CHUNK;
             let end = (start + CHUNK).min(n);
             if start >= end {
@@ -869,6 +964,7 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
                         overlap_ratio: overlap / ri.min(rj),
                     });
                 }
+                buf.pair_first.push(buf.pairs.len() as u32);
                 for &w in input.neighbours.walls_of(i) {
                     let wall = &input.walls.walls[w];
                     let (d, normal) = wall.distance_and_normal(&xi);
@@ -914,6 +1010,7 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
                         overlap_ratio: overlap / ri,
                     });
                 }
+                buf.wall_first.push(buf.walls.len() as u32);
             }
         });
 }
