@@ -548,16 +548,9 @@ impl DemPipeline {
             self.compute_forces(state, walls, params, 0.0, false)?;
             state.particles.mark_forces_current();
         }
-        half_kick(&mut state.particles, dt);
-        {
-            let p = &mut state.particles;
-            p.position
-                .par_iter_mut()
-                .zip(p.velocity.par_iter())
-                .for_each(|(x, v)| *x += v * dt);
-        }
+        kick_and_drift(&mut state.particles, dt, true);
         let mut info = self.compute_forces(state, walls, params, dt, true)?;
-        half_kick(&mut state.particles, dt);
+        kick_and_drift(&mut state.particles, dt, false);
         state.time_s += dt;
         state.steps += 1;
         info.time_s = state.time_s;
@@ -774,18 +767,24 @@ impl DemPipeline {
     }
 }
 
-fn half_kick(p: &mut ParticleSet, dt: f64) {
+/// Half kick `v += F/m dt/2`, `ω += T/I dt/2`, then (if `drift`) `x += v dt`, in one parallel
+/// pass (one synchronisation per step phase instead of three; the same arithmetic per particle).
+fn kick_and_drift(p: &mut ParticleSet, dt: f64, drift: bool) {
     let h = 0.5 * dt;
-    p.velocity
+    let (force, torque, mass, inertia) = (&p.force, &p.torque, &p.mass, &p.moment_of_inertia);
+    p.position
         .par_iter_mut()
-        .zip(p.force.par_iter())
-        .zip(p.mass.par_iter())
-        .for_each(|((v, f), m)| *v += f * (h / m));
-    p.angular_velocity
-        .par_iter_mut()
-        .zip(p.torque.par_iter())
-        .zip(p.moment_of_inertia.par_iter())
-        .for_each(|((w, t), inertia)| *w += t * (h / inertia));
+        .zip(p.velocity.par_iter_mut())
+        .zip(p.angular_velocity.par_iter_mut())
+        .enumerate()
+        .with_min_len(256)
+        .for_each(|(i, ((x, v), w))| {
+            *v += force[i] * (h / mass[i]);
+            *w += torque[i] * (h / inertia[i]);
+            if drift {
+                *x += *v * dt;
+            }
+        });
 }
 
 /// `match` once on the model, then run the pass monomorphised for the chosen laws.
