@@ -751,12 +751,14 @@ impl DemPipeline {
                 }
                 let chunk = &chunks[k / CHUNK];
                 let l = k % CHUNK;
-                for c in &chunk.pairs[chunk.pair_first[l] as usize..chunk.pair_first[l + 1] as usize]
+                for c in
+                    &chunk.pairs[chunk.pair_first[l] as usize..chunk.pair_first[l + 1] as usize]
                 {
                     force += c.forces.force_i;
                     torque += c.forces.torque_i;
                 }
-                for c in &chunk.walls[chunk.wall_first[l] as usize..chunk.wall_first[l + 1] as usize]
+                for c in
+                    &chunk.walls[chunk.wall_first[l] as usize..chunk.wall_first[l + 1] as usize]
                 {
                     force += c.forces.force_i;
                     torque += c.forces.torque_i;
