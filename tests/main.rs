@@ -1,6 +1,7 @@
 //! The one integration-test binary (each extra binary would relink the whole dependency tree).
 
 mod cli;
+mod dem;
 mod geometry;
 mod output;
 mod profile;
