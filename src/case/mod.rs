@@ -11,6 +11,7 @@
 //! is checked exactly like the file. Relative paths in a case (STL, CSV) are relative to the
 //! case file's folder.
 
+pub mod carriers;
 pub mod print;
 pub mod problems;
 pub mod sections;
@@ -19,6 +20,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+pub use carriers::*;
 pub use problems::{Problem, Problems};
 pub use sections::*;
 
@@ -88,7 +90,8 @@ impl Case {
         self.geometry.validate("geometry", base_dir, &mut p);
         self.drive.validate("drive", base_dir, &mut p);
         self.fluid.validate("fluid", &mut p);
-        self.carriers.validate("carriers", &mut p);
+        let fluid_dt = self.fluid.enabled.then_some(self.fluid.dt_max_s);
+        self.carriers.validate("carriers", base_dir, fluid_dt, &mut p);
         self.coupling.validate("coupling", &mut p);
         self.fines.validate("fines", &mut p);
         self.dose_protector.validate("dose_protector", &mut p);
@@ -98,6 +101,18 @@ impl Case {
         // gravity, which is a DEM-only scene for carriers and meaningless for tracers.
         if !self.fluid.enabled && self.fines.enabled {
             p.push("fines.enabled", "false when fluid.enabled = false (tracers need an air flow)", true);
+        }
+        let c = &self.carriers;
+        if c.enabled
+            && c.initial != InitialBed::BedFile
+            && c.insertion.region == InsertionRegionKind::Cup
+            && self.geometry.source != crate::geometry::GeometrySource::TestRig
+        {
+            p.push(
+                "carriers.insertion.region",
+                "\"box\" or \"cylinder\" for an STL device (\"cup\" is the test rig's dose cup)",
+                "\"cup\"",
+            );
         }
         p
     }

@@ -5,9 +5,14 @@
 //! implemented yet, naming each missing stage: it never produces a partial result that looks like
 //! a whole one.
 
+pub mod dem_scene;
+pub mod dem_walls;
+
 use std::fmt;
 
 use crate::case::{Case, CouplingMode};
+pub use dem_scene::{DemInterval, DemScene, DemSetup};
+pub use dem_walls::DeviceWalls;
 
 /// The stages of one step, in order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -48,12 +53,13 @@ impl Stage {
     /// them.
     pub fn availability(self) -> Availability {
         match self {
-            Stage::Drive | Stage::Observe => Availability::Implemented,
+            // Dem runs in DEM-only scenes; a coupled scene also needs Fluid and the couplings,
+            // which are refused by name.
+            Stage::Drive | Stage::Observe | Stage::Dem => Availability::Implemented,
             Stage::Fluid => Availability::Missing("the fluid solver (RANS k-omega SST) is not implemented yet"),
             Stage::CouplingToParticles | Stage::CouplingToFluid => {
                 Availability::Missing("fluid-particle coupling is not implemented yet")
             }
-            Stage::Dem => Availability::Missing("the DEM stage is not wired into `dpisim run` yet"),
             Stage::Tracers => Availability::Missing("the fine-particle tracers are not implemented yet"),
             Stage::Publish => Availability::Missing("the zenoh / ROS 2 / rerun sinks are not implemented yet"),
         }
@@ -152,6 +158,10 @@ pub enum SimError {
     Profile(#[from] crate::profile::ProfileError),
     #[error(transparent)]
     Output(#[from] crate::io::OutputError),
+    /// A DEM failure: setup (insertion, settling, bed file, time step) or a step (non-finite
+    /// force, absurd speed: the message names the particle, its position and the time).
+    #[error("DEM: {0}")]
+    Dem(String),
 }
 
 /// What the drive and observe stages know at the current time.
@@ -177,11 +187,15 @@ pub struct Observed {
 ///
 /// Only the stages that exist in this build can be scheduled: [`Simulation::new`] refuses a case
 /// whose [`Schedule`] holds a missing one. Today that leaves the drive-only scene (fluid,
-/// carriers and fines off): the device is the lumped model dp = (R Q)^2 (+ I dQ/dt).
+/// carriers and fines off; the device is the lumped model dp = (R Q)^2 (+ I dQ/dt)) and the
+/// DEM-only scene (fluid and fines off, carriers on: [`DemScene`]).
 pub struct Simulation {
     case: Case,
+    base_dir: std::path::PathBuf,
     schedule: Schedule,
     drive: crate::profile::Drive,
+    /// The carriers, once [`Simulation::run`] has built their bed.
+    pub dem: Option<DemScene>,
     pub clock: Clock,
     pub state: DriveState,
     pub observed: Observed,
@@ -199,8 +213,10 @@ impl Simulation {
         drive.extend_horizon(case.case.end_time_s);
         let mut sim = Self {
             case: case.clone(),
+            base_dir: base_dir.to_path_buf(),
             schedule,
             drive,
+            dem: None,
             clock: Clock::default(),
             state: DriveState::default(),
             observed: Observed::default(),
@@ -215,21 +231,34 @@ impl Simulation {
         &self.schedule
     }
 
-    /// Advances the clock by `dt_s`, running the scheduled stages in order, each timed.
-    pub fn step(&mut self, dt_s: f64) {
+    /// Advances the clock by `dt_s`, running the scheduled stages in order, each timed. The DEM
+    /// stage sub-cycles: as many DEM steps as bring its clock to the new time.
+    pub fn step(&mut self, dt_s: f64) -> Result<(), SimError> {
         let before = self.state;
         self.clock.time_s += dt_s;
         self.clock.step += 1;
         for stage in self.schedule.stages.clone() {
             let started = std::time::Instant::now();
-            match stage {
-                Stage::Drive => self.drive_stage(),
-                Stage::Observe => self.observe_stage(dt_s, before),
+            let result = match stage {
+                Stage::Drive => {
+                    self.drive_stage();
+                    Ok(())
+                }
+                Stage::Dem => match self.dem.as_mut() {
+                    Some(dem) => dem.advance_to(self.clock.time_s),
+                    None => Err(SimError::Dem("the DEM stage ran before its bed was built".into())),
+                },
+                Stage::Observe => {
+                    self.observe_stage(dt_s, before);
+                    Ok(())
+                }
                 // `new` refuses schedules with stages this build lacks.
-                _ => unreachable!("stage {stage} is not available and was refused at construction"),
-            }
+                _ => Err(SimError::MissingStages(vec![(stage, "not available in this build")])),
+            };
             self.timers.add(stage, started.elapsed().as_secs_f64());
+            result?;
         }
+        Ok(())
     }
 
     /// Stage 1: the boundary value at t and the dose-protector state. The opening instant is
@@ -256,35 +285,103 @@ impl Simulation {
         o.peak_flow_rate_m3_s = o.peak_flow_rate_m3_s.max(self.state.flow_rate_m3_s);
     }
 
-    /// The series.csv columns this scene writes, and the row of the current state.
+    /// The series.csv columns of the drive (every scene).
     pub const SERIES_COLUMNS: [&'static str; 5] =
         ["time_s", "pressure_drop_pa", "flow_rate_lpm", "inhaled_volume_l", "dose_protector_open"];
 
-    pub fn series_row(&self) -> [f64; 5] {
+    /// The columns the DEM stage adds (paper Fig. 16: collisions *started* in the interval that
+    /// ends at the row's time, and their mean impact normal speed, 0 when none started).
+    pub const DEM_SERIES_COLUMNS: [&'static str; 7] = [
+        "particles",
+        "kinetic_energy_j",
+        "particle_particle_collisions",
+        "particle_wall_collisions",
+        "particle_particle_mean_impact_speed_m_s",
+        "particle_wall_mean_impact_speed_m_s",
+        "max_overlap_over_diameter",
+    ];
+
+    /// Every column this scene writes.
+    pub fn series_columns(&self) -> Vec<&'static str> {
+        let mut c = Self::SERIES_COLUMNS.to_vec();
+        if self.schedule.stages.contains(&Stage::Dem) {
+            c.extend(Self::DEM_SERIES_COLUMNS);
+        }
+        c
+    }
+
+    /// The row of the current state (the DEM's collision interval ends here).
+    pub fn series_row(&mut self) -> Vec<f64> {
         let open = self.state.dose_protector_opened_s.is_some();
-        [
+        let mut row = vec![
             self.clock.time_s,
             self.state.pressure_drop_pa,
             crate::profile::m3_s_to_lpm(self.state.flow_rate_m3_s),
             crate::profile::m3_to_l(self.observed.inhaled_volume_m3),
             if open { 1.0 } else { 0.0 },
-        ]
+        ];
+        if let Some(dem) = self.dem.as_mut() {
+            let i = dem.take_interval();
+            row.extend([
+                dem.state.particles.len() as f64,
+                dem.state.particles.kinetic_energy(),
+                i.particle_particle_started as f64,
+                i.particle_wall_started as f64,
+                i.particle_particle_mean_speed_m_s,
+                i.particle_wall_mean_speed_m_s,
+                0.5 * dem.last_step.max_overlap_ratio,
+            ]);
+        }
+        row
     }
 
-    /// Runs to `case.end_time_s`, one step per output interval (the drive-only scene has no
-    /// solver step of its own), writing series.csv as it goes and summary.json at the end.
+    /// Runs to `case.end_time_s`, one drive step per output interval (the DEM sub-cycles inside
+    /// it), writing series.csv as it goes and summary.json at the end. A DEM scene first builds
+    /// its bed (`bed.csv`, `bed.png`). On a failure the rows written so far stay, and summary.json
+    /// is written with `status = "failed"` and the error, before the error is returned.
     pub fn run(&mut self, out: &crate::io::OutputDir) -> Result<crate::io::Summary, SimError> {
         let wall = std::time::Instant::now();
-        let mut series = crate::io::SeriesWriter::create(&out.file("series.csv"), &Self::SERIES_COLUMNS)?;
-        series.write_row(&self.series_row())?;
+        let mut summary = crate::io::Summary::new(&self.case.case.name);
+        let result = self.run_into(out, &mut summary, wall);
+        if let Err(e) = &result {
+            summary.set("status", "failed");
+            summary.set("error", e.to_string());
+            self.fill_summary(&mut summary, wall);
+            summary.write(&out.file("summary.json"))?;
+        }
+        result.map(|()| summary)
+    }
+
+    fn run_into(&mut self, out: &crate::io::OutputDir, summary: &mut crate::io::Summary, wall: std::time::Instant) -> Result<(), SimError> {
+        if self.schedule.stages.contains(&Stage::Dem) && self.dem.is_none() {
+            let scene = DemScene::new(&self.case, &self.base_dir, &out.file("bed.csv"))?;
+            let title = format!("{}: bed of {} carriers at t = 0", self.case.case.name, scene.state.particles.len());
+            crate::io::bed::write_bed_png(&out.file("bed.png"), &title, &scene.bed(), &scene.views()).map_err(|e| SimError::Dem(e.to_string()))?;
+            self.dem = Some(scene);
+        }
+        let columns = self.series_columns();
+        let mut series = crate::io::SeriesWriter::create(&out.file("series.csv"), &columns)?;
+        let first = self.series_row();
+        series.write_row(&first)?;
         let interval = self.case.output.interval_s;
         let n = (self.case.case.end_time_s / interval).round().max(1.0) as u64;
         for k in 1..=n {
             let t_next = (k as f64 * interval).min(self.case.case.end_time_s);
-            self.step(t_next - self.clock.time_s);
-            series.write_row(&self.series_row())?;
+            self.step(t_next - self.clock.time_s)?;
+            let row = self.series_row();
+            series.write_row(&row)?;
         }
-        let mut summary = crate::io::Summary::new(&self.case.case.name);
+        if let Some(dem) = &self.dem {
+            crate::io::bed::write_bed_csv(&out.file("particles.csv"), &dem.bed()).map_err(|e| SimError::Dem(e.to_string()))?;
+        }
+        summary.set("status", "completed");
+        self.fill_summary(summary, wall);
+        summary.write(&out.file("summary.json"))?;
+        Ok(())
+    }
+
+    /// The scalar results so far (also of a failed run).
+    fn fill_summary(&self, summary: &mut crate::io::Summary, wall: std::time::Instant) {
         summary.set("device_model", "lumped: dp = (R Q)^2 + I dQ/dt");
         summary.set("final_pressure_drop_pa", self.state.pressure_drop_pa);
         summary.set("final_flow_rate_lpm", crate::profile::m3_s_to_lpm(self.state.flow_rate_m3_s));
@@ -295,8 +392,61 @@ impl Simulation {
         for (stage, seconds) in self.timers.totals() {
             summary.set(&format!("stage_{}_wall_time_s", stage.name()), *seconds);
         }
-        summary.finish(self.clock.time_s, wall.elapsed().as_secs_f64(), &[("drive", self.clock.step)]);
-        summary.write(&out.file("summary.json"))?;
-        Ok(summary)
+        let mut steps = vec![("drive", self.clock.step)];
+        if let Some(dem) = &self.dem {
+            dem_summary(dem, summary);
+            steps.push(("dem", dem.run_steps));
+        }
+        summary.finish(self.clock.time_s, wall.elapsed().as_secs_f64(), &steps);
     }
+}
+
+/// Finite numbers as JSON numbers, anything else as null (summary.json never holds NaN).
+fn number(v: f64) -> serde_json::Value {
+    if v.is_finite() { v.into() } else { serde_json::Value::Null }
+}
+
+/// The DEM keys of summary.json: the bed report of the bed handed to the run, the setup (insertion,
+/// settling), the time-step limits and the run's throughput.
+fn dem_summary(dem: &DemScene, s: &mut crate::io::Summary) {
+    let b = &dem.setup.bed;
+    let ts = &dem.setup.time_step;
+    s.set("bed_particles", b.particles as u64);
+    s.set("bed_mass_mg", b.mass_kg * 1e6);
+    s.set("bed_height_mm", b.fill_height_m * 1e3);
+    s.set("bed_solid_fraction", number(b.solid_fraction_below_fill_height));
+    s.set("bed_solid_fraction_core", b.solid_fraction_core.map_or(serde_json::Value::Null, number));
+    s.set("bed_max_overlap_over_diameter", b.max_overlap_over_diameter);
+    s.set("bed_coordination_number", b.coordination_number);
+    s.set("dem_inserted_particles", dem.setup.inserted as u64);
+    s.set("dem_insertion_wall_time_s", dem.setup.insertion_wall_time_s);
+    s.set("dem_dt_s", ts.dt_s);
+    s.set("dem_dt_source", ts.source);
+    s.set("dem_rayleigh_time_s", ts.rayleigh_time_s);
+    s.set("dem_hertz_time_s", ts.hertz_time_s);
+    s.set("dem_wall_sdf", if dem.setup.wall_sample_spacing_m.is_some() { "sampled" } else { "exact" });
+    s.set("dem_wall_sample_spacing_um", dem.setup.wall_sample_spacing_m.map_or(serde_json::Value::Null, |h| (h * 1e6).into()));
+    s.set("dem_wall_setup_wall_time_s", dem.setup.wall_setup_wall_time_s);
+    match &dem.setup.settle {
+        Some(r) => {
+            let n = b.particles.max(1) as f64;
+            s.set("settle_time_s", r.steps as f64 * ts.dt_s);
+            s.set("settle_steps", r.steps);
+            s.set("settle_kinetic_energy_j", r.kinetic_energy_j);
+            s.set("settle_threshold_j", r.threshold_j);
+            s.set("settle_wall_time_s", dem.setup.settle_wall_time_s);
+            let rate = if dem.setup.settle_wall_time_s > 0.0 { r.steps as f64 * n / dem.setup.settle_wall_time_s } else { 0.0 };
+            s.set("settle_particle_steps_per_second", rate);
+        }
+        None => {
+            for k in ["settle_time_s", "settle_steps", "settle_kinetic_energy_j", "settle_threshold_j"] {
+                s.set(k, serde_json::Value::Null);
+            }
+        }
+    }
+    s.set("final_kinetic_energy_j", dem.state.particles.kinetic_energy());
+    s.set("final_particles", dem.state.particles.len() as u64);
+    s.set("dem_run_wall_time_s", dem.run_wall_time_s);
+    let rate = if dem.run_wall_time_s > 0.0 { dem.run_particle_steps as f64 / dem.run_wall_time_s } else { 0.0 };
+    s.set("dem_run_particle_steps_per_second", rate);
 }
