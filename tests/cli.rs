@@ -127,7 +127,7 @@ fn run_refuses_naming_the_missing_stages() {
     let o = dpisim(&["run", case.to_str().unwrap(), "--out", out.path().to_str().unwrap()]);
     let (_, err) = text(&o);
     assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains("fluid") && err.contains("dem") && err.contains("tracers"), "{err}");
+    assert!(err.contains("fluid") && err.contains("coupling_to_particles") && err.contains("tracers"), "{err}");
     assert!(std::fs::read_dir(out.path()).unwrap().next().is_none(), "a refused run writes nothing");
 }
 

@@ -2,6 +2,7 @@
 
 mod cli;
 mod dem;
+mod dem_scene;
 mod geometry;
 mod output;
 mod profile;

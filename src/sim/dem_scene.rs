@@ -151,7 +151,7 @@ impl DemScene {
             };
 
         // Walls: exact, or sampled over the bed's neighbourhood (the cup for the rig, the
-        // insertion region otherwise) widened by two largest diameters.
+        // insertion region otherwise), slightly widened.
         let started = Instant::now();
         let sample_box = match (&rig, c.insertion.region) {
             (Some(r), InsertionRegionKind::Cup) => Aabb::new(
@@ -160,7 +160,8 @@ impl DemScene {
             ),
             _ => region_bounds(&region, to_world),
         };
-        let margin = 2.0 * d_max;
+        // Centres stay inside the fluid: a quarter diameter covers the overlaps.
+        let margin = 0.25 * d_max;
         let sample_box = Aabb::new(sample_box.min - Vec3::repeat(margin), sample_box.max + Vec3::repeat(margin));
         let normal_range = 0.5 * d_max;
         let (wall_sdf, spacing) = match c.walls.sdf {
