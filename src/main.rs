@@ -90,6 +90,17 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             print!("{}", case::print::resolved_toml(&loaded));
             let schedule = Schedule::for_case(&loaded.case);
             let names: Vec<_> = schedule.stages.iter().map(|s| s.name()).collect();
+            let c = &loaded.case.carriers;
+            if c.enabled {
+                let coupled = loaded.case.fluid.enabled.then(|| loaded.case.fluid.dt_max_s / f64::from(c.substeps));
+                // Validation already refused a step the materials do not allow.
+                if let Ok(ts) = c.time_step(coupled) {
+                    println!(
+                        "\n# carriers: DEM step {:.4e} s (from {}); Rayleigh time {:.4e} s, Hertz time {:.4e} s at {} m/s (smallest carrier)",
+                        ts.dt_s, ts.source, ts.rayleigh_time_s, ts.hertz_time_s, c.max_impact_speed_m_s
+                    );
+                }
+            }
             println!("\n# ok: {} is valid; stages: {}", loaded.path.display(), names.join(", "));
             Ok(ExitCode::SUCCESS)
         }

@@ -474,6 +474,16 @@ impl CarriersConfig {
         if self.gravity_m_s2.iter().any(|g| !g.is_finite()) {
             p.push(join(at, "gravity_m_s2"), "finite components", format!("{:?}", self.gravity_m_s2));
         }
+        if self.initial == InitialBed::Fill
+            && self.settle.kinetic_energy_threshold_j.is_none()
+            && self.gravity_m_s2.iter().all(|g| *g == 0.0)
+        {
+            p.push(
+                join(at, "gravity_m_s2"),
+                "non-zero gravity for initial = \"fill\" (the settle threshold is relative to Σ m g d), or settle.kinetic_energy_threshold_j",
+                "[0, 0, 0]",
+            );
+        }
         if let Some(dt) = self.dt_s {
             p.positive(at, "dt_s", dt);
         }
