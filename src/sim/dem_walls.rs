@@ -16,6 +16,8 @@
 
 use std::sync::Arc;
 
+use rayon::prelude::*;
+
 use crate::Vec3;
 use crate::dem::{SampledSdf, WallSdf};
 use crate::geometry::{Aabb, Device};
@@ -38,9 +40,21 @@ impl DeviceWalls {
 
     /// Walls sampled on a grid of spacing `spacing_m` over `region` (exact outside it).
     pub fn sampled(device: Arc<Device>, normal_range_m: f64, region: &Aabb, spacing_m: f64) -> Self {
+        // The nodes of `SampledSdf::from_fn`, evaluated in parallel (an STL wall distance is a
+        // BVH query per node): x fastest, one z slice per task.
+        let (lo, hi) = (region.min, region.max);
+        let dims = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / spacing_m).ceil() as usize).max(1) + 1);
         let body = &device.body;
-        let grid = SampledSdf::from_fn(region.min, region.max, spacing_m, |p| body.wall_distance(p));
-        Self { device, sampled: Some(grid), normal_range_m }
+        let values: Vec<f64> = (0..dims[2])
+            .into_par_iter()
+            .flat_map_iter(|k| {
+                (0..dims[1]).flat_map(move |j| {
+                    (0..dims[0]).map(move |i| body.wall_distance(&(lo + Vec3::new(i as f64, j as f64, k as f64) * spacing_m)))
+                })
+            })
+            .collect();
+        let grid = SampledSdf::new(lo, spacing_m, dims, values);
+        Self { device, sampled: grid, normal_range_m }
     }
 
     /// Distance and normal from the device itself (never the grid).
