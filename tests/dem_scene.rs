@@ -23,6 +23,7 @@
 //!   contact, the ratio is 2 % low). Gravity acting during the ~50 us contact lowers the ratio by
 //!   ~g t_c / v: 0.2 % and 0.4 % on the first two bounces, more on the slower later ones (not
 //!   asserted);
+//! - a bed file with a bad value is refused naming its line and column; a missing one at check;
 //! - the device walls' distance and normal match the cup's analytic geometry (exact: 1e-9 m,
 //!   sampled on the 25 um grid: 1e-7 m, the trilinear error h²/(8 ρ) = 4e-8 m on the 2 mm
 //!   radius; normals to 1e-6 exact, 1.5e-2 sampled: the gradient of a trilinear interpolant errs
@@ -273,4 +274,21 @@ fn device_walls_match_the_cup_geometry() {
             assert!((normal - n).norm() < normal_tol, "{name} at {p:?}: normal {normal:?} vs {n:?}");
         }
     }
+}
+
+#[test]
+fn bad_bed_file_is_refused_naming_the_line_and_column() {
+    let dir = scratch("bad_bed");
+    let bed = dir.join("bed.csv");
+    std::fs::write(&bed, "id,x_m,y_m,z_m,diameter_m\n0,0,-0.0018,0,0.0003\n1,0.0005,-0.0018,0,-0.0003\n").unwrap();
+    let case = case("dem_fill_cup.toml");
+    let set_bed = format!("carriers.bed_file=\"{}\"", bed.display());
+    let o = dpisim(&["run", case.as_str(), "--out", dir.join("out").to_str().unwrap(), "--set", "carriers.initial=bed_file", "--set", set_bed.as_str()]);
+    let err = stderr(&o);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("line 3, column diameter_m") && err.contains("'-0.0003'"), "{err}");
+    let missing = format!("carriers.bed_file=\"{}\"", dir.join("none.csv").display());
+    let o = dpisim(&["check", case.as_str(), "--set", "carriers.initial=bed_file", "--set", missing.as_str()]);
+    let err = stderr(&o);
+    assert!(!o.status.success() && err.contains("carriers.bed_file: expected an existing file"), "{err}");
 }

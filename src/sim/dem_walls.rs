@@ -61,7 +61,7 @@ impl DeviceWalls {
     pub fn exact_distance_and_normal(&self, p: &Vec3) -> (f64, Vec3) {
         let body = &self.device.body;
         let d = body.wall_distance(p);
-        if !(d <= self.normal_range_m) {
+        if d.is_nan() || d > self.normal_range_m {
             return (d, Vec3::z());
         }
         let h = GRADIENT_STEP_M;
