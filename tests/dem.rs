@@ -739,6 +739,12 @@ fn sphere_on_incline_above_rolling_friction_rolls_at_reduced_acceleration() {
 // - Momentum: every pair force is applied as +f and -f, so with no walls or gravity the total
 //   momentum is constant to round-off: |P(t) - P(0)| / Σ m|v| < 1e-12 at every step (a force
 //   applied to one side only, or a pair counted twice with different values, fails at once).
+// - Angular momentum: the tangential force acts at lever arms r_i - δ/2 and r_j - δ/2, which add
+//   up to the centre distance, and the rolling torques are opposite, so the total moment about
+//   any point vanishes at every force evaluation; velocity Verlet then changes
+//   L = Σ m x × v + I ω by dt/2 (moment_n + moment_{n+1}) = 0, exactly. Asserted to 1e-12 of
+//   Σ (m |x||v| + I|ω|). Lever arms that do not add up to the distance (e.g. r_i and r_j)
+//   break it at the size of δ/r.
 // - Dissipation: in a closed box without gravity, with e = 0.5, friction and CDT rolling
 //   resistance, each completed contact dissipates, so the kinetic energy sampled at contact-free
 //   steps never grows: KE_k <= KE_{k-1} (1 + 1e-12) (round-off only). Sampling during contacts
@@ -775,14 +781,29 @@ fn cloud(side: usize, speed: f64, seed: u64) -> (ParticleSet, f64) {
     (particles, side as f64 * spacing)
 }
 
+/// Total angular momentum about the origin, Σ m x × v + I ω.
+fn angular_momentum(p: &ParticleSet) -> Vec3 {
+    (0..p.len()).fold(Vec3::zeros(), |acc, i| {
+        acc + p.position[i].cross(&p.velocity[i]) * p.mass[i]
+            + p.angular_velocity[i] * p.moment_of_inertia[i]
+    })
+}
+
 #[test]
-fn particle_collisions_conserve_momentum() {
+fn particle_collisions_conserve_momentum_and_angular_momentum() {
     let mats = paper_table(props(0.5, 0.5, 0.2));
     let (particles, _) = cloud(4, 0.5, 7);
     let scale: f64 = (0..particles.len())
         .map(|i| particles.mass[i] * particles.velocity[i].norm())
         .sum();
+    let scale_l: f64 = (0..particles.len())
+        .map(|i| {
+            particles.mass[i] * particles.position[i].norm() * particles.velocity[i].norm()
+                + particles.moment_of_inertia[i] * particles.angular_velocity[i].norm()
+        })
+        .sum();
     let p0 = particles.linear_momentum();
+    let l0 = angular_momentum(&particles);
     let p = params(
         hertz_model(RollingModel::Cdt, NormalAttraction::ClippedAtZero),
         mats.clone(),
@@ -791,17 +812,21 @@ fn particle_collisions_conserve_momentum() {
     );
     let mut state = DemState::new(particles);
     let mut pipeline = DemPipeline::new();
-    let (mut worst, mut started) = (0.0f64, 0);
+    let (mut worst, mut worst_l, mut started) = (0.0f64, 0.0f64, 0);
     for _ in 0..3000 {
         started += pipeline
             .step(&mut state, &WallSet::new(), &p)
             .unwrap()
             .particle_particle_started;
         worst = worst.max((state.particles.linear_momentum() - p0).norm() / scale);
+        worst_l = worst_l.max((angular_momentum(&state.particles) - l0).norm() / scale_l);
     }
-    eprintln!("momentum: {started} collisions, worst relative drift {worst:.2e}");
+    eprintln!(
+        "momentum: {started} collisions, worst relative drift {worst:.2e}; angular momentum {worst_l:.2e}"
+    );
     assert!(started > 20, "the test needs collisions");
     assert!(worst < 1e-12);
+    assert!(worst_l < 1e-12);
 }
 
 #[test]
@@ -1586,9 +1611,10 @@ fn removing_particles_keeps_history_of_the_others() {
 // Filling (a stand-in cup until the geometry module's cup exists): a 10 mg dose of 212–355 um
 // carriers (uniform by number, the paper's materials and e = 0.5, μ_s = μ_r = 0.8, CDT) inserted
 // without overlaps in an upright cylinder of radius 1.5 mm, settled under gravity on its floor
-// until the kinetic energy is below 1e-4 Σ m g d. Asserted: the whole dose is inserted (mass
-// ≥ 10 mg and less than one largest particle above it), the bed settles within the step budget, all particles stay inside the cup, the largest
-// overlap is below 1 % of the diameter (the bound; the static Hertz overlap under a
+// until the translational kinetic energy is below 1e-4 Σ m g d (rotation excluded: no contact
+// law resists twisting, see `SettleCriterion`). Asserted: the whole dose is inserted (mass
+// ≥ 10 mg and less than one largest particle above it), the bed settles within the step
+// budget, all particles stay inside the cup, the largest overlap is below 1 % of the diameter (the bound; the static Hertz overlap under a
 // ~2 mm bed is ~0.05 %), and the core solid fraction lies in (0.45, 0.66): above the
 // random-close-packing limit (~0.64) means overlaps or escapes, far below random loose packing
 // (~0.55, lower with high friction and rolling resistance) means an unsettled or exploded bed. The
@@ -1758,4 +1784,177 @@ fn sphere_on_moving_belt_ends_rolling_at_two_sevenths_of_belt_speed() {
     let (err_v, err_w) = (v / (2.0 / 7.0 * belt) - 1.0, wr / (-5.0 / 7.0 * belt) - 1.0);
     eprintln!("belt: final speed err {err_v:+.2e}, spin err {err_w:+.2e}");
     assert!(err_v.abs() < 0.01 && err_w.abs() < 0.01);
+}
+
+/// Writes the settled-bed benchmark scene as a LIGGGHTS data file (path in `DEM_LIGGGHTS_DATA`,
+/// N in `DEM_BENCH_N`) and times dpisim on it with 1 and 2 threads, so that LIGGGHTS
+/// (`src/dem/liggghts/in.bench`) can run the same scene right after. Ignored: a benchmark.
+#[test]
+#[ignore]
+fn bench_export_settled_bed_for_liggghts() {
+    use std::io::Write;
+    let n: usize = std::env::var("DEM_BENCH_N")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(10_000);
+    let steps: usize = std::env::var("DEM_BENCH_STEPS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(1000);
+    let path = std::env::var("DEM_LIGGGHTS_DATA").unwrap_or_else(|_| "/tmp/dem_bed.data".into());
+    let (mut state, walls, params) = dpisim::dem::bench::bed_box_scene(n, 3);
+    // The settled bed can be cached as JSON (`DEM_BENCH_CACHE`), so that a profile sees the
+    // timed steps only.
+    let cache = std::env::var("DEM_BENCH_CACHE").ok();
+    match cache.as_ref().and_then(|c| std::fs::read_to_string(c).ok()) {
+        Some(json) => state = serde_json::from_str(&json).unwrap(),
+        None => {
+            dpisim::dem::bench::settle_bed(&mut state, &walls, &params).unwrap();
+            if let Some(c) = &cache {
+                std::fs::write(c, serde_json::to_string(&state).unwrap()).unwrap();
+            }
+        }
+    }
+    let p = &state.particles;
+    let mut hi = Vec3::zeros();
+    for w in &walls.walls {
+        if let WallShape::Plane { point, .. } = &w.shape {
+            hi = hi.sup(point);
+        }
+    }
+    let mut f = std::io::BufWriter::new(std::fs::File::create(&path).unwrap());
+    writeln!(
+        f,
+        "dpisim settled bed, {n} particles, box [0, {hi:?}] m, dt {} s\n",
+        params.dt_s
+    )
+    .unwrap();
+    writeln!(f, "{n} atoms\n2 atom types\n").unwrap();
+    let pad = 1e-4;
+    writeln!(
+        f,
+        "{} {} xlo xhi\n{} {} ylo yhi\n{} {} zlo zhi\n",
+        -pad,
+        hi.x + pad,
+        -pad,
+        hi.y + pad,
+        -pad,
+        hi.z + pad
+    )
+    .unwrap();
+    writeln!(f, "Atoms\n").unwrap();
+    for i in 0..n {
+        let density = p.mass[i] / (4.0 / 3.0 * std::f64::consts::PI * p.radius[i].powi(3));
+        let x = p.position[i];
+        writeln!(
+            f,
+            "{} 1 {:.17e} {:.17e} {:.17e} {:.17e} {:.17e}",
+            i + 1,
+            2.0 * p.radius[i],
+            density,
+            x.x,
+            x.y,
+            x.z
+        )
+        .unwrap();
+    }
+    writeln!(f, "\nVelocities\n").unwrap();
+    for i in 0..n {
+        let (v, w) = (p.velocity[i], p.angular_velocity[i]);
+        writeln!(
+            f,
+            "{} {:.17e} {:.17e} {:.17e} {:.17e} {:.17e} {:.17e}",
+            i + 1,
+            v.x,
+            v.y,
+            v.z,
+            w.x,
+            w.y,
+            w.z
+        )
+        .unwrap();
+    }
+    drop(f);
+    eprintln!(
+        "wrote {path}: box hi {:?} m, dt {:e} s, skin {:e} m",
+        hi,
+        params.dt_s,
+        params.neighbour_skin_fraction * 2.0 * p.max_radius()
+    );
+    let thread_counts: Vec<usize> = std::env::var("DEM_BENCH_THREADS")
+        .map(|s| s.split(',').filter_map(|t| t.trim().parse().ok()).collect())
+        .unwrap_or_else(|_| vec![1, 2]);
+    for threads in thread_counts {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        // A fresh history, as LIGGGHTS starts with one.
+        let mut s = DemState::new(state.particles.clone());
+        let r = pool
+            .install(|| dpisim::dem::bench::run_steps(&mut s, &walls, &params, steps))
+            .unwrap();
+        eprintln!(
+            "dpisim on the exported bed, {threads} thread(s): {:.3e} particle-steps/s ({steps} steps in {:.2} s, {:.2} contacts/particle, {} rebuilds)",
+            r.particle_steps_per_second,
+            r.wall_time_s,
+            r.mean_contacts_per_particle,
+            r.neighbour_list_rebuilds
+        );
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// A wall moving towards a particle (a piston, a dose protector). Law: an elastic (e = 1) impact of
+// a wall of infinite mass moving at V on a sphere at rest sends the sphere off at 2 V. The
+// piston starts 20 skins away, so the contact is found only if the neighbour list notices the
+// wall's motion. Tolerance 1e-3 (the elastic rebound is exact to ~1e-7, see the Hertz tests). A
+// stale wall list leaves the sphere at rest; a wall velocity missing from the contact gives a
+// different rebound.
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn approaching_piston_launches_sphere_at_twice_its_speed() {
+    let mats = paper_table(props(1.0, 0.0, 0.0));
+    let v_piston = 0.5;
+    let mut walls = WallSet::new();
+    let gap = 20.0 * 0.1 * 2.0 * PAPER_RADIUS;
+    walls.push_moving(
+        WallShape::plane(Vec3::new(-PAPER_RADIUS - gap, 0.0, 0.0), Vec3::x()),
+        1,
+        Vec3::new(v_piston, 0.0, 0.0),
+    );
+    let m = mass_of(PAPER_RADIUS, PAPER_DENSITY);
+    let e_eff = mats.pair(0, 1).effective_young_modulus_pa;
+    let dt = hertz_contact_time_s(m, PAPER_RADIUS, e_eff, v_piston) / 100.0;
+    let p = params(
+        hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero),
+        mats,
+        dt,
+        Vec3::zeros(),
+    );
+    let mut particles = ParticleSet::new();
+    particles.add_sphere(SphereSpec::at_rest(
+        Vec3::zeros(),
+        PAPER_RADIUS,
+        PAPER_DENSITY,
+        0,
+    ));
+    let mut state = DemState::new(particles);
+    let mut pipeline = DemPipeline::new();
+    let t_end = 2.0 * gap / v_piston;
+    let mut rebuilds = 0;
+    while state.time_s < t_end {
+        walls.advance(dt);
+        rebuilds += usize::from(
+            pipeline
+                .step(&mut state, &walls, &p)
+                .unwrap()
+                .neighbour_list_rebuilt,
+        );
+    }
+    let v = state.particles.velocity[0].x;
+    let err = v / (2.0 * v_piston) - 1.0;
+    eprintln!("piston: sphere speed err {err:+.2e}, {rebuilds} neighbour-list rebuilds");
+    assert!(err.abs() < 1e-3);
 }
