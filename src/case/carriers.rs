@@ -286,11 +286,13 @@ impl InsertionConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SettleConfig {
-    /// Settled when the kinetic energy is below this fraction of `Σ m g d` (the energy of
-    /// lifting every particle by its own diameter). Default 1e-4 (a mean speed of ~0.7 mm/s for
-    /// 280 um carriers).
+    /// Settled when the translational kinetic energy is below this fraction of `Σ m g d` (the
+    /// energy of lifting every particle by its own diameter; rotation is left out because no
+    /// contact law resists spin about the contact normal, see `dem::settle`). Default 1e-4 (a
+    /// mean speed of ~0.7 mm/s for 280 um carriers).
     pub relative_kinetic_energy: f64,
-    /// Absolute kinetic-energy threshold, J; when given it replaces `relative_kinetic_energy`.
+    /// Absolute translational kinetic-energy threshold, J; when given it replaces
+    /// `relative_kinetic_energy`.
     /// Default: not given.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub kinetic_energy_threshold_j: Option<f64>,

@@ -432,6 +432,7 @@ fn dem_summary(dem: &DemScene, s: &mut crate::io::Summary) {
             let n = b.particles.max(1) as f64;
             s.set("settle_time_s", r.steps as f64 * ts.dt_s);
             s.set("settle_steps", r.steps);
+            // Translational, as the criterion (dem::settle).
             s.set("settle_kinetic_energy_j", r.kinetic_energy_j);
             s.set("settle_threshold_j", r.threshold_j);
             s.set("settle_wall_time_s", dem.setup.settle_wall_time_s);
