@@ -102,8 +102,11 @@ impl Case {
         if !self.fluid.enabled && self.fines.enabled {
             p.push("fines.enabled", "false when fluid.enabled = false (tracers need an air flow)", true);
         }
+        // The cup region needs the rig. Checked here for the DEM-only scene, which runs now; a
+        // coupled scene meets the same refusal when its DEM stage builds the bed.
         let c = &self.carriers;
         if c.enabled
+            && !self.fluid.enabled
             && c.initial != InitialBed::BedFile
             && c.insertion.region == InsertionRegionKind::Cup
             && self.geometry.source != crate::geometry::GeometrySource::TestRig
