@@ -23,6 +23,8 @@
 //!   contact, the ratio is 2 % low). Gravity acting during the ~50 us contact lowers the ratio by
 //!   ~g t_c / v: 0.2 % and 0.4 % on the first two bounces, more on the slower later ones (not
 //!   asserted);
+//! - the end state is bitwise the same with 1 and 2 threads (the DEM's fixed chunking and serial
+//!   force sums; the wall grid is sampled in parallel into fixed slots);
 //! - a bed file with a bad value is refused naming its line and column; a missing one at check;
 //! - the device walls' distance and normal match the cup's analytic geometry (exact: 1e-9 m,
 //!   sampled on the 25 um grid: 1e-7 m, the trilinear error h²/(8 ρ) = 4e-8 m on the 2 mm
@@ -291,4 +293,22 @@ fn bad_bed_file_is_refused_naming_the_line_and_column() {
     let o = dpisim(&["check", case.as_str(), "--set", "carriers.initial=bed_file", "--set", missing.as_str()]);
     let err = stderr(&o);
     assert!(!o.status.success() && err.contains("carriers.bed_file: expected an existing file"), "{err}");
+}
+
+#[test]
+fn dem_scene_results_do_not_depend_on_thread_count() {
+    let first = filled_cup();
+    let case = case("dem_fill_cup.toml");
+    let bed_file = format!("carriers.bed_file=\"{}\"", first.join("bed.csv").display());
+    let mut finals = Vec::new();
+    for threads in ["1", "2"] {
+        let out = scratch(&format!("threads_{threads}"));
+        let mut args = vec!["run", case.as_str(), "--out", out.to_str().unwrap(), "--set", "carriers.initial=bed_file", "--set", bed_file.as_str()];
+        args.extend(FAST_FILL);
+        let o = Command::new(env!("CARGO_BIN_EXE_dpisim")).args(&args).env("RAYON_NUM_THREADS", threads).output().unwrap();
+        assert!(o.status.success(), "{}", stderr(&o));
+        finals.push(std::fs::read_to_string(out.join("particles.csv")).unwrap());
+        assert_eq!(std::fs::read_to_string(out.join("series.csv")).unwrap().lines().count(), 4);
+    }
+    assert!(finals[0] == finals[1], "the end state differs between 1 and 2 threads");
 }

@@ -289,8 +289,10 @@ impl Simulation {
     pub const SERIES_COLUMNS: [&'static str; 5] =
         ["time_s", "pressure_drop_pa", "flow_rate_lpm", "inhaled_volume_l", "dose_protector_open"];
 
-    /// The columns the DEM stage adds (paper Fig. 16: collisions *started* in the interval that
-    /// ends at the row's time, and their mean impact normal speed, 0 when none started).
+    /// The columns the DEM stage adds: particle count and kinetic energy (translational +
+    /// rotational) at the row's time; collisions *started* in the interval that ends at the row's
+    /// time and their mean impact normal speed, 0 when none started (paper Fig. 16); the largest
+    /// overlap / diameter of the last DEM step.
     pub const DEM_SERIES_COLUMNS: [&'static str; 7] = [
         "particles",
         "kinetic_energy_j",
