@@ -427,7 +427,7 @@ fn dem_summary(dem: &DemScene, s: &mut crate::io::Summary) {
     s.set("dem_rayleigh_time_s", ts.rayleigh_time_s);
     s.set("dem_hertz_time_s", ts.hertz_time_s);
     s.set("dem_wall_sdf", if dem.setup.wall_sample_spacing_m.is_some() { "sampled" } else { "exact" });
-    s.set("dem_wall_sample_spacing_um", dem.setup.wall_sample_spacing_m.map_or(serde_json::Value::Null, |h| (h * 1e6).into()));
+    s.set("dem_wall_sample_spacing_um", dem.setup.wall_sample_spacing_m.map_or(serde_json::Value::Null, |h| ((h * 1e12).round() / 1e6).into()));
     s.set("dem_wall_setup_wall_time_s", dem.setup.wall_setup_wall_time_s);
     match &dem.setup.settle {
         Some(r) => {
