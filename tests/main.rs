@@ -2,6 +2,7 @@
 
 mod cli;
 mod dem;
+mod dem_scene;
 mod fluid;
 mod geometry;
 mod output;
