@@ -445,15 +445,12 @@ fn taylor_green_time_order_is_two() {
 
 // ----- lid-driven cavity -----------------------------------------------------------------------
 
-/// Reference profiles of Ghia, Ghia & Shin (1982), read from the shared reference folder; rows
+/// Reference profiles of Ghia, Ghia & Shin (1982), read from tests/data (copied verbatim from the
+/// project's shared reference folder, so a fresh clone has them); rows
 /// that the file header names as a misprint ("... at x=0.9063 is a known misprint") are skipped
 /// for the Reynolds number the header names.
 fn ghia(file: &str, column: &str) -> Vec<(f64, f64)> {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .ancestors()
-        .map(|a| a.join("shared/reference/data"))
-        .find(|p| p.is_dir())
-        .expect("shared/reference/data above the crate");
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
     let text = std::fs::read_to_string(dir.join(file)).expect("Ghia file");
     let header = text.lines().next().unwrap_or("");
     let mut misprint: Option<(String, f64)> = None;
