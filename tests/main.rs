@@ -6,3 +6,4 @@ mod fluid;
 mod geometry;
 mod output;
 mod profile;
+mod rig_flow;

@@ -51,6 +51,7 @@
 //! | mass conservation with a cut cylinder | 48 x 18 | div h/U 4e-10, in/out 2e-14 |
 
 pub mod domain;
+pub mod from_voxels;
 mod par;
 pub mod poisson;
 pub mod solver;
