@@ -303,6 +303,19 @@ fn env_f64(key: &str, default: f64) -> f64 {
 /// speed, and R = sqrt(dp/kPa) / Q against the paper's 0.0355 kPa^0.5 min/L, with the flow-rate
 /// change over the last fifth of the run as the convergence measure. Nothing is tuned: this
 /// only measures.
+///
+/// Measured (2026-12-12, 2 cores shared at load 5-7, `nice -n 19`), laminar, default rig at
+/// 0.75 mm (38 x 98 x 35 = 130,340 cells, 2 across an inlet; this grid is not symmetric under
+/// the rig's 180° rotation, the box being rounded up at +x and +z), dp 4530 Pa from rest,
+/// Poisson tolerance 1e-6, dt <= 0.5 h / sqrt(2 dp / rho) = 4.24e-6 s: 976 steps to 3.84 ms in
+/// 840 s (1.5e5 cell-steps/s). Q_out (L/min) at 0.5, 1.0, 1.5, 2.0, 2.5, 3.0, 3.5, 3.84 ms:
+/// 54.0, 69.5, 12.7, 8.7, 26.2, 41.5, 40.2, 32.8 -- a large oscillation, NOT converged; the last
+/// value gives R = 0.0649 kPa^0.5 min/L (+83% on the paper's 0.0355), which is no steady
+/// resistance. v_max 129 m/s at 1 ms, 82.5 m/s at the end (Mach 0.24); inlet split uneven
+/// (12.6 vs 27.5 L/min at 3.5 ms). k-omega SST (inlet k, omega of 5% intensity at
+/// sqrt(2 dp / rho) and 0.15 mm length scale), same grid: 423 steps to 1.55 ms in 451 s; Q_out
+/// 52.0, 67.3, 23.9 L/min at 0.5, 1.0, 1.5 ms (21.4 at the end), the same first swing as the
+/// laminar run, NOT converged.
 #[test]
 #[ignore]
 fn rig_resistance_at_paper_pressure_drop() {
