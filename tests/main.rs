@@ -7,6 +7,7 @@ mod fluid;
 mod geometry;
 mod output;
 mod profile;
+mod rig_flow;
 // Real peers (a Python eclipse-zenoh subscriber); needs the `zenoh` feature (on by default).
 #[cfg(feature = "zenoh")]
 mod stream;
