@@ -53,15 +53,15 @@ impl Stage {
     /// them.
     pub fn availability(self) -> Availability {
         match self {
-            // Dem runs in DEM-only scenes; a coupled scene also needs Fluid and the couplings,
-            // which are refused by name.
-            Stage::Drive | Stage::Observe | Stage::Dem => Availability::Implemented,
+            // Dem runs in DEM-only scenes (a coupled scene also needs Fluid and the couplings,
+            // which are refused by name); Publish: the sinks a build lacks (ROS 2, rerun) are
+            // refused by `SinkSet::from_case`.
+            Stage::Drive | Stage::Observe | Stage::Dem | Stage::Publish => Availability::Implemented,
             Stage::Fluid => Availability::Missing("the fluid solver (RANS k-omega SST) is not implemented yet"),
             Stage::CouplingToParticles | Stage::CouplingToFluid => {
                 Availability::Missing("fluid-particle coupling is not implemented yet")
             }
             Stage::Tracers => Availability::Missing("the fine-particle tracers are not implemented yet"),
-            Stage::Publish => Availability::Missing("the zenoh / ROS 2 / rerun sinks are not implemented yet"),
         }
     }
 }
@@ -158,6 +158,8 @@ pub enum SimError {
     Profile(#[from] crate::profile::ProfileError),
     #[error(transparent)]
     Output(#[from] crate::io::OutputError),
+    #[error(transparent)]
+    Sinks(#[from] crate::io::sinks::SinkError),
     /// A DEM failure: setup (insertion, settling, bed file, time step) or a step (non-finite
     /// force, absurd speed: the message names the particle, its position and the time).
     #[error("DEM: {0}")]
@@ -252,6 +254,9 @@ impl Simulation {
                     self.observe_stage(dt_s, before);
                     Ok(())
                 }
+                // The frame is offered by `run` once per output interval (the sinks belong to
+                // the run); that time is booked under this stage there.
+                Stage::Publish => continue,
                 // `new` refuses schedules with stages this build lacks.
                 _ => Err(SimError::MissingStages(vec![(stage, "not available in this build")])),
             };
@@ -343,47 +348,26 @@ impl Simulation {
     /// is written with `status = "failed"` and the error, before the error is returned.
     pub fn run(&mut self, out: &crate::io::OutputDir) -> Result<crate::io::Summary, SimError> {
         let wall = std::time::Instant::now();
+        // Sinks first: one this build lacks is refused before anything is written.
+        let mut sinks = crate::io::sinks::SinkSet::from_case(&self.case)?;
+        let stepped = self.run_steps(out, wall, &mut sinks);
+        // Finished also on error: the workers flush and join, and what was sent stays sent.
+        let stream_stats = sinks.finish();
         let mut summary = crate::io::Summary::new(&self.case.case.name);
-        let result = self.run_into(out, &mut summary, wall);
-        if let Err(e) = &result {
-            summary.set("status", "failed");
-            summary.set("error", e.to_string());
-            self.fill_summary(&mut summary, wall);
-            summary.write(&out.file("summary.json"))?;
+        match &stepped {
+            Ok(()) => summary.set("status", "completed"),
+            Err(e) => {
+                summary.set("status", "failed");
+                summary.set("error", e.to_string());
+            }
         }
-        result.map(|()| summary)
-    }
-
-    fn run_into(&mut self, out: &crate::io::OutputDir, summary: &mut crate::io::Summary, wall: std::time::Instant) -> Result<(), SimError> {
-        if self.schedule.stages.contains(&Stage::Dem) && self.dem.is_none() {
-            let scene = DemScene::new(&self.case, &self.base_dir, &out.file("bed.csv"))?;
-            let title = format!("{}: bed of {} carriers at t = 0", self.case.case.name, scene.state.particles.len());
-            crate::io::bed::write_bed_png(&out.file("bed.png"), &title, &scene.bed(), &scene.views()).map_err(|e| SimError::Dem(e.to_string()))?;
-            self.dem = Some(scene);
-        }
-        let columns = self.series_columns();
-        let mut series = crate::io::SeriesWriter::create(&out.file("series.csv"), &columns)?;
-        let first = self.series_row();
-        series.write_row(&first)?;
-        let interval = self.case.output.interval_s;
-        let n = (self.case.case.end_time_s / interval).round().max(1.0) as u64;
-        for k in 1..=n {
-            let t_next = (k as f64 * interval).min(self.case.case.end_time_s);
-            self.step(t_next - self.clock.time_s)?;
-            let row = self.series_row();
-            series.write_row(&row)?;
-        }
-        if let Some(dem) = &self.dem {
-            crate::io::bed::write_bed_csv(&out.file("particles.csv"), &dem.bed()).map_err(|e| SimError::Dem(e.to_string()))?;
-        }
-        summary.set("status", "completed");
-        self.fill_summary(summary, wall);
+        self.fill_summary(&mut summary, wall, &stream_stats);
         summary.write(&out.file("summary.json"))?;
-        Ok(())
+        stepped.map(|()| summary)
     }
 
     /// The scalar results so far (also of a failed run).
-    fn fill_summary(&self, summary: &mut crate::io::Summary, wall: std::time::Instant) {
+    fn fill_summary(&self, summary: &mut crate::io::Summary, wall: std::time::Instant, stream_stats: &[crate::io::sinks::SinkStats]) {
         summary.set("device_model", "lumped: dp = (R Q)^2 + I dQ/dt");
         summary.set("final_pressure_drop_pa", self.state.pressure_drop_pa);
         summary.set("final_flow_rate_lpm", crate::profile::m3_s_to_lpm(self.state.flow_rate_m3_s));
@@ -394,12 +378,82 @@ impl Simulation {
         for (stage, seconds) in self.timers.totals() {
             summary.set(&format!("stage_{}_wall_time_s", stage.name()), *seconds);
         }
+        let stream_total = |f: fn(&crate::io::sinks::SinkStats) -> u64| stream_stats.iter().map(f).sum::<u64>();
+        summary.set("stream_frames_sent", stream_total(|s| s.frames_sent));
+        summary.set("stream_frames_dropped", stream_total(|s| s.frames_dropped));
+        for s in stream_stats {
+            summary.set(&format!("stream_{}_frames_sent", s.name), s.frames_sent);
+            summary.set(&format!("stream_{}_frames_dropped", s.name), s.frames_dropped);
+            summary.set(&format!("stream_{}_write_errors", s.name), s.write_errors);
+            if let Some(e) = &s.first_error {
+                summary.set(&format!("stream_{}_first_error", s.name), e.as_str());
+            }
+        }
         let mut steps = vec![("drive", self.clock.step)];
         if let Some(dem) = &self.dem {
             dem_summary(dem, summary);
             steps.push(("dem", dem.run_steps));
         }
         summary.finish(self.clock.time_s, wall.elapsed().as_secs_f64(), &steps);
+    }
+
+    /// The steps of `run`: a DEM scene's bed first (`bed.csv`, `bed.png`), then a series.csv row
+    /// and a frame for the sinks per output interval, and a DEM scene's end state
+    /// (`particles.csv`).
+    fn run_steps(
+        &mut self,
+        out: &crate::io::OutputDir,
+        wall: std::time::Instant,
+        sinks: &mut crate::io::sinks::SinkSet,
+    ) -> Result<(), SimError> {
+        if self.schedule.stages.contains(&Stage::Dem) && self.dem.is_none() {
+            let scene = DemScene::new(&self.case, &self.base_dir, &out.file("bed.csv"))?;
+            let title = format!("{}: bed of {} carriers at t = 0", self.case.case.name, scene.state.particles.len());
+            crate::io::bed::write_bed_png(&out.file("bed.png"), &title, &scene.bed(), &scene.views())
+                .map_err(|e| SimError::Dem(e.to_string()))?;
+            self.dem = Some(scene);
+        }
+        let columns = self.series_columns();
+        let mut series = crate::io::SeriesWriter::create(&out.file("series.csv"), &columns)?;
+        let first = self.series_row();
+        series.write_row(&first)?;
+        let mut protector_announced = false;
+        self.publish(sinks, wall, &mut protector_announced, false);
+        let interval = self.case.output.interval_s;
+        let n = (self.case.case.end_time_s / interval).round().max(1.0) as u64;
+        for k in 1..=n {
+            let t_next = (k as f64 * interval).min(self.case.case.end_time_s);
+            self.step(t_next - self.clock.time_s)?;
+            let row = self.series_row();
+            series.write_row(&row)?;
+            self.publish(sinks, wall, &mut protector_announced, k == n);
+        }
+        if let Some(dem) = &self.dem {
+            crate::io::bed::write_bed_csv(&out.file("particles.csv"), &dem.bed()).map_err(|e| SimError::Dem(e.to_string()))?;
+        }
+        Ok(())
+    }
+
+    /// Stage 8: the frame of the current state handed to the sinks (never waits on a network).
+    fn publish(&mut self, sinks: &mut crate::io::sinks::SinkSet, wall: std::time::Instant, protector_announced: &mut bool, last: bool) {
+        use crate::io::sinks::{Event, Frame, Quantity};
+        if sinks.is_empty() {
+            return;
+        }
+        let started = std::time::Instant::now();
+        let mut frame = Frame::new(self.clock.time_s, self.clock.step, wall.elapsed().as_secs_f64())
+            .with_scalar(Quantity::PressureDrop, self.state.pressure_drop_pa)
+            .with_scalar(Quantity::FlowRate, self.state.flow_rate_m3_s)
+            .with_scalar(Quantity::InhaledVolume, self.observed.inhaled_volume_m3);
+        if let (Some(time_s), false) = (self.state.dose_protector_opened_s, *protector_announced) {
+            frame.events.push(Event::DoseProtectorOpened { time_s });
+            *protector_announced = true;
+        }
+        if last {
+            frame.events.push(Event::RunFinished { time_s: self.clock.time_s, step: self.clock.step });
+        }
+        sinks.offer(frame);
+        self.timers.add(Stage::Publish, started.elapsed().as_secs_f64());
     }
 }
 
