@@ -53,9 +53,9 @@ impl Stage {
     /// them.
     pub fn availability(self) -> Availability {
         match self {
-            // Publish: the sinks a build lacks (ROS 2, rerun) are refused by `SinkSet::from_case`.
-            // Dem runs in DEM-only scenes; a coupled scene also needs Fluid and the couplings,
-            // which are refused by name.
+            // Dem runs in DEM-only scenes (a coupled scene also needs Fluid and the couplings,
+            // which are refused by name); Publish: the sinks a build lacks (ROS 2, rerun) are
+            // refused by `SinkSet::from_case`.
             Stage::Drive | Stage::Observe | Stage::Dem | Stage::Publish => Availability::Implemented,
             Stage::Fluid => Availability::Missing("the fluid solver (RANS k-omega SST) is not implemented yet"),
             Stage::CouplingToParticles | Stage::CouplingToFluid => {
@@ -350,31 +350,67 @@ impl Simulation {
         let wall = std::time::Instant::now();
         // Sinks first: one this build lacks is refused before anything is written.
         let mut sinks = crate::io::sinks::SinkSet::from_case(&self.case)?;
-        let mut summary = crate::io::Summary::new(&self.case.case.name);
-        let result = self.run_into(out, &mut summary, wall, &mut sinks);
+        let stepped = self.run_steps(out, wall, &mut sinks);
         // Finished also on error: the workers flush and join, and what was sent stays sent.
         let stream_stats = sinks.finish();
-        if let Err(e) = &result {
-            summary.set("status", "failed");
-            summary.set("error", e.to_string());
-            self.fill_summary(&mut summary, wall);
+        let mut summary = crate::io::Summary::new(&self.case.case.name);
+        match &stepped {
+            Ok(()) => summary.set("status", "completed"),
+            Err(e) => {
+                summary.set("status", "failed");
+                summary.set("error", e.to_string());
+            }
         }
-        stream_summary(&stream_stats, &mut summary);
+        self.fill_summary(&mut summary, wall, &stream_stats);
         summary.write(&out.file("summary.json"))?;
-        result.map(|()| summary)
+        stepped.map(|()| summary)
     }
 
-    fn run_into(
+    /// The scalar results so far (also of a failed run).
+    fn fill_summary(&self, summary: &mut crate::io::Summary, wall: std::time::Instant, stream_stats: &[crate::io::sinks::SinkStats]) {
+        summary.set("device_model", "lumped: dp = (R Q)^2 + I dQ/dt");
+        summary.set("final_pressure_drop_pa", self.state.pressure_drop_pa);
+        summary.set("final_flow_rate_lpm", crate::profile::m3_s_to_lpm(self.state.flow_rate_m3_s));
+        summary.set("peak_pressure_drop_pa", self.observed.peak_pressure_drop_pa);
+        summary.set("peak_flow_rate_lpm", crate::profile::m3_s_to_lpm(self.observed.peak_flow_rate_m3_s));
+        summary.set("inhaled_volume_l", crate::profile::m3_to_l(self.observed.inhaled_volume_m3));
+        summary.set("dose_protector_time_s", self.state.dose_protector_opened_s.map_or(serde_json::Value::Null, Into::into));
+        for (stage, seconds) in self.timers.totals() {
+            summary.set(&format!("stage_{}_wall_time_s", stage.name()), *seconds);
+        }
+        let stream_total = |f: fn(&crate::io::sinks::SinkStats) -> u64| stream_stats.iter().map(f).sum::<u64>();
+        summary.set("stream_frames_sent", stream_total(|s| s.frames_sent));
+        summary.set("stream_frames_dropped", stream_total(|s| s.frames_dropped));
+        for s in stream_stats {
+            summary.set(&format!("stream_{}_frames_sent", s.name), s.frames_sent);
+            summary.set(&format!("stream_{}_frames_dropped", s.name), s.frames_dropped);
+            summary.set(&format!("stream_{}_write_errors", s.name), s.write_errors);
+            if let Some(e) = &s.first_error {
+                summary.set(&format!("stream_{}_first_error", s.name), e.as_str());
+            }
+        }
+        let mut steps = vec![("drive", self.clock.step)];
+        if let Some(dem) = &self.dem {
+            dem_summary(dem, summary);
+            steps.push(("dem", dem.run_steps));
+        }
+        summary.finish(self.clock.time_s, wall.elapsed().as_secs_f64(), &steps);
+    }
+
+    /// The steps of `run`: a DEM scene's bed first (`bed.csv`, `bed.png`), then a series.csv row
+    /// and a frame for the sinks per output interval, and a DEM scene's end state
+    /// (`particles.csv`).
+    fn run_steps(
         &mut self,
         out: &crate::io::OutputDir,
-        summary: &mut crate::io::Summary,
         wall: std::time::Instant,
         sinks: &mut crate::io::sinks::SinkSet,
     ) -> Result<(), SimError> {
         if self.schedule.stages.contains(&Stage::Dem) && self.dem.is_none() {
             let scene = DemScene::new(&self.case, &self.base_dir, &out.file("bed.csv"))?;
             let title = format!("{}: bed of {} carriers at t = 0", self.case.case.name, scene.state.particles.len());
-            crate::io::bed::write_bed_png(&out.file("bed.png"), &title, &scene.bed(), &scene.views()).map_err(|e| SimError::Dem(e.to_string()))?;
+            crate::io::bed::write_bed_png(&out.file("bed.png"), &title, &scene.bed(), &scene.views())
+                .map_err(|e| SimError::Dem(e.to_string()))?;
             self.dem = Some(scene);
         }
         let columns = self.series_columns();
@@ -395,29 +431,7 @@ impl Simulation {
         if let Some(dem) = &self.dem {
             crate::io::bed::write_bed_csv(&out.file("particles.csv"), &dem.bed()).map_err(|e| SimError::Dem(e.to_string()))?;
         }
-        summary.set("status", "completed");
-        self.fill_summary(summary, wall);
         Ok(())
-    }
-
-    /// The scalar results so far (also of a failed run).
-    fn fill_summary(&self, summary: &mut crate::io::Summary, wall: std::time::Instant) {
-        summary.set("device_model", "lumped: dp = (R Q)^2 + I dQ/dt");
-        summary.set("final_pressure_drop_pa", self.state.pressure_drop_pa);
-        summary.set("final_flow_rate_lpm", crate::profile::m3_s_to_lpm(self.state.flow_rate_m3_s));
-        summary.set("peak_pressure_drop_pa", self.observed.peak_pressure_drop_pa);
-        summary.set("peak_flow_rate_lpm", crate::profile::m3_s_to_lpm(self.observed.peak_flow_rate_m3_s));
-        summary.set("inhaled_volume_l", crate::profile::m3_to_l(self.observed.inhaled_volume_m3));
-        summary.set("dose_protector_time_s", self.state.dose_protector_opened_s.map_or(serde_json::Value::Null, Into::into));
-        for (stage, seconds) in self.timers.totals() {
-            summary.set(&format!("stage_{}_wall_time_s", stage.name()), *seconds);
-        }
-        let mut steps = vec![("drive", self.clock.step)];
-        if let Some(dem) = &self.dem {
-            dem_summary(dem, summary);
-            steps.push(("dem", dem.run_steps));
-        }
-        summary.finish(self.clock.time_s, wall.elapsed().as_secs_f64(), &steps);
     }
 
     /// Stage 8: the frame of the current state handed to the sinks (never waits on a network).
@@ -445,21 +459,6 @@ impl Simulation {
         }
         sinks.offer(frame);
         self.timers.add(Stage::Publish, started.elapsed().as_secs_f64());
-    }
-}
-
-/// The stream keys of summary.json: frames sent and dropped, in all and per sink.
-fn stream_summary(stats: &[crate::io::sinks::SinkStats], summary: &mut crate::io::Summary) {
-    let total = |f: fn(&crate::io::sinks::SinkStats) -> u64| stats.iter().map(f).sum::<u64>();
-    summary.set("stream_frames_sent", total(|s| s.frames_sent));
-    summary.set("stream_frames_dropped", total(|s| s.frames_dropped));
-    for s in stats {
-        summary.set(&format!("stream_{}_frames_sent", s.name), s.frames_sent);
-        summary.set(&format!("stream_{}_frames_dropped", s.name), s.frames_dropped);
-        summary.set(&format!("stream_{}_write_errors", s.name), s.write_errors);
-        if let Some(e) = &s.first_error {
-            summary.set(&format!("stream_{}_first_error", s.name), e.as_str());
-        }
     }
 }
 
