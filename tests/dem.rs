@@ -1267,14 +1267,8 @@ fn size_sampling_follows_the_requested_distribution() {
 #[test]
 #[ignore]
 fn bench_dense_box_particle_steps_per_second() {
-    let n: usize = std::env::var("DEM_BENCH_N")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(10_000);
-    let steps: usize = std::env::var("DEM_BENCH_STEPS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(1000);
+    let n: usize = env_or("DEM_BENCH_N", 10_000);
+    let steps: usize = env_or("DEM_BENCH_STEPS", 1000);
     let t0 = std::time::Instant::now();
     let (state, walls, params) = dpisim::dem::bench::settled_bed_scene(n, 3).unwrap();
     let vmax = state
@@ -1793,14 +1787,8 @@ fn sphere_on_moving_belt_ends_rolling_at_two_sevenths_of_belt_speed() {
 #[ignore]
 fn bench_export_settled_bed_for_liggghts() {
     use std::io::Write;
-    let n: usize = std::env::var("DEM_BENCH_N")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(10_000);
-    let steps: usize = std::env::var("DEM_BENCH_STEPS")
-        .ok()
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(1000);
+    let n: usize = env_or("DEM_BENCH_N", 10_000);
+    let steps: usize = env_or("DEM_BENCH_STEPS", 1000);
     let path = std::env::var("DEM_LIGGGHTS_DATA").unwrap_or_else(|_| "/tmp/dem_bed.data".into());
     let (mut state, walls, params) = dpisim::dem::bench::bed_box_scene(n, 3);
     // The settled bed can be cached as JSON (`DEM_BENCH_CACHE`), so that a profile sees the
@@ -2229,4 +2217,9 @@ fn bench_liggghts_peer_scene() {
             write_liggghts_dump(&out, &state);
         }
     });
+}
+
+/// A benchmark knob from the environment (`DEM_BENCH_N=...`), or its default.
+fn env_or<T: std::str::FromStr>(name: &str, default: T) -> T {
+    std::env::var(name).ok().and_then(|s| s.parse().ok()).unwrap_or(default)
 }
