@@ -53,37 +53,29 @@ pub(crate) fn write_sections_png(v: &Voxels, path: &Path) -> Result<(), Geometry
     let c = v.section_planes_m;
     let (i0, j0, k0) = (idx_of(c.x, 0, nx), idx_of(c.y, 1, ny), idx_of(c.z, 2, nz));
     let range = |axis: usize, n: usize| (mm(o[axis]), mm(o[axis] + n as f64 * h));
-    let mut sections = Vec::new();
-    // x = 0: y horizontal, z vertical.
-    let mut cells = Vec::new();
-    for k in 0..nz {
-        for j in 0..ny {
-            let c = v.cell_index(i0, j, k);
-            cells.push((j, k, colour(v, c, boundary_patch(v, i0, j, k))));
+    // The cells of one plane, walked with the vertical index outermost; `at(h, v)` is the (i, j, k)
+    // of horizontal index h and vertical index v.
+    let plane = |n_h: usize, n_v: usize, at: &dyn Fn(usize, usize) -> (usize, usize, usize)| {
+        let mut cells = Vec::with_capacity(n_h * n_v);
+        for b in 0..n_v {
+            for a in 0..n_h {
+                let (i, j, k) = at(a, b);
+                cells.push((a, b, colour(v, v.cell_index(i, j, k), boundary_patch(v, i, j, k))));
+            }
         }
-    }
-    sections.push(Section { title: format!("x = {:.2} mm", mm(o.x + (i0 as f64 + 0.5) * h)), h_label: "y (mm)", v_label: "z (mm)",
-        h_range_mm: range(1, ny), v_range_mm: range(2, nz), cell_mm: mm(h), cells });
-    // z = 0: y horizontal, x vertical.
-    let mut cells = Vec::new();
-    for i in 0..nx {
-        for j in 0..ny {
-            let c = v.cell_index(i, j, k0);
-            cells.push((j, i, colour(v, c, boundary_patch(v, i, j, k0))));
-        }
-    }
-    sections.push(Section { title: format!("z = {:.2} mm", mm(o.z + (k0 as f64 + 0.5) * h)), h_label: "y (mm)", v_label: "x (mm)",
-        h_range_mm: range(1, ny), v_range_mm: range(0, nx), cell_mm: mm(h), cells });
-    // y = section plane: x horizontal, z vertical.
-    let mut cells = Vec::new();
-    for k in 0..nz {
-        for i in 0..nx {
-            let c = v.cell_index(i, j0, k);
-            cells.push((i, k, colour(v, c, boundary_patch(v, i, j0, k))));
-        }
-    }
-    sections.push(Section { title: format!("y = {:.2} mm", mm(o.y + (j0 as f64 + 0.5) * h)), h_label: "x (mm)", v_label: "z (mm)",
-        h_range_mm: range(0, nx), v_range_mm: range(2, nz), cell_mm: mm(h), cells });
+        cells
+    };
+    let sections = vec![
+        // x = 0: y horizontal, z vertical.
+        Section { title: format!("x = {:.2} mm", mm(o.x + (i0 as f64 + 0.5) * h)), h_label: "y (mm)", v_label: "z (mm)",
+            h_range_mm: range(1, ny), v_range_mm: range(2, nz), cell_mm: mm(h), cells: plane(ny, nz, &|j, k| (i0, j, k)) },
+        // z = 0: y horizontal, x vertical.
+        Section { title: format!("z = {:.2} mm", mm(o.z + (k0 as f64 + 0.5) * h)), h_label: "y (mm)", v_label: "x (mm)",
+            h_range_mm: range(1, ny), v_range_mm: range(0, nx), cell_mm: mm(h), cells: plane(ny, nx, &|j, i| (i, j, k0)) },
+        // y = section plane: x horizontal, z vertical.
+        Section { title: format!("y = {:.2} mm", mm(o.y + (j0 as f64 + 0.5) * h)), h_label: "x (mm)", v_label: "z (mm)",
+            h_range_mm: range(0, nx), v_range_mm: range(2, nz), cell_mm: mm(h), cells: plane(nx, nz, &|i, k| (i, j0, k)) },
+    ];
 
     crate::io::plot::ensure_fonts();
     let err = |e: String| GeometryError::Png { file: path.display().to_string(), problem: e };
