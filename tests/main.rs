@@ -11,3 +11,6 @@ mod rig_flow;
 // Real peers (a Python eclipse-zenoh subscriber); needs the `zenoh` feature (on by default).
 #[cfg(feature = "zenoh")]
 mod stream;
+// The rerun recording read back by rerun-sdk (Python) and the rerun CLI; needs the `rerun` feature.
+#[cfg(feature = "rerun")]
+mod rerun;

@@ -14,6 +14,7 @@
 pub mod carriers;
 pub mod print;
 pub mod problems;
+pub mod rerun;
 pub mod sections;
 
 use std::path::{Path, PathBuf};
@@ -22,6 +23,7 @@ use serde::{Deserialize, Serialize};
 
 pub use carriers::*;
 pub use problems::{Problem, Problems};
+pub use self::rerun::RerunConfig;
 pub use sections::*;
 
 use crate::geometry::GeometryConfig;

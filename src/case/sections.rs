@@ -269,13 +269,13 @@ pub struct OutputConfig {
     pub interval_s: f64,
     /// Interval of the mid-plane section PNG/VTK snapshots, s; 0 disables them. Default 5e-3.
     pub section_interval_s: f64,
-    /// Write the rerun recording `run.rrd`. Default false.
-    pub rerun: bool,
+    /// `[output.rerun]`: the rerun recording `run.rrd` (off by default).
+    pub rerun: super::rerun::RerunConfig,
 }
 
 impl Default for OutputConfig {
     fn default() -> Self {
-        Self { dir: String::new(), interval_s: 1e-3, section_interval_s: 5e-3, rerun: false }
+        Self { dir: String::new(), interval_s: 1e-3, section_interval_s: 5e-3, rerun: Default::default() }
     }
 }
 
@@ -286,6 +286,7 @@ impl OutputConfig {
             p.push(join(at, "interval_s"), format!("a value <= case.end_time_s = {end_time_s}"), self.interval_s);
         }
         p.non_negative(at, "section_interval_s", self.section_interval_s);
+        self.rerun.validate(&join(at, "rerun"), p);
     }
 }
 

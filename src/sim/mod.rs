@@ -54,7 +54,7 @@ impl Stage {
     pub fn availability(self) -> Availability {
         match self {
             // Dem runs in DEM-only scenes (a coupled scene also needs Fluid and the couplings,
-            // which are refused by name); Publish: the sinks a build lacks (ROS 2, rerun) are
+            // which are refused by name); Publish: the sinks a build lacks (ROS 2) are
             // refused by `SinkSet::from_case`.
             Stage::Drive | Stage::Observe | Stage::Dem | Stage::Publish => Availability::Implemented,
             Stage::Fluid => Availability::Missing("the fluid solver (RANS k-omega SST) is not implemented yet"),
@@ -88,7 +88,7 @@ impl Schedule {
     pub fn for_case(case: &Case) -> Self {
         let fluid = case.fluid.enabled;
         let carriers = case.carriers.enabled;
-        let streaming = case.stream.zenoh.enabled || case.stream.ros2.enabled || case.output.rerun;
+        let streaming = case.stream.zenoh.enabled || case.stream.ros2.enabled || case.output.rerun.enabled;
         let mut stages = vec![Stage::Drive];
         if fluid {
             stages.push(Stage::Fluid);
@@ -349,7 +349,7 @@ impl Simulation {
     pub fn run(&mut self, out: &crate::io::OutputDir) -> Result<crate::io::Summary, SimError> {
         let wall = std::time::Instant::now();
         // Sinks first: one this build lacks is refused before anything is written.
-        let mut sinks = crate::io::sinks::SinkSet::from_case(&self.case)?;
+        let mut sinks = crate::io::sinks::SinkSet::from_case(&self.case, &self.base_dir, &out.path)?;
         let stepped = self.run_steps(out, wall, &mut sinks);
         // Finished also on error: the workers flush and join, and what was sent stays sent.
         let stream_stats = sinks.finish();
@@ -385,6 +385,7 @@ impl Simulation {
             summary.set(&format!("stream_{}_frames_sent", s.name), s.frames_sent);
             summary.set(&format!("stream_{}_frames_dropped", s.name), s.frames_dropped);
             summary.set(&format!("stream_{}_write_errors", s.name), s.write_errors);
+            summary.set(&format!("stream_{}_particle_frames_sent", s.name), s.particle_frames_sent);
             if let Some(e) = &s.first_error {
                 summary.set(&format!("stream_{}_first_error", s.name), e.as_str());
             }

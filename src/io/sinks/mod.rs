@@ -21,6 +21,8 @@
 //! per-sink [`SinkStats`] (frames sent, frames dropped), which the run writes into summary.json.
 
 pub mod cdr;
+#[cfg(feature = "rerun")]
+pub mod rerun;
 #[cfg(feature = "zenoh")]
 pub mod zenoh;
 
@@ -192,6 +194,8 @@ pub enum SinkError {
     BadRunName { run_name: String, why: String },
     #[error("zenoh: {what}: {why}")]
     Zenoh { what: String, why: String },
+    #[error("rerun recording: {what}: {why}")]
+    Rerun { what: String, why: String },
     #[error("stream sink '{sink}' worker thread could not be started: {source}")]
     Spawn { sink: &'static str, source: std::io::Error },
 }
@@ -339,6 +343,16 @@ fn open_zenoh(_cfg: &crate::case::ZenohConfig, _run_name: &str) -> Result<Box<dy
     Err(SinkError::Unavailable { sink: "zenoh", why: "dpisim was built without the `zenoh` cargo feature" })
 }
 
+#[cfg(feature = "rerun")]
+fn open_rerun(case: &Case, base_dir: &std::path::Path, out_dir: &std::path::Path) -> Result<Vec<Box<dyn Sink>>, SinkError> {
+    self::rerun::open(case, base_dir, out_dir)
+}
+
+#[cfg(not(feature = "rerun"))]
+fn open_rerun(_case: &Case, _base_dir: &std::path::Path, _out_dir: &std::path::Path) -> Result<Vec<Box<dyn Sink>>, SinkError> {
+    Err(SinkError::Unavailable { sink: "rerun", why: "dpisim was built without the `rerun` cargo feature" })
+}
+
 /// The enabled sinks of a run, one worker thread each.
 #[derive(Default)]
 pub struct SinkSet {
@@ -348,22 +362,25 @@ pub struct SinkSet {
 }
 
 impl SinkSet {
-    /// The sinks the case enables (`[stream.zenoh]`); none when nothing is enabled. A sink this
-    /// build lacks (ROS 2, rerun, or zenoh built without the `zenoh` feature) is refused here,
-    /// before anything is computed.
-    pub fn from_case(case: &Case) -> Result<Self, SinkError> {
+    /// The sinks the case enables (`[stream.zenoh]`, `[output.rerun]`); none when nothing is
+    /// enabled. A sink this build lacks (ROS 2, or zenoh / rerun built without their cargo
+    /// feature) is refused here, before anything is computed. `base_dir` is the case file's
+    /// folder, `out_dir` the run's output folder (recordings are written there).
+    pub fn from_case(case: &Case, base_dir: &std::path::Path, out_dir: &std::path::Path) -> Result<Self, SinkError> {
         let stream = &case.stream;
         if stream.ros2.enabled {
             return Err(SinkError::Unavailable { sink: "ros2", why: "the ROS 2 (DDS) sink is not implemented yet" });
-        }
-        if case.output.rerun {
-            return Err(SinkError::Unavailable { sink: "rerun", why: "the rerun recording is not implemented yet" });
         }
         let particle_interval_s = 1.0 / stream.particle_rate_hz;
         let mut set = Self::default();
         if stream.zenoh.enabled {
             let run_name = if stream.run_name.is_empty() { &case.case.name } else { &stream.run_name };
             set.add(open_zenoh(&stream.zenoh, run_name)?, particle_interval_s)?;
+        }
+        if case.output.rerun.enabled {
+            for sink in open_rerun(case, base_dir, out_dir)? {
+                set.add(sink, case.output.rerun.particle_interval_s)?;
+            }
         }
         Ok(set)
     }
