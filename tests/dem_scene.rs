@@ -22,7 +22,8 @@
 //!   one (1 %), at dt = 2e-7 s (~t_c/200; at the case's default dt = 0.2 T_R, ~15 steps per
 //!   contact, the ratio is 2 % low). Gravity acting during the ~50 us contact lowers the ratio by
 //!   ~g t_c / v: 0.2 % and 0.4 % on the first two bounces, more on the slower later ones (not
-//!   asserted);
+//!   asserted); the same drop onto the floor of a device loaded from STL (a closed box)
+//!   rebounds at that STL wall's restitution (0.7), with the same tolerances;
 //! - the end state is bitwise the same with 1 and 2 threads (the DEM's fixed chunking and serial
 //!   force sums; the wall grid is sampled in parallel into fixed slots);
 //! - a bed file with a bad value is refused naming its line and column; a missing one at check;
@@ -214,6 +215,33 @@ fn absurd_speed_stops_the_run_naming_the_particle_and_keeps_the_outputs() {
     assert!(s["error"].as_str().unwrap().contains("particle 0"), "{}", s["error"]);
 }
 
+/// Normal speeds of the particle-wall impacts in a run's series.csv (rows with one impact
+/// started).
+fn wall_impacts(out: &Path) -> Vec<f64> {
+    let mut r = csv::Reader::from_path(out.join("series.csv")).unwrap();
+    let h = r.headers().unwrap().clone();
+    let col = |name: &str| h.iter().position(|c| c == name).unwrap();
+    let (n_col, v_col) = (col("particle_wall_collisions"), col("particle_wall_mean_impact_speed_m_s"));
+    r.records()
+        .map(|rec| rec.unwrap())
+        .filter(|rec| rec[n_col].parse::<f64>().unwrap() == 1.0)
+        .map(|rec| rec[v_col].parse::<f64>().unwrap())
+        .collect()
+}
+
+/// First impact at sqrt(2 g h) for a centre 3.0005 mm above the floor at rest (contact when it
+/// is r = 0.15 mm above it), to 1e-3; the next two each `e` times the previous one, to 1 %.
+fn assert_bounces(impacts: &[f64], e: f64) {
+    assert!(impacts.len() >= 3, "{impacts:?}");
+    let v1 = (2.0 * 9.81 * 2.8505e-3f64).sqrt();
+    assert!((impacts[0] / v1 - 1.0).abs() < 1e-3, "first impact {} vs {v1}", impacts[0]);
+    for w in impacts.windows(2).take(2) {
+        let ratio = w[1] / w[0];
+        eprintln!("rebound ratio {ratio:.4} (input {e})");
+        assert!((ratio / e - 1.0).abs() < 0.01, "rebound ratio {ratio} vs e = {e}: {impacts:?}");
+    }
+}
+
 #[test]
 fn dropped_sphere_rebounds_at_the_input_restitution() {
     let out = scratch("drop");
@@ -230,26 +258,95 @@ fn dropped_sphere_rebounds_at_the_input_restitution() {
         "carriers.dt_s=2e-7",
     ]);
     assert!(o.status.success(), "{}", stderr(&o));
-    // Impacts: rows with one particle-wall collision started, with its impact normal speed.
-    let mut r = csv::Reader::from_path(out.join("series.csv")).unwrap();
-    let h = r.headers().unwrap().clone();
-    let col = |name: &str| h.iter().position(|c| c == name).unwrap();
-    let (n_col, v_col) = (col("particle_wall_collisions"), col("particle_wall_mean_impact_speed_m_s"));
-    let impacts: Vec<f64> = r
-        .records()
-        .map(|rec| rec.unwrap())
-        .filter(|rec| rec[n_col].parse::<f64>().unwrap() == 1.0)
-        .map(|rec| rec[v_col].parse::<f64>().unwrap())
-        .collect();
-    assert!(impacts.len() >= 3, "{impacts:?}");
-    // Centre 3.0005 mm above the floor at rest, contact when it is r = 0.15 mm above it.
-    let v1 = (2.0 * 9.81 * 2.8505e-3f64).sqrt();
-    assert!((impacts[0] / v1 - 1.0).abs() < 1e-3, "first impact {} vs {v1}", impacts[0]);
-    for w in impacts.windows(2).take(2) {
-        let e = w[1] / w[0];
-        eprintln!("rebound ratio {e:.4} (input 0.5)");
-        assert!((e / 0.5 - 1.0).abs() < 0.01, "rebound ratio {e} vs e = 0.5: {impacts:?}");
+    assert_bounces(&wall_impacts(&out), 0.5);
+}
+
+/// A closed box `lo..hi` (mm) as an ASCII multi-solid STL, triangles oriented outwards: the two
+/// triangles of the top face are the solids "inlet" and "outlet", the rest "wall".
+fn box_stl(lo: [f64; 3], hi: [f64; 3]) -> String {
+    let corner = |i: usize| [0, 1, 2].map(|a| if (i >> a) & 1 == 1 { hi[a] } else { lo[a] });
+    // Faces -z, +z, -y, +y, -x, +x (corner index = x + 2y + 4z), counter-clockwise from outside.
+    let quads: [[usize; 4]; 6] = [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]];
+    let tris: Vec<[usize; 3]> = quads.iter().flat_map(|q| [[q[0], q[1], q[2]], [q[0], q[2], q[3]]]).collect();
+    let mut s = String::new();
+    let wall: Vec<usize> = (0..12).filter(|&t| t != 2 && t != 3).collect();
+    for (name, list) in [("inlet", vec![2]), ("outlet", vec![3]), ("wall", wall)] {
+        s += &format!("solid {name}\n");
+        for tri in list.iter().map(|&t| tris[t]) {
+            s += "  facet normal 0 0 0\n    outer loop\n";
+            for i in tri {
+                let p = corner(i);
+                s += &format!("      vertex {} {} {}\n", p[0], p[1], p[2]);
+            }
+            s += "    endloop\n  endfacet\n";
+        }
+        s += &format!("endsolid {name}\n");
     }
+    s
+}
+
+/// The same drop onto the floor of a device loaded from STL (a closed 4 × 4 × 6 mm box, gravity
+/// along -z), with another wall restitution (0.7): the walls come from the mesh's distance (the
+/// sampled grid covers only the insertion region, the impacts see the exact triangle distance).
+/// Fails if STL walls were not DEM walls (the sphere falls through), if the wall's material were
+/// not used, or if the mesh distance or normal were wrong at the floor.
+#[test]
+fn sphere_dropped_on_stl_floor_rebounds_at_the_wall_restitution() {
+    let dir = scratch("stl_drop");
+    std::fs::write(dir.join("box.stl"), box_stl([-2.0, -2.0, 0.0], [2.0, 2.0, 6.0])).unwrap();
+    let case = r#"
+[case]
+name = "stl_drop"
+end_time_s = 0.1
+seed = 1
+
+[geometry]
+source = "stl"
+
+[geometry.stl]
+path = "box.stl"
+unit = "mm"
+inlets = ["inlet"]
+outlets = ["outlet"]
+
+[fluid]
+enabled = false
+
+[fines]
+enabled = false
+
+[carriers]
+diameter_min_um = 300.0
+diameter_max_um = 300.0
+gravity_m_s2 = [0.0, 0.0, -9.81]
+initial = "insert"
+dt_s = 2e-7
+
+[carriers.contact]
+allow_attractive_normal_force = true
+
+[carriers.insertion]
+region = "cylinder"
+count = 1
+cylinder_base_centre_mm = [0.0, 0.0, 2.85]
+cylinder_axis = [0.0, 0.0, 1.0]
+cylinder_radius_mm = 0.1505
+cylinder_height_mm = 0.301
+
+[carriers.particle_wall]
+restitution = 0.7
+sliding_friction = 0.8
+rolling_friction = 0.0
+
+[output]
+interval_s = 0.001
+"#;
+    let case_path = dir.join("stl_drop.toml");
+    std::fs::write(&case_path, case).unwrap();
+    let out = dir.join("out");
+    let o = dpisim(&["run", case_path.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    assert_bounces(&wall_impacts(&out), 0.7);
 }
 
 #[test]
