@@ -14,7 +14,8 @@
 //! - a DEM step above 0.2 × the Rayleigh time is refused by `dpisim check`, naming the Rayleigh
 //!   time computed here independently (3 significant digits, as printed), and one just below it
 //!   is accepted;
-//! - a coupled case still refuses to run, naming the fluid, coupling and tracer stages;
+//! - a coupled case still refuses to run, naming the coupling and tracer stages (the fluid stage
+//!   exists now, for fluid-only scenes);
 //! - a carrier above `abort_speed_m_s` stops the run with its id, position and time, exit code
 //!   non-zero, the series rows and summary written so far kept;
 //! - a sphere dropped on the cup floor (attraction allowed, so the realised restitution equals
@@ -186,15 +187,15 @@ fn too_large_dem_step_is_refused_at_check_with_the_rayleigh_time() {
 }
 
 #[test]
-fn coupled_paper_case_still_refuses_naming_fluid_coupling_and_tracers() {
+fn coupled_paper_case_still_refuses_naming_coupling_and_tracers() {
     let out = scratch("coupled");
     let o = dpisim(&["run", &case("nexthaler_60lpm_0.3s.toml"), "--out", out.to_str().unwrap()]);
     let err = stderr(&o);
     assert_eq!(o.status.code(), Some(2), "{err}");
-    for stage in ["- fluid:", "- coupling_to_particles:", "- coupling_to_fluid:", "- tracers:"] {
+    for stage in ["- coupling_to_particles:", "- coupling_to_fluid:", "- tracers:"] {
         assert!(err.contains(stage), "{stage} not named in: {err}");
     }
-    assert!(!err.contains("- dem:"), "the DEM stage exists now: {err}");
+    assert!(!err.contains("- dem:") && !err.contains("- fluid:"), "the DEM and fluid stages exist now: {err}");
     assert!(std::fs::read_dir(&out).unwrap().next().is_none(), "a refused run writes nothing");
 }
 

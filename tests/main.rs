@@ -4,6 +4,7 @@ mod cli;
 mod dem;
 mod dem_scene;
 mod fluid;
+mod fluid_scene;
 mod geometry;
 mod output;
 mod profile;

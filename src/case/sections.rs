@@ -79,6 +79,14 @@ pub struct FluidConfig {
     pub inlet_turbulence_intensity: f64,
     /// Turbulence length scale at the inlets, mm. Default 0.1 (~7% of the 1.5 mm inlet width).
     pub inlet_length_scale_mm: f64,
+    /// Steady mode: converged when the relative rate of change of the velocity field,
+    /// max|du/dt| / max|u|, falls below this, 1/s; `case.end_time_s` is then the pseudo-time
+    /// limit. Default 1 (the fastest-changing face moves by 1e-3 of the peak speed per ms).
+    pub steady_tolerance_per_s: f64,
+    /// Steady mode: relative residual of the pressure solve in each pseudo-time step. Default
+    /// 1e-3 (looser than `pressure_tolerance`: the projection errors of the pseudo-time path
+    /// do not survive in the converged state; measured in VALIDATION.md).
+    pub steady_pressure_tolerance: f64,
 }
 
 impl Default for FluidConfig {
@@ -95,6 +103,8 @@ impl Default for FluidConfig {
             pressure_tolerance: 1e-6,
             inlet_turbulence_intensity: 0.05,
             inlet_length_scale_mm: 0.1,
+            steady_tolerance_per_s: 1.0,
+            steady_pressure_tolerance: 1e-3,
         }
     }
 }
@@ -109,6 +119,8 @@ impl FluidConfig {
         p.in_range(at, "pressure_tolerance", self.pressure_tolerance, 1e-14, 1e-2);
         p.in_range(at, "inlet_turbulence_intensity", self.inlet_turbulence_intensity, 0.0, 1.0);
         p.positive(at, "inlet_length_scale_mm", self.inlet_length_scale_mm);
+        p.positive(at, "steady_tolerance_per_s", self.steady_tolerance_per_s);
+        p.in_range(at, "steady_pressure_tolerance", self.steady_pressure_tolerance, 1e-14, 0.1);
     }
 }
 

@@ -994,6 +994,21 @@ impl FluidSolver {
         Err(FluidError::NotSteady { time_s: state.time_s, change_rate_per_s: rate })
     }
 
+    /// The steady-state residual of the last step: `max_f |u^{n+1}_f - u^n_f| / (dt max_f |u_f|)`
+    /// (1/s), `u^n` the velocities at the start of the last `step` and `dt` its step. The
+    /// criterion of `run_to_steady`; 0 before the first step or for fluid at rest.
+    pub fn change_rate_per_s(&self, state: &FluidState, dt_s: f64) -> f64 {
+        let mut change: f64 = 0.0;
+        let mut umax: f64 = 0.0;
+        for a in 0..3 {
+            for (new, old) in state.velocity(a).iter().zip(&self.work.u_n[a]) {
+                change = change.max((new - old).abs());
+                umax = umax.max(new.abs());
+            }
+        }
+        if umax > 0.0 && dt_s > 0.0 { change / (dt_s * umax) } else { 0.0 }
+    }
+
     /// Net aperture-weighted outflow of each cell (m/s; times h^2 it is m^3/s) into `out`.
     fn net_outflow(comps: &[Component; 3], n: [usize; 3], state: &FluidState, out: &mut [f64]) {
         let (nx, ny) = (n[0], n[1]);

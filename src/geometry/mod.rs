@@ -30,7 +30,7 @@ pub mod export;
 pub mod mesh;
 pub mod rig;
 pub mod sdf;
-mod sections;
+pub(crate) mod sections;
 pub mod voxel;
 
 use std::path::Path;

@@ -10,15 +10,15 @@ use super::voxel::{NO_PATCH, Voxels};
 use super::{GeometryError, PatchKind};
 
 /// One section: cell colours on a regular 2-D grid, horizontal and vertical axes.
-struct Section {
-    title: String,
-    h_label: &'static str,
-    v_label: &'static str,
-    h_range_mm: (f64, f64),
-    v_range_mm: (f64, f64),
-    cell_mm: f64,
+pub(crate) struct Section {
+    pub(crate) title: String,
+    pub(crate) h_label: &'static str,
+    pub(crate) v_label: &'static str,
+    pub(crate) h_range_mm: (f64, f64),
+    pub(crate) v_range_mm: (f64, f64),
+    pub(crate) cell_mm: f64,
     /// (column, row, colour)
-    cells: Vec<(usize, usize, RGBColor)>,
+    pub(crate) cells: Vec<(usize, usize, RGBColor)>,
 }
 
 fn colour(v: &Voxels, c: usize, boundary_patch: Option<u16>) -> RGBColor {
@@ -77,6 +77,20 @@ pub(crate) fn write_sections_png(v: &Voxels, path: &Path) -> Result<(), Geometry
             h_range_mm: range(0, nx), v_range_mm: range(2, nz), cell_mm: mm(h), cells: plane(nx, nz, &|i, k| (i, j0, k)) },
     ];
 
+    let lines = [
+        (RGBColor(255, 255, 255), "fluid (fraction 1)".to_string()),
+        (RGBColor(60, 60, 60), "solid (fraction 0); greys: cut cells".to_string()),
+        (RGBColor(30, 170, 60), "inlet patch".to_string()),
+        (RGBColor(210, 40, 40), "outlet patch".to_string()),
+    ];
+    let info = format!("grid {} x {} x {}, h = {} mm", nx, ny, nz, mm(h));
+    render_sections(path, &sections, &lines, &info)
+}
+
+/// Draws three sections (two on the left, one top right) and a legend of colour swatches with
+/// their text and one line of `info` below it (bottom right) into a 1600 x 1000 PNG. Shared by
+/// the geometry sections and the fluid fields (`sim::fluid_sections`).
+pub(crate) fn render_sections(path: &Path, sections: &[Section], lines: &[(RGBColor, String)], info: &str) -> Result<(), GeometryError> {
     crate::io::plot::ensure_fonts();
     let err = |e: String| GeometryError::Png { file: path.display().to_string(), problem: e };
     let root = BitMapBackend::new(path, (1600, 1000)).into_drawing_area();
@@ -84,7 +98,7 @@ pub(crate) fn write_sections_png(v: &Voxels, path: &Path) -> Result<(), Geometry
     let (left, right) = root.split_horizontally(1100);
     let (a, b) = left.split_vertically(500);
     let (c, legend) = right.split_vertically(500);
-    for (area, s) in [a, b, c].iter().zip(&sections) {
+    for (area, s) in [a, b, c].iter().zip(sections.iter()) {
         let mut chart = ChartBuilder::on(area)
             .caption(&s.title, ("sans-serif", 22))
             .margin(12)
@@ -111,20 +125,14 @@ pub(crate) fn write_sections_png(v: &Voxels, path: &Path) -> Result<(), Geometry
             .map_err(|e| err(e.to_string()))?;
     }
     let style = ("sans-serif", 18).into_font();
-    let lines = [
-        (RGBColor(255, 255, 255), "fluid (fraction 1)"),
-        (RGBColor(60, 60, 60), "solid (fraction 0); greys: cut cells"),
-        (RGBColor(30, 170, 60), "inlet patch"),
-        (RGBColor(210, 40, 40), "outlet patch"),
-    ];
     for (n, (col, text)) in lines.iter().enumerate() {
         let y = 40 + 34 * n as i32;
         legend.draw(&Rectangle::new([(30, y), (56, y + 22)], col.filled())).map_err(|e| err(e.to_string()))?;
         legend.draw(&Rectangle::new([(30, y), (56, y + 22)], BLACK)).map_err(|e| err(e.to_string()))?;
-        legend.draw(&Text::new(*text, (66, y + 2), style.clone())).map_err(|e| err(e.to_string()))?;
+        legend.draw(&Text::new(text.as_str(), (66, y + 2), style.clone())).map_err(|e| err(e.to_string()))?;
     }
-    let info = format!("grid {} x {} x {}, h = {} mm", nx, ny, nz, mm(h));
-    legend.draw(&Text::new(info, (30, 40 + 34 * 4 + 10), style.clone())).map_err(|e| err(e.to_string()))?;
+    let below = 40 + 34 * lines.len() as i32 + 10;
+    legend.draw(&Text::new(info, (30, below), style.clone())).map_err(|e| err(e.to_string()))?;
     root.present().map_err(|e| err(e.to_string()))?;
     Ok(())
 }

@@ -1,8 +1,10 @@
 //! Voxelisation: the embedded-boundary data of the Cartesian fluid grid.
 //!
 //! The grid covers the device's domain box with cubic cells of edge `h`, the box rounded up to
-//! whole cells at its max side (the fluid is the body cut by that rounded box; for the rig the
-//! inlet channels and the plenum simply get longer, and the analytic values follow). Indices:
+//! whole cells, half of the rounding on each side of each axis, so that the rig's grid keeps its
+//! symmetry under the 180° rotation about the pipe axis (the fluid is the body cut by that
+//! rounded box; for the rig the inlet channels and the plenum simply get longer, and the
+//! analytic values follow). Indices:
 //!
 //! ```text
 //!   cell (i,j,k)            i + nx (j + ny k)              centre  o + h (i+½, j+½, k+½)
@@ -195,7 +197,14 @@ pub fn square_open_fraction(t: [f64; 2], d_f: f64, h: f64) -> f64 {
 pub(crate) fn voxelise(device: &Device, h: f64) -> Voxels {
     let ext = device.domain.extent();
     let dims: [usize; 3] = std::array::from_fn(|i| ((ext[i] / h) - 1e-9).ceil().max(1.0) as usize);
-    let origin = device.domain.min;
+    // The rounding is shared by both sides of each axis, so a box symmetric about a plane (the
+    // rig about x = 0 and z = 0) keeps a grid symmetric about it.
+    // A box of whole cells (to round-off) keeps its corner exactly.
+    let excess = Vec3::from_fn(|i, _| {
+        let e = dims[i] as f64 * h - ext[i];
+        if e > 1e-9 * h { e } else { 0.0 }
+    });
+    let origin = device.domain.min - 0.5 * excess;
     let grid = Aabb::new(origin, origin + Vec3::new(dims[0] as f64, dims[1] as f64, dims[2] as f64) * h);
     let [nx, ny, nz] = dims;
     let fluid_d = |p: &Vec3| device.fluid_in(p, &grid).distance_m;

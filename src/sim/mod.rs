@@ -7,12 +7,15 @@
 
 pub mod dem_scene;
 pub mod dem_walls;
+pub mod fluid_scene;
+mod fluid_sections;
 
 use std::fmt;
 
 use crate::case::{Case, CouplingMode};
 pub use dem_scene::{DemInterval, DemScene, DemSetup};
 pub use dem_walls::DeviceWalls;
+pub use fluid_scene::{FluidObservation, FluidScene};
 
 /// The stages of one step, in order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -53,11 +56,10 @@ impl Stage {
     /// them.
     pub fn availability(self) -> Availability {
         match self {
-            // Dem runs in DEM-only scenes (a coupled scene also needs Fluid and the couplings,
-            // which are refused by name); Publish: the sinks a build lacks (ROS 2, rerun) are
-            // refused by `SinkSet::from_case`.
-            Stage::Drive | Stage::Observe | Stage::Dem | Stage::Publish => Availability::Implemented,
-            Stage::Fluid => Availability::Missing("the fluid solver (RANS k-omega SST) is not implemented yet"),
+            // Dem runs in DEM-only scenes, Fluid in fluid-only scenes (a coupled scene also needs
+            // the couplings, which are refused by name); Publish: the sinks a build lacks (ROS 2,
+            // rerun) are refused by `SinkSet::from_case`.
+            Stage::Drive | Stage::Observe | Stage::Dem | Stage::Fluid | Stage::Publish => Availability::Implemented,
             Stage::CouplingToParticles | Stage::CouplingToFluid => {
                 Availability::Missing("fluid-particle coupling is not implemented yet")
             }
@@ -164,6 +166,11 @@ pub enum SimError {
     /// force, absurd speed: the message names the particle, its position and the time).
     #[error("DEM: {0}")]
     Dem(String),
+    /// A fluid failure: set-up (grid, patches, fidelity) or a step (a non-finite field: the
+    /// message names the field, the cell and its position, and the time; a steady run that did
+    /// not converge).
+    #[error("fluid: {0}")]
+    Fluid(String),
 }
 
 /// What the drive and observe stages know at the current time.
@@ -189,8 +196,9 @@ pub struct Observed {
 ///
 /// Only the stages that exist in this build can be scheduled: [`Simulation::new`] refuses a case
 /// whose [`Schedule`] holds a missing one. Today that leaves the drive-only scene (fluid,
-/// carriers and fines off; the device is the lumped model dp = (R Q)^2 (+ I dQ/dt)) and the
-/// DEM-only scene (fluid and fines off, carriers on: [`DemScene`]).
+/// carriers and fines off; the device is the lumped model dp = (R Q)^2 (+ I dQ/dt)), the
+/// DEM-only scene (fluid and fines off, carriers on: [`DemScene`]) and the fluid-only scene
+/// (carriers and fines off: [`FluidScene`]).
 pub struct Simulation {
     case: Case,
     base_dir: std::path::PathBuf,
@@ -198,6 +206,8 @@ pub struct Simulation {
     drive: crate::profile::Drive,
     /// The carriers, once [`Simulation::run`] has built their bed.
     pub dem: Option<DemScene>,
+    /// The air flow of a fluid-only scene, built by [`Simulation::new`].
+    pub fluid: Option<FluidScene>,
     pub clock: Clock,
     pub state: DriveState,
     pub observed: Observed,
@@ -213,18 +223,21 @@ impl Simulation {
         }
         let mut drive = crate::profile::build(&case.drive, base_dir)?;
         drive.extend_horizon(case.case.end_time_s);
+        let fluid = if schedule.stages.contains(&Stage::Fluid) { Some(FluidScene::new(case, base_dir)?) } else { None };
         let mut sim = Self {
             case: case.clone(),
             base_dir: base_dir.to_path_buf(),
             schedule,
             drive,
             dem: None,
+            fluid,
             clock: Clock::default(),
             state: DriveState::default(),
             observed: Observed::default(),
             timers: StageTimers::default(),
         };
         sim.drive_stage();
+        sim.measure_fluid();
         sim.observe_stage(0.0, DriveState::default());
         Ok(sim)
     }
@@ -246,6 +259,11 @@ impl Simulation {
                     self.drive_stage();
                     Ok(())
                 }
+                Stage::Fluid => match self.fluid.as_mut() {
+                    Some(fluid) => fluid.advance_to(self.clock.time_s),
+                    None => Err(SimError::Fluid("the fluid stage ran without a fluid scene".into())),
+                }
+                .map(|()| self.measure_fluid()),
                 Stage::Dem => match self.dem.as_mut() {
                     Some(dem) => dem.advance_to(self.clock.time_s),
                     None => Err(SimError::Dem("the DEM stage ran before its bed was built".into())),
@@ -282,6 +300,16 @@ impl Simulation {
         }
     }
 
+    /// With a fluid, the pressure drop and flow rate are the fluid's measured values (the paper's
+    /// measurement: area-averaged inlet minus outlet pressure, outlet flux), not the lumped model's.
+    fn measure_fluid(&mut self) {
+        if let Some(fluid) = self.fluid.as_mut() {
+            let o = fluid.observe();
+            self.state.pressure_drop_pa = o.pressure_drop_pa;
+            self.state.flow_rate_m3_s = o.flow_rate_m3_s;
+        }
+    }
+
     /// Stage 7: integrals and extremes of the drive.
     fn observe_stage(&mut self, dt_s: f64, before: DriveState) {
         let o = &mut self.observed;
@@ -314,6 +342,9 @@ impl Simulation {
         if self.schedule.stages.contains(&Stage::Dem) {
             c.extend(Self::DEM_SERIES_COLUMNS);
         }
+        if self.schedule.stages.contains(&Stage::Fluid) {
+            c.extend(FluidScene::SERIES_COLUMNS);
+        }
         c
     }
 
@@ -338,6 +369,9 @@ impl Simulation {
                 i.particle_wall_mean_speed_m_s,
                 0.5 * dem.last_step.max_overlap_ratio,
             ]);
+        }
+        if let Some(fluid) = &self.fluid {
+            row.extend(fluid.series_row());
         }
         row
     }
@@ -394,6 +428,10 @@ impl Simulation {
             dem_summary(dem, summary);
             steps.push(("dem", dem.run_steps));
         }
+        if let Some(fluid) = &self.fluid {
+            fluid.fill_summary(summary);
+            steps.push(("fluid", fluid.steps));
+        }
         summary.finish(self.clock.time_s, wall.elapsed().as_secs_f64(), &steps);
     }
 
@@ -415,6 +453,9 @@ impl Simulation {
         }
         let columns = self.series_columns();
         let mut series = crate::io::SeriesWriter::create(&out.file("series.csv"), &columns)?;
+        if let Some(fluid) = &self.fluid {
+            fluid.check_finite()?;
+        }
         let first = self.series_row();
         series.write_row(&first)?;
         let mut protector_announced = false;
@@ -426,7 +467,18 @@ impl Simulation {
             self.step(t_next - self.clock.time_s)?;
             let row = self.series_row();
             series.write_row(&row)?;
-            self.publish(sinks, wall, &mut protector_announced, k == n);
+            // A steady fluid stops at convergence (its last row is the converged state).
+            let last = k == n || self.fluid.as_ref().is_some_and(FluidScene::converged);
+            if let Some(fluid) = self.fluid.as_mut() {
+                fluid.write_sections_if_due(&out.path, last)?;
+            }
+            self.publish(sinks, wall, &mut protector_announced, last);
+            if last {
+                break;
+            }
+        }
+        if let Some(fluid) = &self.fluid {
+            fluid.check_steady()?;
         }
         if let Some(dem) = &self.dem {
             crate::io::bed::write_bed_csv(&out.file("particles.csv"), &dem.bed()).map_err(|e| SimError::Dem(e.to_string()))?;

@@ -1,0 +1,244 @@
+//! The fluid-only scene through `dpisim run` (issue 3: the verified solver wired into the run),
+//! on a shortened test rig (`cases`-style TOML written here: 8 mm pipe, 12 x 12 x 4 mm plenum,
+//! 0.5 mm cells, 43,008 cells of which 15,536 fluid), laminar, a few dozen steps each.
+//!
+//! Laws and contracts, each with its tolerance and how it fails:
+//! - flow-rate driving imposes Q on the outlet faces: the measured outlet flux equals Q to 1e-9
+//!   (round-off of a sum over 576 faces; fails if the outlet speed is not Q / A_out, e.g. an
+//!   aperture missed in A_out), and what enters through the inlets leaves through the outlet to
+//!   1e-6 of Q (the projection leaves a net outflow at the Poisson tolerance, 1e-6 relative);
+//!   the pressure drop is positive (air is drawn from the ambient inlets);
+//! - pressure driving: the measured pressure drop (area-averaged inlet minus outlet pressure)
+//!   is the profile's to 1e-9 (the patches carry the prescribed values), the flow rate is
+//!   positive, inflow = outflow to 1e-6;
+//! - the output contract (DESIGN.md §6): the series.csv columns named in the issue, every value
+//!   finite, summary.json with the fluid keys, the five section PNGs;
+//! - the first step from rest is capped at `courant_max h / sqrt(2 dp / rho)` (Bernoulli speed
+//!   of the drive), here ~70× below `fluid.dt_max_s = 1e-3`: the test fails if the cap is
+//!   removed (the first step would then be 1e-3 s, and the speed after it absurd); the speed
+//!   stays below 3 sqrt(2 dp / rho) (the same bound as `rig_flow`'s start-up test);
+//! - a non-finite field stops the run naming the field, the cell with its (x, y, z) in mm and the
+//!   time, before any row holding it is written; summary.json says `failed` with the error.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use dpisim::sim::{FluidScene, Simulation};
+
+const SHORT_RIG: &str = r#"
+[case]
+name = "short_rig_fluid"
+end_time_s = 0.001
+
+[geometry]
+source = "test_rig"
+cell_size_mm = 0.5
+
+[geometry.rig]
+pipe_outlet_y_mm = 14.0
+plenum_width_mm = 12.0
+plenum_depth_mm = 12.0
+plenum_length_mm = 4.0
+inlet_length_mm = 8.0
+
+[fluid]
+turbulence = "laminar"
+dt_max_s = 2e-5
+
+[carriers]
+enabled = false
+
+[fines]
+enabled = false
+
+[output]
+interval_s = 0.00025
+section_interval_s = 0.001
+"#;
+
+const FLOW_2LPM: [&str; 8] = [
+    "--set",
+    "drive.mode=flow",
+    "--set",
+    "drive.profile.kind=constant",
+    "--set",
+    "drive.profile.quantity=flow_rate",
+    "--set",
+    "drive.profile.value_lpm=2.0",
+];
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("fluid_scene").join(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("scratch dir");
+    dir
+}
+
+/// Writes the short-rig case into `dir` and returns its path.
+fn short_case(dir: &Path) -> PathBuf {
+    let path = dir.join("short_rig.toml");
+    std::fs::write(&path, SHORT_RIG).expect("case written");
+    path
+}
+
+fn dpisim(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_dpisim")).args(args).output().expect("the dpisim binary runs")
+}
+
+fn run_short(name: &str, extra: &[&str]) -> (PathBuf, Output) {
+    let dir = scratch(name);
+    let case = short_case(&dir);
+    let out = dir.join("out");
+    let mut args = vec!["run", case.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let o = dpisim(&args);
+    (out, o)
+}
+
+/// series.csv as (header, rows).
+fn series(dir: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
+    let mut r = csv::Reader::from_path(dir.join("series.csv")).expect("series.csv");
+    let header = r.headers().expect("header").iter().map(String::from).collect();
+    let rows = r
+        .records()
+        .map(|rec| rec.expect("row").iter().map(|v| v.parse::<f64>().unwrap_or_else(|_| panic!("not a number: {v}"))).collect())
+        .collect();
+    (header, rows)
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).expect("summary.json")).expect("JSON")
+}
+
+fn column(header: &[String], name: &str) -> usize {
+    header.iter().position(|h| h == name).unwrap_or_else(|| panic!("no column {name} in {header:?}"))
+}
+
+const FLUID_COLUMNS: [&str; 13] = [
+    "pressure_drop_pa",
+    "flow_rate_lpm",
+    "inlet_flow_rate_lpm",
+    "max_velocity_m_s",
+    "mach_number",
+    "fluid_courant",
+    "fluid_dt_s",
+    "y_plus_min",
+    "y_plus_max",
+    "turbulent_kinetic_energy_m2_s2",
+    "steady_residual_per_s",
+    "fluid_steps",
+    "fluid_pressure_iterations_per_step",
+];
+
+#[test]
+fn flow_driven_run_imposes_the_flow_rate_and_writes_the_contract_outputs() {
+    let (out, o) = run_short("flow", &FLOW_2LPM);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (header, rows) = series(&out);
+    for c in FLUID_COLUMNS {
+        column(&header, c);
+    }
+    assert_eq!(rows.len(), 5, "rows at 0, 0.25, 0.5, 0.75, 1 ms");
+    assert!(rows.iter().flatten().all(|v| v.is_finite()), "a non-finite value in series.csv");
+    let (dp, q, q_in) = (column(&header, "pressure_drop_pa"), column(&header, "flow_rate_lpm"), column(&header, "inlet_flow_rate_lpm"));
+    for row in &rows[1..] {
+        assert!((row[q] - 2.0).abs() <= 1e-9 * 2.0, "outlet flow {} L/min, imposed 2", row[q]);
+        assert!((row[q_in] - row[q]).abs() <= 1e-6 * 2.0, "inflow {} vs outflow {} L/min", row[q_in], row[q]);
+        assert!(row[dp] > 0.0, "pressure drop {} Pa at t = {}", row[dp], row[0]);
+        assert!(row[column(&header, "fluid_steps")] > 0.0);
+        assert!(row[column(&header, "max_velocity_m_s")] > 2.0 / 6e4 / 12e-6 * 0.5, "max speed below half the mean inlet speed");
+    }
+    let s = summary(&out);
+    assert_eq!(s["status"], "completed");
+    assert_eq!(s["fluid_drive_mode"], "flow");
+    for key in ["final_pressure_drop_pa", "final_flow_rate_lpm", "final_max_velocity_m_s", "final_mach_number", "peak_mach_number",
+        "fluid_cell_steps_per_second", "fluid_steps", "final_y_plus_max"] {
+        assert!(s[key].as_f64().is_some_and(f64::is_finite), "summary {key} = {}", s[key]);
+    }
+    assert_eq!(s["mach_warning"], false);
+    for field in ["speed", "axial", "tangential", "radial", "pressure"] {
+        let png = out.join("sections").join(format!("t0001.0000ms_{field}.png"));
+        assert!(png.is_file(), "{} missing", png.display());
+    }
+    println!("flow-driven short rig: dp {:.4} Pa at 2 L/min, {} fluid steps, {:.0} cell-steps/s",
+        rows[4][dp], s["fluid_steps"], s["fluid_cell_steps_per_second"].as_f64().unwrap());
+}
+
+#[test]
+fn pressure_driven_run_measures_the_imposed_drop_and_caps_the_first_step() {
+    let dp_pa = 20.0;
+    let (out, o) = run_short(
+        "pressure",
+        &[
+            "--set",
+            "drive.mode=pressure",
+            "--set",
+            "drive.profile.kind=constant",
+            "--set",
+            "drive.profile.quantity=pressure_drop",
+            "--set",
+            "drive.profile.value_kpa=0.02",
+            "--set",
+            "fluid.dt_max_s=1e-3",
+            "--set",
+            "output.section_interval_s=0",
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (header, rows) = series(&out);
+    assert!(rows.iter().flatten().all(|v| v.is_finite()));
+    let (dp, q, q_in) = (column(&header, "pressure_drop_pa"), column(&header, "flow_rate_lpm"), column(&header, "inlet_flow_rate_lpm"));
+    for row in &rows[1..] {
+        assert!((row[dp] - dp_pa).abs() <= 1e-9 * dp_pa, "measured dp {} Pa, imposed {dp_pa}", row[dp]);
+        assert!(row[q] > 0.0, "flow rate {} L/min", row[q]);
+        assert!((row[q_in] - row[q]).abs() <= 1e-6 * row[q], "inflow {} vs outflow {}", row[q_in], row[q]);
+    }
+    let s = summary(&out);
+    let u_ref = (2.0 * dp_pa / 1.16f64).sqrt();
+    let cap = 0.5 * 0.5e-3 / u_ref;
+    let first = s["fluid_first_dt_s"].as_f64().expect("first dt");
+    assert!(first <= cap * (1.0 + 1e-12) && first >= 0.5 * cap, "first dt {first:e} s, cap {cap:e} s");
+    let v = s["peak_max_velocity_m_s"].as_f64().unwrap();
+    assert!(v < 3.0 * u_ref, "peak speed {v} m/s above 3 sqrt(2 dp / rho) = {}", 3.0 * u_ref);
+    assert!(!out.join("sections").exists(), "section_interval_s = 0 writes no sections");
+    println!("pressure-driven short rig: Q {:.4} L/min at {dp_pa} Pa; first dt {first:.3e} s (cap {cap:.3e}); peak speed {v:.3} m/s",
+        rows.last().unwrap()[q]);
+}
+
+/// Loads the short-rig case with the flow drive, through the library.
+fn loaded_short(dir: &Path) -> dpisim::case::LoadedCase {
+    let overrides: Vec<String> = FLOW_2LPM.chunks(2).map(|p| p[1].to_string()).collect();
+    dpisim::case::load(&short_case(dir), &overrides).expect("case loads")
+}
+
+#[test]
+fn non_finite_field_stops_the_run_naming_field_cell_and_time() {
+    let dir = scratch("nan");
+    let loaded = loaded_short(&dir);
+    // Mid-run: a NaN appearing in the velocity of an active face is caught by the next step.
+    let mut scene = FluidScene::new(&loaded.case, &loaded.base_dir).expect("scene");
+    scene.advance_to(1e-4).expect("first steps");
+    let f = (0..scene.state.u_face_x.len()).find(|f| scene.solver.is_active_face(0, *f) && scene.state.u_face_x[*f].abs() > 0.0).unwrap();
+    scene.state.u_face_x[f] = f64::NAN;
+    let mid_run = scene.advance_to(2e-4).expect_err("NaN not caught").to_string();
+    let err = &mid_run;
+    for needle in ["non-finite u_face_x", "x = ", "y = ", "z = ", " mm", "t = 1.000000e-4 s"] {
+        assert!(err.contains(needle), "'{needle}' not in: {err}");
+    }
+    // At the start of a run: nothing with the NaN is written; summary.json says failed.
+    let out = dpisim::io::OutputDir::create(&dir.join("out")).unwrap();
+    let mut sim = Simulation::new(&loaded.case, &loaded.base_dir).expect("simulation");
+    let fluid = sim.fluid.as_mut().expect("a fluid scene");
+    let c = (0..fluid.state.p_cell_pa.len()).find(|c| fluid.solver.domain().fluid_fraction_cell[*c] == 1.0).unwrap();
+    fluid.state.p_cell_pa[c] = f64::INFINITY;
+    let err = sim.run(&out).expect_err("inf not caught").to_string();
+    assert!(err.contains("non-finite p_cell_pa") && err.contains("t = 0.000000e0 s"), "{err}");
+    let series_text = std::fs::read_to_string(out.file("series.csv")).unwrap();
+    assert_eq!(series_text.lines().count(), 1, "only the header: {series_text}");
+    let s = summary(&out.path);
+    assert_eq!(s["status"], "failed");
+    assert!(s["error"].as_str().unwrap().contains("p_cell_pa"), "{}", s["error"]);
+    let text = std::fs::read_to_string(out.file("summary.json")).unwrap();
+    assert!(!text.contains("NaN"), "{text}");
+    println!("mid-run: {mid_run}\nat the start: {err}");
+}
