@@ -242,3 +242,44 @@ fn non_finite_field_stops_the_run_naming_field_cell_and_time() {
     assert!(!text.contains("NaN"), "{text}");
     println!("mid-run: {mid_run}\nat the start: {err}");
 }
+
+/// Law: steady mode is the transient step as pseudo-time, with a looser pressure solve
+/// (`fluid.steady_pressure_tolerance` = 1e-3 against 1e-10 here) and a stop on the residual; its
+/// converged state must be the transient run's long-time limit. On a viscous short rig (air
+/// viscosity x 100, 1 mm cells, 2 mm inlets, 2 L/min: inlet Reynolds number ~0.2, a flow that
+/// settles in a few ms) the steady pressure drop at a residual of 0.01 /s matches the transient
+/// one at 20 ms (whose last 2 ms change it by 2.4e-10) to 1e-6 (measured 2.2e-8; at the default
+/// residual of 1 /s, 6.8e-6). Fails if the loose pressure solve biased the converged state (an
+/// unprojected remnant accumulating in p), if the held drive differed from the transient's, or
+/// if the criterion stopped before the flow settled. A steady run that cannot converge by
+/// `case.end_time_s` fails naming its residual, its rows kept.
+#[test]
+fn steady_mode_converges_to_the_transient_limit() {
+    let viscous = [
+        "--set", "geometry.cell_size_mm=1.0", "--set", "geometry.rig.inlet_width_mm=2.0",
+        "--set", "fluid.viscosity_pa_s=1.827e-3", "--set", "fluid.dt_max_s=1e-3",
+        "--set", "output.interval_s=0.002", "--set", "output.section_interval_s=0",
+    ];
+    let with = |extra: &[&'static str]| -> Vec<&'static str> { FLOW_2LPM.iter().chain(&viscous).chain(extra).copied().collect() };
+    let (steady, o) = run_short("steady", &with(&["--set", "fluid.fidelity=steady", "--set", "fluid.steady_tolerance_per_s=0.01",
+        "--set", "case.end_time_s=0.2"]));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (transient, o) = run_short("transient", &with(&["--set", "fluid.pressure_tolerance=1e-10", "--set", "case.end_time_s=0.02"]));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&steady);
+    assert_eq!(s["steady_converged"], true);
+    let dp_steady = s["steady_pressure_drop_pa"].as_f64().unwrap();
+    let dp_transient = summary(&transient)["final_pressure_drop_pa"].as_f64().unwrap();
+    let rel = (dp_steady / dp_transient - 1.0).abs();
+    println!("steady dp {dp_steady:.9} Pa ({} steps, pseudo-time {} s) vs transient {dp_transient:.9} Pa ({} steps): {rel:.2e}",
+        s["fluid_steps"], s["steady_pseudo_time_s"], summary(&transient)["fluid_steps"]);
+    assert!(rel <= 1e-6, "steady {dp_steady} vs transient {dp_transient} Pa: {rel:e}");
+
+    let (failed, o) = run_short("not_steady", &with(&["--set", "fluid.fidelity=steady", "--set", "case.end_time_s=0.001",
+        "--set", "output.interval_s=0.0005"]));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("no steady state by pseudo-time") && err.contains("residual"), "{err}");
+    let (_, rows) = series(&failed);
+    assert_eq!(rows.len(), 3, "the rows at 0, 0.5 and 1 ms are kept");
+    assert_eq!(summary(&failed)["status"], "failed");
+}

@@ -152,7 +152,7 @@ fn fluid_error(e: FluidError, step: u64) -> SimError {
     match e {
         FluidError::NonFinite { field, index, position_m, time_s } => {
             SimError::Fluid(format!(
-                "non-finite {field} at cell ({}, {}, {}), x = {:.3} mm, y = {:.3} mm, z = {:.3} mm, at t = {:.6e} s (fluid step {step}); \
+                "non-finite {field} at (i, j, k) = ({}, {}, {}), x = {:.3} mm, y = {:.3} mm, z = {:.3} mm, at t = {:.6e} s (fluid step {step}); \
                  the run stops here and no value of this step was written",
                 index[0],
                 index[1],
