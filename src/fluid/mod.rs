@@ -1,7 +1,7 @@
 //! Fluid solver: incompressible Navier-Stokes on a staggered Cartesian grid with an embedded
-//! boundary (DESIGN.md §4), with k-omega SST: a library with its verification tests. The
-//! volume-averaged (particle-laden) continuity, the wiring into case files and `dpisim run`, and
-//! the inhaler calibration come later (issue 3).
+//! boundary (DESIGN.md §4), with k-omega SST: a library with its verification tests, run from
+//! case files by the fluid-only scene (`sim::FluidScene`). The volume-averaged (particle-laden)
+//! continuity and the inhaler calibration come later (issue 3).
 //!
 //! - [`domain`]: the grid and the embedded boundary as plain arrays ([`FluidDomain`]): cell fluid
 //!   fractions, face apertures, the signed distance at cell centres, and one patch id per boundary
