@@ -39,7 +39,7 @@
 //!   wall shear `u_tau^2` of the law of the wall (the paper's `nutUSpaldingWallFunction`).
 //!
 //! Not yet: the transpose part of the Reynolds stress in the momentum equation (see `solver`), TVD
-//! advection of k and omega, rayon over the cells (the update is serial), box sides as walls (the
+//! advection of k and omega, box sides as walls (the
 //! wall distance is the SDF of the embedded walls only).
 //!
 //! Verification (`tests/fluid.rs`): homogeneous decay against the exact solution (k to 1.8e-5,
@@ -51,6 +51,7 @@ use serde::{Deserialize, Serialize};
 
 use super::FluidError;
 use super::domain::FluidDomain;
+use super::par::{for_each, for_each_item};
 use super::solver::FluidState;
 
 /// Model constants (Menter 2003) and the law-of-the-wall constants.
@@ -165,9 +166,10 @@ pub struct KOmegaSst {
     k_new: Vec<f64>,
     omega_new: Vec<f64>,
     /// Wall cells: production of k, omega and nu_t from the law of the wall.
-    wall_production: Vec<f64>,
-    wall_omega: Vec<f64>,
-    wall_nu_t: Vec<f64>,
+    wall_values: Vec<WallValues>,
+    /// Scratch of the parallel passes.
+    derived: Vec<Derived>,
+    kw_new: Vec<[f64; 2]>,
     constants: SstConstants,
 }
 
@@ -212,9 +214,9 @@ impl KOmegaSst {
             u_cell: [vec![0.0; cells], vec![0.0; cells], vec![0.0; cells]],
             k_new: vec![0.0; cells],
             omega_new: vec![0.0; cells],
-            wall_production: vec![0.0; cells],
-            wall_omega: vec![0.0; cells],
-            wall_nu_t: vec![0.0; cells],
+            wall_values: vec![WallValues::default(); cells],
+            derived: vec![Derived::default(); cells],
+            kw_new: vec![[0.0; 2]; cells],
             constants,
         })
     }
@@ -229,9 +231,22 @@ impl KOmegaSst {
     pub fn blending_f1(&self) -> &[f64] {
         &self.f1
     }
+}
 
+/// Grid shape and index maps of the cell centres (a copy is handed to the parallel loops).
+#[derive(Clone, Copy)]
+struct Grid {
+    n: [usize; 3],
+    periodic: [bool; 3],
+}
+
+impl Grid {
     fn cell(&self, c: [usize; 3]) -> usize {
         c[0] + self.n[0] * (c[1] + self.n[1] * c[2])
+    }
+
+    fn coords(&self, ci: usize) -> [usize; 3] {
+        [ci % self.n[0], (ci / self.n[0]) % self.n[1], ci / (self.n[0] * self.n[1])]
     }
 
     /// Neighbour of cell c along axis a in direction s (+1/-1): wrapped, or clamped to c.
@@ -253,184 +268,202 @@ impl KOmegaSst {
         d[a] += 1;
         c[0] + d[0] * (c[1] + d[1] * c[2])
     }
+}
 
+/// Per-cell results of the gradient pass: S^2, grad k . grad omega / omega, F1, nu_t.
+#[derive(Clone, Copy, Default)]
+struct Derived {
+    strain2: f64,
+    cross: f64,
+    f1: f64,
+    nu_t: f64,
+}
+
+/// Per-wall-cell results of the law of the wall: production of k, omega, nu_t.
+#[derive(Clone, Copy, Default)]
+struct WallValues {
+    production: f64,
+    omega: f64,
+    nu_t: f64,
+}
+
+impl KOmegaSst {
     /// Advances k and omega by `dt` (s) in the velocity field of `fluid`, with molecular
-    /// kinematic viscosity `nu` (m^2/s), and updates the eddy viscosity.
+    /// kinematic viscosity `nu` (m^2/s), and updates the eddy viscosity. Each pass writes one
+    /// result per cell from read-only inputs (rayon over cells, `par::for_each_item`), so the
+    /// result does not depend on the thread count.
     pub fn update(&mut self, fluid: &FluidState, turb: &mut TurbulenceState, dt: f64, nu: f64) -> Result<(), FluidError> {
         let n = self.n;
         let h = self.h;
         let cells = n[0] * n[1] * n[2];
+        let grid = Grid { n, periodic: self.periodic };
         let cs = self.constants.clone();
         // cell-centre velocities
-        for k in 0..n[2] {
-            for j in 0..n[1] {
-                for i in 0..n[0] {
-                    let c = [i, j, k];
-                    let ci = self.cell(c);
-                    for a in 0..3 {
-                        let mut q = c;
-                        let lo = self.face(a, q);
-                        q[a] += 1;
-                        let hi = self.face(a, q);
-                        let v = fluid.velocity(a);
-                        self.u_cell[a][ci] = 0.5 * (v[lo] + v[hi]);
-                    }
-                }
-            }
+        for a in 0..3 {
+            let v = fluid.velocity(a);
+            for_each(&mut self.u_cell[a], |ci, out| {
+                let mut q = grid.coords(ci);
+                let lo = grid.face(a, q);
+                q[a] += 1;
+                let hi = grid.face(a, q);
+                *out = 0.5 * (v[lo] + v[hi]);
+            });
         }
         // strain rate S^2 = 2 S_ij S_ij, cross-diffusion grad k . grad omega / omega, F1, nu_t
         let (kf, wf) = (&turb.k_cell_m2_s2, &turb.omega_cell_per_s);
-        for k in 0..n[2] {
-            for j in 0..n[1] {
-                for i in 0..n[0] {
-                    let c = [i, j, k];
-                    let ci = self.cell(c);
-                    if !self.fluid[ci] {
-                        self.nu_t[ci] = 0.0;
+        {
+            let (u_cell, is_fluid, wall_distance) = (&self.u_cell, &self.fluid, &self.wall_distance_m);
+            for_each_item(&mut self.derived, |ci, out| {
+                let c = grid.coords(ci);
+                if !is_fluid[ci] {
+                    *out = Derived { nu_t: 0.0, ..*out };
+                    return;
+                }
+                let mut grad = [[0.0; 3]; 3]; // grad[a][b] = d u_a / d x_b
+                let mut gk = [0.0; 3];
+                let mut gw = [0.0; 3];
+                for b in 0..3 {
+                    if n[b] == 1 {
                         continue;
                     }
-                    let mut grad = [[0.0; 3]; 3]; // grad[a][b] = d u_a / d x_b
-                    let mut gk = [0.0; 3];
-                    let mut gw = [0.0; 3];
-                    for b in 0..3 {
-                        if n[b] == 1 {
-                            continue;
-                        }
-                        let (m, p) = (self.nb(c, b, -1), self.nb(c, b, 1));
-                        let span = (p[b] as f64 - m[b] as f64).rem_euclid(n[b] as f64).max(1.0) * h;
-                        let span = if self.periodic[b] && n[b] == 2 { 2.0 * h } else { span };
-                        let (mi, pi) = (self.cell(m), self.cell(p));
-                        for a in 0..3 {
-                            grad[a][b] = if a == b {
-                                let v = fluid.velocity(a);
-                                let mut q = c;
-                                let lo = self.face(a, q);
-                                q[a] += 1;
-                                (v[self.face(a, q)] - v[lo]) / h
-                            } else {
-                                (self.u_cell[a][pi] - self.u_cell[a][mi]) / span
-                            };
-                        }
-                        gk[b] = (kf[pi] - kf[mi]) / span;
-                        gw[b] = (wf[pi] - wf[mi]) / span;
-                    }
-                    let mut s2 = 0.0;
+                    let (m, p) = (grid.nb(c, b, -1), grid.nb(c, b, 1));
+                    let span = (p[b] as f64 - m[b] as f64).rem_euclid(n[b] as f64).max(1.0) * h;
+                    let span = if grid.periodic[b] && n[b] == 2 { 2.0 * h } else { span };
+                    let (mi, pi) = (grid.cell(m), grid.cell(p));
                     for a in 0..3 {
-                        for b in 0..3 {
-                            let sab = 0.5 * (grad[a][b] + grad[b][a]);
-                            s2 += 2.0 * sab * sab;
-                        }
+                        grad[a][b] = if a == b {
+                            let v = fluid.velocity(a);
+                            let mut q = c;
+                            let lo = grid.face(a, q);
+                            q[a] += 1;
+                            (v[grid.face(a, q)] - v[lo]) / h
+                        } else {
+                            (u_cell[a][pi] - u_cell[a][mi]) / span
+                        };
                     }
-                    self.strain2[ci] = s2;
-                    let (kk, ww) = (kf[ci].max(K_MIN), wf[ci].max(OMEGA_MIN));
-                    let dot = gk[0] * gw[0] + gk[1] * gw[1] + gk[2] * gw[2];
-                    self.cross[ci] = dot / ww;
-                    let y = self.wall_distance_m[ci];
-                    let cd = (2.0 * cs.sigma_omega2 * dot / ww).max(1e-10);
-                    let a1 = ((kk.sqrt() / (cs.beta_star * ww * y)).max(500.0 * nu / (y * y * ww)))
-                        .min(4.0 * cs.sigma_omega2 * kk / (cd * y * y));
-                    self.f1[ci] = (a1.powi(4)).tanh();
-                    let a2 = (2.0 * kk.sqrt() / (cs.beta_star * ww * y)).max(500.0 * nu / (y * y * ww));
-                    let f2 = (a2 * a2).tanh();
-                    self.nu_t[ci] = cs.a1 * kk / (cs.a1 * ww).max(s2.sqrt() * f2);
+                    gk[b] = (kf[pi] - kf[mi]) / span;
+                    gw[b] = (wf[pi] - wf[mi]) / span;
                 }
-            }
+                let mut s2 = 0.0;
+                for a in 0..3 {
+                    for b in 0..3 {
+                        let sab = 0.5 * (grad[a][b] + grad[b][a]);
+                        s2 += 2.0 * sab * sab;
+                    }
+                }
+                let (kk, ww) = (kf[ci].max(K_MIN), wf[ci].max(OMEGA_MIN));
+                let dot = gk[0] * gw[0] + gk[1] * gw[1] + gk[2] * gw[2];
+                let y = wall_distance[ci];
+                let cd = (2.0 * cs.sigma_omega2 * dot / ww).max(1e-10);
+                let a1 = ((kk.sqrt() / (cs.beta_star * ww * y)).max(500.0 * nu / (y * y * ww)))
+                    .min(4.0 * cs.sigma_omega2 * kk / (cd * y * y));
+                let a2 = (2.0 * kk.sqrt() / (cs.beta_star * ww * y)).max(500.0 * nu / (y * y * ww));
+                let f2 = (a2 * a2).tanh();
+                *out = Derived { strain2: s2, cross: dot / ww, f1: (a1.powi(4)).tanh(), nu_t: cs.a1 * kk / (cs.a1 * ww).max(s2.sqrt() * f2) };
+            });
+        }
+        for (ci, d) in self.derived.iter().enumerate() {
+            self.strain2[ci] = d.strain2;
+            self.cross[ci] = d.cross;
+            self.f1[ci] = d.f1;
+            self.nu_t[ci] = d.nu_t;
         }
         // wall cells: the law of the wall (Spalding) at the cell-centre speed and distance gives
         // u_tau, the local total viscosity nu Y'(u+), the production tau_w dU/dy nu_t/(nu + nu_t),
         // omega = sqrt(omega_vis^2 + omega_log^2) and the wall-function nu_t = y u_tau^2/|u| - nu
-        for ci in 0..cells {
-            if !self.wall_cell[ci] {
-                continue;
-            }
-            let y = self.wall_distance_m[ci];
-            let speed = (self.u_cell[0][ci].powi(2) + self.u_cell[1][ci].powi(2) + self.u_cell[2][ci].powi(2)).sqrt();
-            let ut = cs.friction_velocity(speed, y, nu);
-            let w_vis = 6.0 * nu / (cs.beta1 * y * y);
-            let w_log = ut / (cs.beta_star.sqrt() * cs.kappa * y);
-            self.wall_omega[ci] = (w_vis * w_vis + w_log * w_log).sqrt();
-            self.wall_nu_t[ci] = if speed > 0.0 { (y * ut * ut / speed - nu).max(0.0) } else { 0.0 };
-            self.wall_production[ci] = if ut > 0.0 {
-                let ku = cs.kappa * speed / ut;
-                let dy_du = 1.0 + (-cs.kappa * cs.log_law_b).exp() * cs.kappa * (ku.exp() - 1.0 - ku - ku * ku / 2.0);
-                let du_dy = ut * ut / (nu * dy_du);
-                ut * ut * du_dy * (dy_du - 1.0) / dy_du
-            } else {
-                0.0
-            };
+        {
+            let (u_cell, wall_cell, wall_distance) = (&self.u_cell, &self.wall_cell, &self.wall_distance_m);
+            for_each_item(&mut self.wall_values, |ci, out| {
+                if !wall_cell[ci] {
+                    return;
+                }
+                let y = wall_distance[ci];
+                let speed = (u_cell[0][ci].powi(2) + u_cell[1][ci].powi(2) + u_cell[2][ci].powi(2)).sqrt();
+                let ut = cs.friction_velocity(speed, y, nu);
+                let w_vis = 6.0 * nu / (cs.beta1 * y * y);
+                let w_log = ut / (cs.beta_star.sqrt() * cs.kappa * y);
+                out.omega = (w_vis * w_vis + w_log * w_log).sqrt();
+                out.nu_t = if speed > 0.0 { (y * ut * ut / speed - nu).max(0.0) } else { 0.0 };
+                out.production = if ut > 0.0 {
+                    let ku = cs.kappa * speed / ut;
+                    let dy_du = 1.0 + (-cs.kappa * cs.log_law_b).exp() * cs.kappa * (ku.exp() - 1.0 - ku - ku * ku / 2.0);
+                    let du_dy = ut * ut / (nu * dy_du);
+                    ut * ut * du_dy * (dy_du - 1.0) / dy_du
+                } else {
+                    0.0
+                };
+            });
         }
         // transport and sources
         let blend = |f1: f64, p1: f64, p2: f64| f1 * p1 + (1.0 - f1) * p2;
-        for k in 0..n[2] {
-            for j in 0..n[1] {
-                for i in 0..n[0] {
-                    let c = [i, j, k];
-                    let ci = self.cell(c);
-                    if !self.fluid[ci] {
-                        self.k_new[ci] = kf[ci];
-                        self.omega_new[ci] = wf[ci];
+        {
+            let (is_fluid, open, f1, nu_t, strain2, cross, wall_cell, wall_values) =
+                (&self.fluid, &self.open, &self.f1, &self.nu_t, &self.strain2, &self.cross, &self.wall_cell, &self.wall_values);
+            for_each_item(&mut self.kw_new, |ci, out| {
+                let c = grid.coords(ci);
+                if !is_fluid[ci] {
+                    *out = [kf[ci], wf[ci]];
+                    return;
+                }
+                let mut tk = 0.0;
+                let mut tw = 0.0;
+                let f1c = f1[ci];
+                for a in 0..3 {
+                    if n[a] == 1 && grid.periodic[a] {
                         continue;
                     }
-                    let mut tk = 0.0;
-                    let mut tw = 0.0;
-                    let f1c = self.f1[ci];
-                    for a in 0..3 {
-                        if n[a] == 1 && self.periodic[a] {
+                    for s in [-1isize, 1] {
+                        let mut q = c;
+                        if s > 0 {
+                            q[a] += 1;
+                        }
+                        let f = grid.face(a, q);
+                        let ap = open[a][f];
+                        if ap == 0.0 {
                             continue;
                         }
-                        for s in [-1isize, 1] {
-                            let mut q = c;
-                            if s > 0 {
-                                q[a] += 1;
-                            }
-                            let f = self.face(a, q);
-                            let ap = self.open[a][f];
-                            if ap == 0.0 {
-                                continue;
-                            }
-                            let nbc = self.nb(c, a, s);
-                            let ni = self.cell(nbc);
-                            if !self.fluid[ni] || ni == ci {
-                                continue;
-                            }
-                            // outward velocity and upwind values
-                            let un = fluid.velocity(a)[f] * s as f64;
-                            let (k_up, w_up) = if un > 0.0 { (kf[ci], wf[ci]) } else { (kf[ni], wf[ni]) };
-                            let f1f = 0.5 * (f1c + self.f1[ni]);
-                            let ntf = 0.5 * (self.nu_t[ci] + self.nu_t[ni]);
-                            let gk = nu + blend(f1f, cs.sigma_k1, cs.sigma_k2) * ntf;
-                            let gw = nu + blend(f1f, cs.sigma_omega1, cs.sigma_omega2) * ntf;
-                            tk += ap * (-un * k_up + gk * (kf[ni] - kf[ci]) / h) / h;
-                            tw += ap * (-un * w_up + gw * (wf[ni] - wf[ci]) / h) / h;
+                        let nbc = grid.nb(c, a, s);
+                        let ni = grid.cell(nbc);
+                        if !is_fluid[ni] || ni == ci {
+                            continue;
                         }
+                        // outward velocity and upwind values
+                        let un = fluid.velocity(a)[f] * s as f64;
+                        let (k_up, w_up) = if un > 0.0 { (kf[ci], wf[ci]) } else { (kf[ni], wf[ni]) };
+                        let f1f = 0.5 * (f1c + f1[ni]);
+                        let ntf = 0.5 * (nu_t[ci] + nu_t[ni]);
+                        let gk = nu + blend(f1f, cs.sigma_k1, cs.sigma_k2) * ntf;
+                        let gw = nu + blend(f1f, cs.sigma_omega1, cs.sigma_omega2) * ntf;
+                        tk += ap * (-un * k_up + gk * (kf[ni] - kf[ci]) / h) / h;
+                        tw += ap * (-un * w_up + gw * (wf[ni] - wf[ci]) / h) / h;
                     }
-                    let (kk, ww) = (kf[ci].max(K_MIN), wf[ci].max(OMEGA_MIN));
-                    let nut = self.nu_t[ci];
-                    let s2 = self.strain2[ci];
-                    let prod = if self.wall_cell[ci] {
-                        self.wall_production[ci]
-                    } else {
-                        (nut * s2).min(10.0 * cs.beta_star * kk * ww)
-                    };
-                    let gamma = blend(f1c, cs.gamma1(), cs.gamma2());
-                    let beta = blend(f1c, cs.beta1, cs.beta2);
-                    let prod_w = if nut > 0.0 { gamma * prod / nut } else { gamma * s2 };
-                    let cdw = 2.0 * (1.0 - f1c) * cs.sigma_omega2 * self.cross[ci];
-                    self.k_new[ci] = ((kf[ci] + dt * (tk + prod)) / (1.0 + dt * cs.beta_star * ww)).max(K_MIN);
-                    let (src, sink) = if cdw >= 0.0 { (cdw, 0.0) } else { (0.0, -cdw / ww) };
-                    self.omega_new[ci] = ((wf[ci] + dt * (tw + prod_w + src)) / (1.0 + dt * (beta * ww + sink))).max(OMEGA_MIN);
                 }
-            }
+                let (kk, ww) = (kf[ci].max(K_MIN), wf[ci].max(OMEGA_MIN));
+                let nut = nu_t[ci];
+                let s2 = strain2[ci];
+                let prod = if wall_cell[ci] { wall_values[ci].production } else { (nut * s2).min(10.0 * cs.beta_star * kk * ww) };
+                let gamma = blend(f1c, cs.gamma1(), cs.gamma2());
+                let beta = blend(f1c, cs.beta1, cs.beta2);
+                let prod_w = if nut > 0.0 { gamma * prod / nut } else { gamma * s2 };
+                let cdw = 2.0 * (1.0 - f1c) * cs.sigma_omega2 * cross[ci];
+                let k_new = ((kf[ci] + dt * (tk + prod)) / (1.0 + dt * cs.beta_star * ww)).max(K_MIN);
+                let (src, sink) = if cdw >= 0.0 { (cdw, 0.0) } else { (0.0, -cdw / ww) };
+                let omega_new = ((wf[ci] + dt * (tw + prod_w + src)) / (1.0 + dt * (beta * ww + sink))).max(OMEGA_MIN);
+                *out = [k_new, omega_new];
+            });
         }
         for ci in 0..cells {
+            let [k_new, omega_new] = self.kw_new[ci];
+            self.k_new[ci] = k_new;
+            self.omega_new[ci] = omega_new;
             if self.wall_cell[ci] {
-                self.omega_new[ci] = self.wall_omega[ci];
-                self.nu_t[ci] = self.wall_nu_t[ci];
+                self.omega_new[ci] = self.wall_values[ci].omega;
+                self.nu_t[ci] = self.wall_values[ci].nu_t;
             }
         }
         for ci in 0..cells {
             if !(self.k_new[ci].is_finite() && self.omega_new[ci].is_finite() && self.nu_t[ci].is_finite()) {
-                let c = [ci % n[0], (ci / n[0]) % n[1], ci / (n[0] * n[1])];
+                let c = grid.coords(ci);
                 let field = if !self.k_new[ci].is_finite() { "k_cell_m2_s2" } else { "omega_cell_per_s" };
                 let x = |a: usize| self.origin_m[a] + (c[a] as f64 + 0.5) * h;
                 return Err(FluidError::NonFinite { field, index: c, position_m: [x(0), x(1), x(2)], time_s: fluid.time_s });

@@ -657,7 +657,7 @@ impl FluidScene {
         }
     }
 
-    /// Cell-centre velocity of cell `c` (linear index).
+    /// Cell-centre velocity of cell `c = (i, j, k)` (m/s).
     pub(crate) fn cell_velocity(&self, c: [usize; 3]) -> Vec3 {
         self.solver.cell_velocity_m_s(&self.state, c)
     }
