@@ -1,4 +1,4 @@
-//! The `dpisim` command line (DESIGN.md §6): check, run, geometry, profile.
+//! The `dpisim` command line (DESIGN.md §6): check, run, geometry, profile, feed.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -73,6 +73,49 @@ enum Command {
         #[arg(long, default_value_t = 15)]
         rows: usize,
     },
+    /// Publish a profile as live input samples in real time, as a test bench would.
+    Feed(FeedArgs),
+}
+
+/// `dpisim feed`: the profile is a case file (its [drive]), a profile CSV, or a patient preset
+/// (healthy_adult, asthma, copd, child).
+#[derive(Args)]
+struct FeedArgs {
+    /// Case file (.toml), profile CSV (.csv) or patient preset name.
+    profile: String,
+    /// Override a value of a case file (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+    /// Publish on zenoh (the only transport in this build).
+    #[arg(long)]
+    zenoh: bool,
+    /// The key (default dpisim/<run>/input/<quantity>).
+    #[arg(long)]
+    key: Option<String>,
+    /// The <run> of the default key (default: the case name, else "live").
+    #[arg(long)]
+    run: Option<String>,
+    /// flow_rate (L/min) or pressure_drop (Pa); default: the profile's own quantity.
+    #[arg(long, value_parser = ["flow_rate", "pressure_drop"])]
+    quantity: Option<String>,
+    /// Profile seconds per wall second (1 = real time).
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    /// Samples per second of profile time.
+    #[arg(long, default_value_t = 1000.0)]
+    rate_hz: f64,
+    /// Profile seconds to publish (default: the case's end time, else the profile's length).
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable).
+    #[arg(long = "endpoint", value_name = "ENDPOINT")]
+    connect: Vec<String>,
+    /// Endpoint to listen on (repeatable; default none).
+    #[arg(long = "listen", value_name = "ENDPOINT")]
+    listen: Vec<String>,
+    /// Seconds to wait for a subscriber before the first sample.
+    #[arg(long, default_value_t = 10.0)]
+    wait_s: f64,
 }
 
 fn main() -> ExitCode {
@@ -117,7 +160,94 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             geometry(&load(&case)?, stl.as_ref(), report, png.as_deref())
         }
         Command::Profile { case, png, rows } => profile(&load(&case)?, png.as_deref(), rows),
+        Command::Feed(args) => feed(&args),
     }
+}
+
+/// The drive `dpisim feed` publishes, with the run name and duration a case gives.
+fn feed_drive(args: &FeedArgs) -> Result<(dpisim::profile::Drive, Option<String>, Option<f64>)> {
+    use dpisim::profile::{self, DriveConfig, DriveMode, PatientConfig, PatientPreset, ProfileConfig};
+    let path = Path::new(&args.profile);
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    if ext == "toml" {
+        let loaded = case::load(path, &args.overrides)?;
+        if matches!(loaded.case.drive.profile, ProfileConfig::Live(_)) {
+            anyhow::bail!("{}: drive.profile.kind = \"live\" has no samples to feed; give a case with a profile", path.display());
+        }
+        let drive = profile::build(&loaded.case.drive, &loaded.base_dir)?;
+        return Ok((drive, Some(loaded.case.case.name.clone()), Some(loaded.case.case.end_time_s)));
+    }
+    if !args.overrides.is_empty() {
+        anyhow::bail!("--set applies to a case file only, not to {}", args.profile);
+    }
+    if ext == "csv" {
+        let series = profile::read_csv(path, None)?;
+        let description = format!("time series {}", path.display());
+        return Ok((profile::Drive::new(profile::Profile::Series(series), default_device(), description), None, None));
+    }
+    let preset: PatientPreset = serde_json::from_value(serde_json::Value::String(args.profile.clone())).map_err(|_| {
+        anyhow::anyhow!("{}: expected a case file (.toml), a profile CSV (.csv) or a patient preset (healthy_adult, asthma, copd, child)", args.profile)
+    })?;
+    let cfg = DriveConfig {
+        mode: DriveMode::Flow,
+        profile: ProfileConfig::Patient(PatientConfig { preset, pif_lpm: None, t_peak_s: None, volume_l: None }),
+        ..DriveConfig::default()
+    };
+    Ok((profile::build(&cfg, Path::new("."))?, None, None))
+}
+
+fn default_device() -> dpisim::profile::DeviceModel {
+    let d = dpisim::profile::DeviceConfig::default();
+    dpisim::profile::DeviceModel { resistance_kpa05_min_per_l: d.resistance_kpa05_min_per_l, inertance_pa_s2_per_m3: d.inertance_pa_s2_per_m3 }
+}
+
+/// Publishes a profile as live samples (`io::live::feed`).
+#[cfg(feature = "zenoh")]
+fn feed(args: &FeedArgs) -> Result<ExitCode> {
+    use dpisim::profile::Quantity;
+    if !args.zenoh {
+        anyhow::bail!("dpisim feed: choose a transport: --zenoh (the only one in this build)");
+    }
+    for (name, v) in [("--speed", args.speed), ("--rate-hz", args.rate_hz), ("--wait-s", args.wait_s + 1.0)] {
+        if !(v.is_finite() && v > 0.0) {
+            anyhow::bail!("{name}: expected a finite value > 0, found {v}");
+        }
+    }
+    let (drive, case_name, case_end_s) = feed_drive(args)?;
+    let quantity = match args.quantity.as_deref() {
+        Some("flow_rate") => Quantity::FlowRate,
+        Some(_) => Quantity::PressureDrop,
+        None => drive.native_quantity(),
+    };
+    let duration_s = args.duration_s.or(case_end_s).unwrap_or_else(|| drive.suggested_duration_s());
+    if !(duration_s.is_finite() && duration_s > 0.0) {
+        anyhow::bail!("--duration-s: expected a finite value > 0, found {duration_s}");
+    }
+    let topic = if quantity == Quantity::FlowRate { "flow_rate" } else { "pressure_drop" };
+    let run = args.run.clone().or(case_name).unwrap_or_else(|| "live".into());
+    let key = args.key.clone().unwrap_or_else(|| format!("dpisim/{run}/input/{topic}"));
+    let opts = dpisim::io::live::feed::FeedOptions {
+        key: key.clone(),
+        quantity,
+        speed: args.speed,
+        rate_hz: args.rate_hz,
+        duration_s,
+        session: dpisim::case::ZenohConfig { enabled: true, listen: args.listen.clone(), connect: args.connect.clone(), multicast_scouting: false },
+        wait_for_subscriber: std::time::Duration::from_secs_f64(args.wait_s.max(0.0)),
+    };
+    eprintln!("dpisim feed: {} as {} on {key}, {duration_s} s at {} Hz, speed {}", drive.description(), quantity.name(), args.rate_hz, args.speed);
+    let report = dpisim::io::live::feed::feed(&drive, &opts)?;
+    if !report.subscriber_matched {
+        eprintln!("dpisim feed: warning: no subscriber matched {key} within {} s; the samples went out to nobody", args.wait_s);
+    }
+    let json = serde_json::json!({ "key": key, "samples": report.samples, "wall_time_s": report.wall_time_s, "subscriber_matched": report.subscriber_matched });
+    println!("{json}");
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(not(feature = "zenoh"))]
+fn feed(_args: &FeedArgs) -> Result<ExitCode> {
+    anyhow::bail!("dpisim feed: not in this build (built without the `zenoh` cargo feature)")
 }
 
 fn load(args: &CaseArgs) -> Result<LoadedCase> {
@@ -149,6 +279,9 @@ fn run(loaded: &LoadedCase, out: Option<&Path>) -> Result<ExitCode> {
 /// Prints the drive over time (both quantities, the other one through the device model), the
 /// dose-protector trigger time, and plots it.
 fn profile(loaded: &LoadedCase, png: Option<&Path>, rows: usize) -> Result<ExitCode> {
+    if matches!(loaded.case.drive.profile, dpisim::profile::ProfileConfig::Live(_)) {
+        anyhow::bail!("{}: drive.profile.kind = \"live\": the profile arrives while the run goes; nothing to tabulate", loaded.path.display());
+    }
     let drive = dpisim::profile::build(&loaded.case.drive, &loaded.base_dir)?;
     let t_end = drive.suggested_duration_s();
     let threshold_pa = loaded.case.dose_protector.trigger_pressure_drop_pa;

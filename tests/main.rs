@@ -11,3 +11,6 @@ mod rig_flow;
 // Real peers (a Python eclipse-zenoh subscriber); needs the `zenoh` feature (on by default).
 #[cfg(feature = "zenoh")]
 mod stream;
+// Live input, `dpisim feed`, control (a Python eclipse-zenoh bench); needs the `zenoh` feature.
+#[cfg(feature = "zenoh")]
+mod live;

@@ -14,6 +14,8 @@ src/io/sinks/zenoh.rs and src/io/sinks/cdr.rs decoded in plain Python.
 Keys (under dpisim/<run>/), every payload CDR little endian after the header 00 01 00 00:
   pressure_drop, flow_rate, inhaled_volume   std_msgs/Float64 (Pa, m^3/s, m^3)
   status                                     f64 sim_time_s, u64 step, f64 wall_time_s, f64 real_time_factor
+                                             (+ f64 input_lag_s, f64 input_wall_lag_s with a live input)
+  input/flow_rate, input/pressure_drop       a live-input sample: f64 time_s, f64 value (dpisim feed)
   events                                     std_msgs/String with a JSON object {"event": ..., "time_s": ...}
   state/particles                            sensor_msgs/PointCloud2 (x y z vx vy vz diameter speed id)
 Every sample's attachment: u64 step, f64 time_s (little endian), the frame it belongs to.
@@ -79,7 +81,16 @@ def string(payload: bytes) -> str:
 
 def status(payload: bytes) -> dict:
     r = Cdr(payload)
-    return {"sim_time_s": r.f64(), "step": r.u64(), "wall_time_s": r.f64(), "real_time_factor": r.f64()}
+    s = {"sim_time_s": r.f64(), "step": r.u64(), "wall_time_s": r.f64(), "real_time_factor": r.f64()}
+    if len(payload) >= 52:  # a run with a live input appends its lag
+        s.update(input_lag_s=r.f64(), input_wall_lag_s=r.f64())
+    return s
+
+
+def input_sample(payload: bytes) -> dict:
+    """A live-input sample (dpisim feed, src/io/live/zenoh.rs): f64 time_s, f64 value."""
+    r = Cdr(payload)
+    return {"time_s": r.f64(), "value": r.f64()}
 
 
 # sensor_msgs/PointField datatypes -> struct codes
@@ -116,6 +127,8 @@ DECODERS = {
     "status": status,
     "events": lambda p: json.loads(string(p)),
     "state/particles": point_cloud2,
+    "input/flow_rate": input_sample,
+    "input/pressure_drop": input_sample,
 }
 
 
@@ -136,6 +149,7 @@ def main() -> int:
     ap.add_argument("--ready", help="touch this file once subscribed")
     ap.add_argument("--until-finished", action="store_true", help="exit after the run_finished event")
     ap.add_argument("--timeout", type=float, default=0.0, help="exit after this many seconds (0: never)")
+    ap.add_argument("--count", type=int, default=0, help="exit after this many samples (0: no limit)")
     ap.add_argument("--quiet", action="store_true", help="print nothing per sample")
     args = ap.parse_args()
 
@@ -161,6 +175,8 @@ def main() -> int:
         value = decode(sample.payload.to_bytes())
         with lock:
             received.append({"key": key, "step": step, "time_s": time_s, "value": value})
+            if args.count and len(received) >= args.count:
+                finished.set()
         if not args.quiet:
             shown = f"{len(value['points'])} points" if topic == "state/particles" else value
             print(f"{key} step {step} t {time_s}: {shown}", flush=True)
@@ -173,7 +189,7 @@ def main() -> int:
             open(args.ready, "w").close()
         deadline = time.monotonic() + args.timeout if args.timeout > 0 else None
         try:
-            while not (args.until_finished and finished.is_set()):
+            while not ((args.until_finished or args.count) and finished.is_set()):
                 if deadline is not None and time.monotonic() > deadline:
                     break
                 finished.wait(0.05)
@@ -185,7 +201,7 @@ def main() -> int:
         with lock, open(args.out, "w") as f:
             for r in received:
                 f.write(json.dumps(r) + "\n")
-    return 0 if (finished.is_set() or not args.until_finished) else 3
+    return 0 if (finished.is_set() or not (args.until_finished or args.count)) else 3
 
 
 if __name__ == "__main__":

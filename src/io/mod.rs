@@ -2,6 +2,7 @@
 //! PNG figures, and the live stream sinks ([`sinks`]: zenoh; later ROS 2 and the rerun recording).
 
 pub mod bed;
+pub mod live;
 pub mod output;
 pub mod plot;
 pub mod sinks;

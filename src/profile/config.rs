@@ -111,6 +111,8 @@ pub enum ProfileConfig {
     Csv(CsvConfig),
     /// A parametric patient inhalation (flow rate).
     Patient(PatientConfig),
+    /// Time-stamped samples streamed while the run goes (a spirometer or a test bench).
+    Live(LiveConfig),
 }
 
 impl Default for ProfileConfig {
@@ -294,6 +296,82 @@ impl PatientConfig {
     }
 }
 
+/// Where the samples of a live profile come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LiveSource {
+    /// A zenoh subscriber on `key`, in the run's zenoh session (`[stream.zenoh]` endpoints).
+    #[default]
+    Zenoh,
+    /// A ROS 2 topic (DDS): not in this build.
+    Ros2,
+}
+
+/// How the run keeps pace with a live input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LivePacing {
+    /// The run never runs ahead of its input: before computing time t it waits for a sample
+    /// stamped >= t. Default.
+    #[default]
+    Live,
+    /// The run never waits: it uses the samples received so far and holds the last value past
+    /// them (the silence timeout still applies).
+    Buffered,
+}
+
+/// What a run does once its live source has been silent (no accepted sample) for `timeout_s`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LiveTimeout {
+    /// Stop cleanly: every output written up to the last time computed; summary.json says why.
+    /// Default.
+    #[default]
+    Stop,
+    /// Hold the last value to the end of the run.
+    Hold,
+    /// Ramp linearly from the last value to zero over `ramp_s` of simulated time, then hold zero.
+    RampToZero,
+}
+
+/// `kind = "live"`: the profile arrives as time-stamped samples while the run goes (format of a
+/// sample: `io::live`). Values are flow rate in L/min (quantity = "flow_rate") or pressure drop
+/// in Pa (quantity = "pressure_drop"), time in s of simulated time; linear interpolation between
+/// samples. After the timeout the source counts as lost: later samples are rejected.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LiveConfig {
+    /// "flow_rate" (L/min) or "pressure_drop" (Pa). Required.
+    pub quantity: Quantity,
+    /// "zenoh" (default); "ros2" is not in this build.
+    #[serde(default)]
+    pub source: LiveSource,
+    /// The zenoh key of the samples. Default `dpisim/<run>/input/flow_rate` or
+    /// `dpisim/<run>/input/pressure_drop` (`<run>` = `stream.run_name`, else `case.name`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub key: Option<String>,
+    /// "live" (default: wait for the sample covering t) or "buffered" (never wait).
+    #[serde(default)]
+    pub pacing: LivePacing,
+    /// Wall seconds without an accepted sample after which the source is silent. Default 2.
+    #[serde(default = "default_live_timeout_s")]
+    pub timeout_s: f64,
+    /// "stop" (default), "hold" or "ramp_to_zero".
+    #[serde(default)]
+    pub on_timeout: LiveTimeout,
+    /// Duration of the ramp of `on_timeout = "ramp_to_zero"`, s of simulated time. Default 0.1.
+    #[serde(default = "default_live_ramp_s")]
+    pub ramp_s: f64,
+}
+
+fn default_live_timeout_s() -> f64 {
+    2.0
+}
+
+fn default_live_ramp_s() -> f64 {
+    0.1
+}
+
 impl ProfileConfig {
     pub fn kind_name(&self) -> &'static str {
         match self {
@@ -303,6 +381,7 @@ impl ProfileConfig {
             ProfileConfig::Constant(_) => "constant",
             ProfileConfig::Csv(_) => "csv",
             ProfileConfig::Patient(_) => "patient",
+            ProfileConfig::Live(_) => "live",
         }
     }
 
@@ -314,6 +393,7 @@ impl ProfileConfig {
             ProfileConfig::PaperFlowRamp(_) | ProfileConfig::Patient(_) => Some(Quantity::FlowRate),
             ProfileConfig::LinearRamp(c) => Some(c.quantity),
             ProfileConfig::Constant(c) => Some(c.quantity),
+            ProfileConfig::Live(c) => Some(c.quantity),
             ProfileConfig::Csv(c) => match c.unit {
                 Some(u) => Some(u.quantity()),
                 None => series::read_csv(&base_dir.join(&c.path), None).ok().map(|s| s.quantity()),
@@ -326,11 +406,11 @@ impl ProfileConfig {
 fn kinds_for(q: Quantity) -> &'static str {
     match q {
         Quantity::PressureDrop => {
-            "paper_pressure_ramp, linear_ramp or constant with quantity = \"pressure_drop\", \
+            "paper_pressure_ramp, linear_ramp, constant or live with quantity = \"pressure_drop\", \
              or csv with a pressure_drop_kpa / pressure_drop_pa column"
         }
         Quantity::FlowRate => {
-            "paper_flow_ramp, patient, linear_ramp or constant with quantity = \"flow_rate\", \
+            "paper_flow_ramp, patient, linear_ramp, constant or live with quantity = \"flow_rate\", \
              or csv with a flow_rate_lpm column"
         }
     }
@@ -380,7 +460,7 @@ impl DriveConfig {
                 let p = c.resolved();
                 (c.pif_lpm, c.t_peak_s, c.volume_l) = (Some(p.pif_lpm), Some(p.t_peak_s), Some(p.volume_l));
             }
-            ProfileConfig::LinearRamp(_) | ProfileConfig::Constant(_) => {}
+            ProfileConfig::LinearRamp(_) | ProfileConfig::Constant(_) | ProfileConfig::Live(_) => {}
         }
         out
     }
@@ -466,6 +546,8 @@ impl DriveConfig {
                     );
                 }
             }
+            // Checked below, with the device.
+            ProfileConfig::Live(_) => {}
             ProfileConfig::Patient(c) => {
                 let p = c.resolved();
                 problems.in_range(&pat, "pif_lpm", p.pif_lpm, 1.0, 300.0);
@@ -480,6 +562,26 @@ impl DriveConfig {
                         p.volume_l,
                     );
                 }
+            }
+        }
+
+        if let ProfileConfig::Live(c) = &self.profile {
+            if c.source == LiveSource::Ros2 {
+                problems.push(join(&pat, "source"), "\"zenoh\" (the ROS 2 live source is not in this build)", "\"ros2\"");
+            }
+            problems.positive(&pat, "timeout_s", c.timeout_s);
+            problems.positive(&pat, "ramp_s", c.ramp_s);
+            if let Some(key) = &c.key {
+                if key.is_empty() || key.contains(['*', '$', '#', '?']) || key.split('/').any(str::is_empty) {
+                    problems.push(join(&pat, "key"), "a zenoh key without wildcards or empty '/' segments", format!("\"{key}\""));
+                }
+            }
+            if c.quantity == Quantity::PressureDrop && self.device.inertance_pa_s2_per_m3 > 0.0 {
+                problems.push(
+                    join(&dev, "inertance_pa_s2_per_m3"),
+                    "0 with a live pressure-drop input (the flow-rate ODE is tabulated ahead of time, which a live input cannot be)",
+                    self.device.inertance_pa_s2_per_m3,
+                );
             }
         }
 

@@ -33,14 +33,17 @@ pub mod config;
 pub mod device;
 pub mod error;
 pub mod laws;
+pub mod live;
 pub mod plot;
 pub mod series;
 pub mod units;
 
 pub use config::{
-    ConstantConfig, CsvConfig, DeviceConfig, DriveConfig, DriveMode, LinearRampConfig, PaperFlowRamp,
-    PaperPressureRamp, PatientConfig, PatientParameters, PatientPreset, ProfileConfig, Quantity,
+    ConstantConfig, CsvConfig, DeviceConfig, DriveConfig, DriveMode, LinearRampConfig, LiveConfig, LivePacing,
+    LiveSource, LiveTimeout, PaperFlowRamp, PaperPressureRamp, PatientConfig, PatientParameters, PatientPreset,
+    ProfileConfig, Quantity,
 };
+pub use live::LiveTrace;
 pub use device::DeviceModel;
 pub use error::ProfileError;
 pub use laws::{FlowRampA1, LinearRamp, PatientCurve, PressureRampA2, TABLE_A1, TABLE_B1, TableB1Row};
@@ -65,6 +68,8 @@ pub enum Profile {
     Constant { quantity: Quantity, value_si: f64 },
     Series(Series),
     Patient(PatientCurve),
+    /// The samples of a live input received so far (grows while the run goes).
+    Live(LiveTrace),
 }
 
 impl Profile {
@@ -74,6 +79,7 @@ impl Profile {
             Profile::FlowRampA1(_) | Profile::Patient(_) => Quantity::FlowRate,
             Profile::LinearRamp { quantity, .. } | Profile::Constant { quantity, .. } => *quantity,
             Profile::Series(s) => s.quantity(),
+            Profile::Live(l) => l.quantity(),
         }
     }
 
@@ -88,6 +94,7 @@ impl Profile {
             }
             Profile::Series(s) => s.value_at(t_s),
             Profile::Patient(p) => p.flow_rate_m3_s(t_s),
+            Profile::Live(l) => l.value_at(t_s),
         }
     }
 
@@ -109,6 +116,7 @@ impl Profile {
             Profile::Constant { .. } => 0.0,
             Profile::Series(s) => s.rate_at(t_s),
             Profile::Patient(p) => p.flow_rate_rate_m3_s2(t_s),
+            Profile::Live(l) => l.rate_at(t_s),
         }
     }
 
@@ -121,6 +129,7 @@ impl Profile {
             Profile::Constant { .. } => 0.0,
             Profile::Series(s) => s.end_s(),
             Profile::Patient(p) => p.end_s(),
+            Profile::Live(l) => l.end_s().unwrap_or(0.0),
         }
     }
 }
@@ -165,6 +174,7 @@ impl Drive {
             Profile::Constant { .. } => 0.1,
             Profile::Series(s) => s.end_s(),
             Profile::Patient(p) => 1.1 * p.end_s(),
+            Profile::Live(l) => l.end_s().unwrap_or(0.0),
         }
     }
 
@@ -186,6 +196,15 @@ impl Drive {
 
     pub fn profile(&self) -> &Profile {
         &self.profile
+    }
+
+    /// The samples of a live profile, for the live-input core to append to; None for any other
+    /// profile.
+    pub fn live_trace_mut(&mut self) -> Option<&mut LiveTrace> {
+        match &mut self.profile {
+            Profile::Live(trace) => Some(trace),
+            _ => None,
+        }
     }
 
     pub fn device(&self) -> &DeviceModel {
@@ -319,6 +338,10 @@ pub fn build(cfg: &DriveConfig, base_dir: &Path) -> Result<Drive, ProfileError> 
                 Profile::Patient(curve),
                 format!("patient {preset}: PIF {} L/min at {} s, {} L", p.pif_lpm, p.t_peak_s, p.volume_l),
             )
+        }
+        ProfileConfig::Live(c) => {
+            let key = c.key.as_deref().unwrap_or("dpisim/<run>/input/...");
+            (Profile::Live(LiveTrace::new(c.quantity)), format!("live {} input on {key}", c.quantity.name()))
         }
     };
     Ok(Drive::new(profile, device, description))

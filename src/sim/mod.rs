@@ -164,6 +164,12 @@ pub enum SimError {
     /// force, absurd speed: the message names the particle, its position and the time).
     #[error("DEM: {0}")]
     Dem(String),
+    #[error(transparent)]
+    Live(#[from] crate::io::live::LiveError),
+    /// The run ended before its end time, cleanly (`reason`: input_timeout, control_stop); `run`
+    /// turns it into `status = "stopped"` with every output written.
+    #[error("the run stopped before its end time: {0}")]
+    Stopped(&'static str),
 }
 
 /// What the drive and observe stages know at the current time.
@@ -202,6 +208,14 @@ pub struct Simulation {
     pub state: DriveState,
     pub observed: Observed,
     pub timers: StageTimers,
+    /// The live input of a `kind = "live"` drive, while `run` goes (`io::live`).
+    live: Option<crate::io::live::LiveInput>,
+    /// Pause/resume/stop/status (a zenoh queryable when the run has a session).
+    control: crate::io::live::Control,
+    /// Events of the drive (live input) not yet handed to the sinks.
+    pending_events: Vec<crate::io::sinks::Event>,
+    /// Why the run ended early, if it did.
+    stopped: Option<&'static str>,
 }
 
 impl Simulation {
@@ -223,6 +237,10 @@ impl Simulation {
             state: DriveState::default(),
             observed: Observed::default(),
             timers: StageTimers::default(),
+            live: None,
+            control: crate::io::live::Control::none(),
+            pending_events: Vec::new(),
+            stopped: None,
         };
         sim.drive_stage();
         sim.observe_stage(0.0, DriveState::default());
@@ -236,6 +254,7 @@ impl Simulation {
     /// Advances the clock by `dt_s`, running the scheduled stages in order, each timed. The DEM
     /// stage sub-cycles: as many DEM steps as bring its clock to the new time.
     pub fn step(&mut self, dt_s: f64) -> Result<(), SimError> {
+        self.cover_input(self.clock.time_s + dt_s)?;
         let before = self.state;
         self.clock.time_s += dt_s;
         self.clock.step += 1;
@@ -264,6 +283,33 @@ impl Simulation {
             result?;
         }
         Ok(())
+    }
+
+    /// A live drive: waits (live pacing) until the input covers `t_s`, taking what arrived
+    /// (`io::live`); `Stopped` when the source timed out with `on_timeout = "stop"` or a control
+    /// stop came while waiting. Booked under the drive stage. Nothing for other drives.
+    fn cover_input(&mut self, t_s: f64) -> Result<(), SimError> {
+        let (Some(live), Some(trace)) = (self.live.as_mut(), self.drive.live_trace_mut()) else { return Ok(()) };
+        let started = std::time::Instant::now();
+        let control = &self.control;
+        let coverage = live.cover(t_s, trace, &|| control.stop_requested());
+        self.pending_events.extend(live.take_events());
+        self.timers.add(Stage::Drive, started.elapsed().as_secs_f64());
+        match coverage {
+            crate::io::live::Coverage::Ready => Ok(()),
+            crate::io::live::Coverage::Stop => Err(SimError::Stopped("input_timeout")),
+            crate::io::live::Coverage::Interrupted => Err(SimError::Stopped("control_stop")),
+        }
+    }
+
+    /// The numbers a control status reply carries.
+    fn status_snapshot(&self) -> crate::io::live::StatusSnapshot {
+        crate::io::live::StatusSnapshot {
+            sim_time_s: self.clock.time_s,
+            step: self.clock.step,
+            end_time_s: self.case.case.end_time_s,
+            input: self.live.as_ref().map(|l| (l.lag().lag_s, l.lag().wall_lag_s, l.stats().accepted, l.stats().rejected_total())),
+        }
     }
 
     /// Stage 1: the boundary value at t and the dose-protector state. The opening instant is
@@ -348,15 +394,30 @@ impl Simulation {
     /// is written with `status = "failed"` and the error, before the error is returned.
     pub fn run(&mut self, out: &crate::io::OutputDir) -> Result<crate::io::Summary, SimError> {
         let wall = std::time::Instant::now();
-        // Sinks first: one this build lacks is refused before anything is written.
-        let mut sinks = crate::io::sinks::SinkSet::from_case(&self.case)?;
-        let stepped = self.run_steps(out, wall, &mut sinks);
+        // Sinks and links first: one this build lacks is refused before anything is written.
+        // One zenoh session serves the sink, the live input and the control queryable.
+        let link = crate::io::live::RunLink::open(&self.case)?;
+        let mut sinks = crate::io::sinks::SinkSet::from_case_linked(&self.case, &link)?;
+        self.control = link.control()?;
+        self.live = link.live_input(&self.case)?;
+        let mut stepped = self.run_steps(out, wall, &mut sinks);
+        if let Err(SimError::Stopped(reason)) = stepped {
+            self.stopped = Some(reason);
+            self.publish_stop(&mut sinks, wall, reason);
+            stepped = self.write_end_state(out);
+        }
+        self.control.finish(self.status_snapshot());
         // Finished also on error: the workers flush and join, and what was sent stays sent.
         let stream_stats = sinks.finish();
+        link.close();
         let mut summary = crate::io::Summary::new(&self.case.case.name);
-        match &stepped {
-            Ok(()) => summary.set("status", "completed"),
-            Err(e) => {
+        match (&stepped, self.stopped) {
+            (Ok(()), None) => summary.set("status", "completed"),
+            (Ok(()), Some(reason)) => {
+                summary.set("status", "stopped");
+                summary.set("stop_reason", reason);
+            }
+            (Err(e), _) => {
                 summary.set("status", "failed");
                 summary.set("error", e.to_string());
             }
@@ -389,6 +450,9 @@ impl Simulation {
                 summary.set(&format!("stream_{}_first_error", s.name), e.as_str());
             }
         }
+        if let Some(live) = &self.live {
+            live.summarise(summary);
+        }
         let mut steps = vec![("drive", self.clock.step)];
         if let Some(dem) = &self.dem {
             dem_summary(dem, summary);
@@ -415,6 +479,9 @@ impl Simulation {
         }
         let columns = self.series_columns();
         let mut series = crate::io::SeriesWriter::create(&out.file("series.csv"), &columns)?;
+        // A live drive needs its input at t = 0 before the first row.
+        self.cover_input(0.0)?;
+        self.drive_stage();
         let first = self.series_row();
         series.write_row(&first)?;
         let mut protector_announced = false;
@@ -422,21 +489,43 @@ impl Simulation {
         let interval = self.case.output.interval_s;
         let n = (self.case.case.end_time_s / interval).round().max(1.0) as u64;
         for k in 1..=n {
+            if self.control.between_steps(self.status_snapshot()) == crate::io::live::Flow::Stop {
+                return Err(SimError::Stopped("control_stop"));
+            }
             let t_next = (k as f64 * interval).min(self.case.case.end_time_s);
             self.step(t_next - self.clock.time_s)?;
             let row = self.series_row();
             series.write_row(&row)?;
             self.publish(sinks, wall, &mut protector_announced, k == n);
         }
+        self.write_end_state(out)
+    }
+
+    /// The outputs of the end state: a DEM scene's `particles.csv`.
+    fn write_end_state(&self, out: &crate::io::OutputDir) -> Result<(), SimError> {
         if let Some(dem) = &self.dem {
             crate::io::bed::write_bed_csv(&out.file("particles.csv"), &dem.bed()).map_err(|e| SimError::Dem(e.to_string()))?;
         }
         Ok(())
     }
 
+    /// A run that stopped early: the pending events, `run_stopped` and `run_finished`, in a last
+    /// frame of the last time computed (no scalars: those went out with its row).
+    fn publish_stop(&mut self, sinks: &mut crate::io::sinks::SinkSet, wall: std::time::Instant, reason: &'static str) {
+        use crate::io::sinks::{Event, Frame};
+        let mut frame = Frame::new(self.clock.time_s, self.clock.step, wall.elapsed().as_secs_f64());
+        frame.events = std::mem::take(&mut self.pending_events);
+        frame.events.push(Event::RunStopped { time_s: self.clock.time_s, step: self.clock.step, reason });
+        frame.events.push(Event::RunFinished { time_s: self.clock.time_s, step: self.clock.step });
+        if !sinks.is_empty() {
+            sinks.offer(frame);
+        }
+    }
+
     /// Stage 8: the frame of the current state handed to the sinks (never waits on a network).
     fn publish(&mut self, sinks: &mut crate::io::sinks::SinkSet, wall: std::time::Instant, protector_announced: &mut bool, last: bool) {
-        use crate::io::sinks::{Event, Frame, Quantity};
+        use crate::io::sinks::{Event, Frame, InputLag, Quantity};
+        let drive_events = std::mem::take(&mut self.pending_events);
         if sinks.is_empty() {
             return;
         }
@@ -454,6 +543,8 @@ impl Simulation {
             frame.events.push(Event::DoseProtectorOpened { time_s });
             *protector_announced = true;
         }
+        frame.events.extend(drive_events);
+        frame.input = self.live.as_ref().map(|l| InputLag { lag_s: l.lag().lag_s, wall_lag_s: l.lag().wall_lag_s });
         if last {
             frame.events.push(Event::RunFinished { time_s: self.clock.time_s, step: self.clock.step });
         }

@@ -12,6 +12,7 @@
 //! | [`float64`] | `std_msgs/msg/Float64` | `f64` at offset 0 (12 bytes in all) |
 //! | [`string`] | `std_msgs/msg/String` | `u32` length incl. NUL, bytes, NUL |
 //! | [`status`] | none (a struct `float64 sim_time_s, uint64 step, float64 wall_time_s, float64 real_time_factor`) | `f64`, `u64`, `f64`, `f64` at offsets 0, 8, 16, 24 (36 bytes in all) |
+//! | [`status_with_input`] | none (the same struct + `float64 input_lag_s, float64 input_wall_lag_s`) | as `status`, then `f64`, `f64` at 32, 40 (52 bytes) |
 //! | [`point_cloud2`] | `sensor_msgs/msg/PointCloud2` | see the function |
 
 use super::ParticleStates;
@@ -120,6 +121,19 @@ pub fn status(sim_time_s: f64, step: u64, wall_time_s: f64, real_time_factor: f6
     w.u64(step);
     w.f64(wall_time_s);
     w.f64(real_time_factor);
+    w.finish()
+}
+
+/// The `status` payload of a run with a live input: [`status`], then `input_lag_s: f64` and
+/// `input_wall_lag_s: f64` at offsets 32 and 40 (52 bytes in all; `io::live` defines both).
+pub fn status_with_input(sim_time_s: f64, step: u64, wall_time_s: f64, real_time_factor: f64, lag: super::InputLag) -> Vec<u8> {
+    let mut w = Writer::with_capacity(48);
+    w.f64(sim_time_s);
+    w.u64(step);
+    w.f64(wall_time_s);
+    w.f64(real_time_factor);
+    w.f64(lag.lag_s);
+    w.f64(lag.wall_lag_s);
     w.finish()
 }
 

@@ -31,6 +31,7 @@ use std::thread::JoinHandle;
 use crate::Vec3;
 use crate::case::Case;
 use crate::dem::ParticleSet;
+use crate::io::live::RunLink;
 
 /// Frames a sink's channel holds before a stream sink drops (or a recording sink waits).
 pub const CHANNEL_CAPACITY: usize = 64;
@@ -118,6 +119,15 @@ pub enum Event {
     DoseProtectorOpened { time_s: f64 },
     /// The run reached its end time; the last frame of the run carries it.
     RunFinished { time_s: f64, step: u64 },
+    /// A live-input sample was rejected (`reason`: `io::live::RejectReason::name`); `time_s` is
+    /// the simulated time being computed when it arrived; NaN sample fields (a malformed
+    /// payload) are written as null.
+    InputRejected { time_s: f64, reason: &'static str, sample_time_s: f64, value: f64 },
+    /// The live source was silent for its timeout; `policy`: stop, hold or ramp_to_zero.
+    InputTimedOut { time_s: f64, last_sample_s: f64, policy: &'static str },
+    /// The run ended before its end time (`reason`: input_timeout, control_stop), at the last
+    /// time computed; `run_finished` follows.
+    RunStopped { time_s: f64, step: u64, reason: &'static str },
 }
 
 impl Event {
@@ -125,6 +135,9 @@ impl Event {
         match self {
             Event::DoseProtectorOpened { .. } => "dose_protector_opened",
             Event::RunFinished { .. } => "run_finished",
+            Event::InputRejected { .. } => "input_rejected",
+            Event::InputTimedOut { .. } => "input_timed_out",
+            Event::RunStopped { .. } => "run_stopped",
         }
     }
 
@@ -134,6 +147,16 @@ impl Event {
             Event::DoseProtectorOpened { time_s } => serde_json::json!({ "event": self.name(), "time_s": time_s }),
             Event::RunFinished { time_s, step } => {
                 serde_json::json!({ "event": self.name(), "time_s": time_s, "step": step })
+            }
+            // serde_json writes a non-finite f64 as null.
+            Event::InputRejected { time_s, reason, sample_time_s, value } => serde_json::json!({
+                "event": self.name(), "time_s": time_s, "reason": reason, "sample_time_s": sample_time_s, "value": value
+            }),
+            Event::InputTimedOut { time_s, last_sample_s, policy } => serde_json::json!({
+                "event": self.name(), "time_s": time_s, "last_sample_s": last_sample_s, "policy": policy
+            }),
+            Event::RunStopped { time_s, step, reason } => {
+                serde_json::json!({ "event": self.name(), "time_s": time_s, "step": step, "reason": reason })
             }
         };
         value.to_string()
@@ -153,11 +176,22 @@ pub struct Frame {
     pub particles: Option<Arc<ParticleStates>>,
     /// Events since the previous frame.
     pub events: Vec<Event>,
+    /// Lag behind a live input (published in `status`); None when the drive is not live.
+    pub input: Option<InputLag>,
+}
+
+/// The lag of the run behind its live input at the frame's time (`io::live`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InputLag {
+    /// Newest accepted sample's time minus the frame's time, s.
+    pub lag_s: f64,
+    /// Wall seconds from the arrival of the sample covering the frame's time to its computation.
+    pub wall_lag_s: f64,
 }
 
 impl Frame {
     pub fn new(time_s: f64, step: u64, wall_time_s: f64) -> Self {
-        Self { time_s, step, wall_time_s, scalars: Vec::new(), particles: None, events: Vec::new() }
+        Self { time_s, step, wall_time_s, scalars: Vec::new(), particles: None, events: Vec::new(), input: None }
     }
 
     pub fn with_scalar(mut self, quantity: Quantity, value: f64) -> Self {
@@ -284,6 +318,7 @@ impl Channel {
             scalars: frame.scalars.clone(),
             particles: if with_particles { frame.particles.clone() } else { None },
             events,
+            input: frame.input,
         };
         let sent = match self.delivery {
             Delivery::Lossless => tx.send(own).map_err(|e| e.0),
@@ -330,12 +365,15 @@ impl Channel {
 }
 
 #[cfg(feature = "zenoh")]
-fn open_zenoh(cfg: &crate::case::ZenohConfig, run_name: &str) -> Result<Box<dyn Sink>, SinkError> {
-    Ok(Box::new(zenoh::ZenohSink::open(cfg, run_name)?))
+fn open_zenoh(cfg: &crate::case::ZenohConfig, run_name: &str, link: &RunLink) -> Result<Box<dyn Sink>, SinkError> {
+    match link.session() {
+        Some(session) => Ok(Box::new(zenoh::ZenohSink::on_session(session.clone(), run_name)?)),
+        None => Ok(Box::new(zenoh::ZenohSink::open(cfg, run_name)?)),
+    }
 }
 
 #[cfg(not(feature = "zenoh"))]
-fn open_zenoh(_cfg: &crate::case::ZenohConfig, _run_name: &str) -> Result<Box<dyn Sink>, SinkError> {
+fn open_zenoh(_cfg: &crate::case::ZenohConfig, _run_name: &str, _link: &RunLink) -> Result<Box<dyn Sink>, SinkError> {
     Err(SinkError::Unavailable { sink: "zenoh", why: "dpisim was built without the `zenoh` cargo feature" })
 }
 
@@ -352,6 +390,12 @@ impl SinkSet {
     /// build lacks (ROS 2, rerun, or zenoh built without the `zenoh` feature) is refused here,
     /// before anything is computed.
     pub fn from_case(case: &Case) -> Result<Self, SinkError> {
+        Self::from_case_linked(case, &RunLink::none())
+    }
+
+    /// As [`SinkSet::from_case`]; the zenoh sink publishes on the run's session when `link` has
+    /// one (the session the live input and the control queryable share).
+    pub fn from_case_linked(case: &Case, link: &RunLink) -> Result<Self, SinkError> {
         let stream = &case.stream;
         if stream.ros2.enabled {
             return Err(SinkError::Unavailable { sink: "ros2", why: "the ROS 2 (DDS) sink is not implemented yet" });
@@ -363,7 +407,7 @@ impl SinkSet {
         let mut set = Self::default();
         if stream.zenoh.enabled {
             let run_name = if stream.run_name.is_empty() { &case.case.name } else { &stream.run_name };
-            set.add(open_zenoh(&stream.zenoh, run_name)?, particle_interval_s)?;
+            set.add(open_zenoh(&stream.zenoh, run_name, link)?, particle_interval_s)?;
         }
         Ok(set)
     }

@@ -17,7 +17,7 @@
 //! | `inhaled_volume` | `std_msgs/Float64`, m^3 | every frame |
 //! | `state/particles` | `sensor_msgs/PointCloud2` (x y z vx vy vz diameter speed id) | frames with particles, at most `stream.particle_rate_hz` |
 //! | `events` | `std_msgs/String` holding one JSON object `{"event": ..., "time_s": ...}` | when something happens |
-//! | `status` | `sim_time_s f64, step u64, wall_time_s f64, real_time_factor f64` | every frame |
+//! | `status` | `sim_time_s f64, step u64, wall_time_s f64, real_time_factor f64` (+ `input_lag_s f64, input_wall_lag_s f64` with a live input) | every frame |
 //!
 //! Every sample carries a 16-byte attachment: the frame's `step` (u64 LE) then its simulated time
 //! `time_s` (f64 LE), so a subscriber can line samples up with series.csv.
@@ -44,8 +44,9 @@ pub fn attachment(step: u64, time_s: f64) -> [u8; ATTACHMENT_LEN] {
 }
 
 pub struct ZenohSink {
-    /// Held for the publishers' lifetime; closed in `finish`.
+    /// Held for the publishers' lifetime; closed in `finish` when the sink opened it.
     session: zenoh::Session,
+    owns_session: bool,
     prefix: String,
     scalars: Vec<(Quantity, Publisher<'static>)>,
     particles: Publisher<'static>,
@@ -78,7 +79,7 @@ pub fn session_config(cfg: &ZenohConfig) -> Result<zenoh::Config, SinkError> {
     Ok(config)
 }
 
-fn check_run_name(run_name: &str) -> Result<(), SinkError> {
+pub fn check_run_name(run_name: &str) -> Result<(), SinkError> {
     let bad = |why: &str| Err(SinkError::BadRunName { run_name: run_name.into(), why: why.into() });
     if run_name.is_empty() {
         return bad("it is empty");
@@ -98,6 +99,13 @@ impl ZenohSink {
     pub fn open(cfg: &ZenohConfig, run_name: &str) -> Result<Self, SinkError> {
         check_run_name(run_name)?;
         let session = zenoh::open(session_config(cfg)?).wait().map_err(zerr("opening the peer session"))?;
+        Ok(Self { owns_session: true, ..Self::on_session(session, run_name)? })
+    }
+
+    /// Declares the publishers on a session the run shares (`io::live::RunLink`); `finish`
+    /// leaves it open.
+    pub fn on_session(session: zenoh::Session, run_name: &str) -> Result<Self, SinkError> {
+        check_run_name(run_name)?;
         let prefix = format!("dpisim/{run_name}");
         let declare = |topic: &str, congestion: CongestionControl| {
             let key = format!("{prefix}/{topic}");
@@ -110,7 +118,7 @@ impl ZenohSink {
         let particles = declare("state/particles", CongestionControl::Drop)?;
         let events = declare("events", CongestionControl::Block)?;
         let status = declare("status", CongestionControl::Drop)?;
-        Ok(Self { session, prefix, scalars, particles, events, status })
+        Ok(Self { session, owns_session: false, prefix, scalars, particles, events, status })
     }
 
     /// `dpisim/<run>`.
@@ -141,7 +149,11 @@ impl Sink for ZenohSink {
         if let Some(particles) = &frame.particles {
             put(&self.particles, cdr::point_cloud2(particles, frame.time_s))?;
         }
-        put(&self.status, cdr::status(frame.time_s, frame.step, frame.wall_time_s, frame.real_time_factor()))?;
+        let status = match frame.input {
+            None => cdr::status(frame.time_s, frame.step, frame.wall_time_s, frame.real_time_factor()),
+            Some(lag) => cdr::status_with_input(frame.time_s, frame.step, frame.wall_time_s, frame.real_time_factor(), lag),
+        };
+        put(&self.status, status)?;
         for event in &frame.events {
             put(&self.events, cdr::string(&event.to_json()))?;
         }
@@ -149,6 +161,9 @@ impl Sink for ZenohSink {
     }
 
     fn finish(&mut self) -> Result<(), SinkError> {
+        if !self.owns_session {
+            return Ok(());
+        }
         self.session.close().wait().map_err(zerr("closing the session"))
     }
 }

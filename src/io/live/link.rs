@@ -1,0 +1,121 @@
+//! The run's link to the network: one zenoh session per run, shared by the zenoh sink, the live
+//! input's subscriber and the control queryable, so that one listen endpoint serves all three.
+//!
+//! The session is opened from `[stream.zenoh]` (endpoints, scouting; see `io::sinks::zenoh`)
+//! when the run streams on zenoh or takes its drive from a zenoh source; otherwise there is none
+//! and nothing touches the network.
+
+use super::{Control, LiveInput, LiveParams};
+use crate::case::Case;
+use crate::profile::{LiveSource, ProfileConfig};
+
+#[derive(Debug, thiserror::Error)]
+pub enum LiveError {
+    #[error("drive.profile.source = \"{name}\": not in this build ({why})")]
+    Unavailable { name: &'static str, why: &'static str },
+    #[error("zenoh: {what}: {why}")]
+    Zenoh { what: String, why: String },
+    #[error(transparent)]
+    Sink(#[from] crate::io::sinks::SinkError),
+}
+
+/// `stream.run_name`, else `case.name`: the `<run>` of `dpisim/<run>/...`.
+pub fn run_name(case: &Case) -> &str {
+    if case.stream.run_name.is_empty() { &case.case.name } else { &case.stream.run_name }
+}
+
+/// The key a live profile reads: `drive.profile.key`, else `dpisim/<run>/input/<quantity>`.
+pub fn input_key(case: &Case) -> Option<String> {
+    let ProfileConfig::Live(c) = &case.drive.profile else { return None };
+    let topic = match c.quantity {
+        crate::profile::Quantity::FlowRate => "flow_rate",
+        crate::profile::Quantity::PressureDrop => "pressure_drop",
+    };
+    Some(c.key.clone().unwrap_or_else(|| format!("dpisim/{}/input/{topic}", run_name(case))))
+}
+
+/// The run's zenoh session, if it needs one.
+pub struct RunLink {
+    run_name: String,
+    #[cfg(feature = "zenoh")]
+    session: Option<::zenoh::Session>,
+}
+
+impl RunLink {
+    /// No network at all.
+    pub fn none() -> Self {
+        Self {
+            run_name: String::new(),
+            #[cfg(feature = "zenoh")]
+            session: None,
+        }
+    }
+
+    /// Opens the session when the case streams on zenoh or reads a zenoh live input.
+    pub fn open(case: &Case) -> Result<Self, LiveError> {
+        let live_zenoh = matches!(&case.drive.profile, ProfileConfig::Live(c) if c.source == LiveSource::Zenoh);
+        if let ProfileConfig::Live(c) = &case.drive.profile {
+            if c.source == LiveSource::Ros2 {
+                return Err(LiveError::Unavailable { name: "ros2", why: "the ROS 2 live source is not implemented yet" });
+            }
+        }
+        let needed = live_zenoh || case.stream.zenoh.enabled;
+        let mut link = Self::none();
+        link.run_name = run_name(case).to_string();
+        if !needed {
+            return Ok(link);
+        }
+        #[cfg(feature = "zenoh")]
+        {
+            use ::zenoh::Wait;
+            crate::io::sinks::zenoh::check_run_name(&link.run_name)?;
+            let config = crate::io::sinks::zenoh::session_config(&case.stream.zenoh)?;
+            let session = ::zenoh::open(config)
+                .wait()
+                .map_err(|e| LiveError::Zenoh { what: "opening the peer session".into(), why: e.to_string() })?;
+            link.session = Some(session);
+            Ok(link)
+        }
+        #[cfg(not(feature = "zenoh"))]
+        {
+            Err(LiveError::Unavailable { name: "zenoh", why: "dpisim was built without the `zenoh` cargo feature" })
+        }
+    }
+
+    #[cfg(feature = "zenoh")]
+    pub fn session(&self) -> Option<&::zenoh::Session> {
+        self.session.as_ref()
+    }
+
+    /// The control queryable on `dpisim/<run>/control` when there is a session; else a control
+    /// that nobody can reach (its checks cost a lock each).
+    pub fn control(&self) -> Result<Control, LiveError> {
+        #[cfg(feature = "zenoh")]
+        if let Some(session) = &self.session {
+            return Control::declare(session, &self.run_name);
+        }
+        Ok(Control::none())
+    }
+
+    /// The live input of a `kind = "live"` drive, subscribed to its key; None for other drives.
+    pub fn live_input(&self, case: &Case) -> Result<Option<LiveInput>, LiveError> {
+        let ProfileConfig::Live(c) = &case.drive.profile else { return Ok(None) };
+        let params = LiveParams::from_config(c);
+        #[cfg(feature = "zenoh")]
+        if let (Some(session), Some(key)) = (&self.session, input_key(case)) {
+            let rx = super::zenoh::subscribe(session, &key)?;
+            return Ok(Some(LiveInput::new(rx, params)));
+        }
+        let _ = params;
+        Err(LiveError::Unavailable { name: "zenoh", why: "dpisim was built without the `zenoh` cargo feature" })
+    }
+
+    /// Closes the session (after the sinks have finished).
+    pub fn close(self) {
+        #[cfg(feature = "zenoh")]
+        if let Some(session) = self.session {
+            use ::zenoh::Wait;
+            let _ = session.close().wait();
+        }
+    }
+}

@@ -1,0 +1,460 @@
+//! Live inhalation input, `dpisim feed` and run control with real peers (DESIGN.md §7): a Python
+//! process using the `eclipse-zenoh` package (viz/zenoh_bench.py, a test bench; loopback only,
+//! scouting off) publishes a profile as time-stamped samples in real time and steers the run
+//! through `dpisim/<run>/control`; viz/zenoh_subscriber.py receives what `dpisim feed` sends.
+//!
+//! The law: a live run consumes its samples in simulated time and interpolates linearly between
+//! them, exactly as a CSV profile of the same samples does (the same formula on the same f64
+//! numbers: CSV text and the CDR payload both carry them exactly). So the live run's
+//! pressure_drop_pa and flow_rate_lpm columns equal the CSV run's to 1e-9 relative (rounding
+//! only), and both lie within the linear-interpolation error h^2/8 max|dp''| of the analytic
+//! eq. (A2) they were sampled from (h = 5 ms between samples). Bad samples (NaN, negative,
+//! out of order, malformed) are rejected, counted and published as events, and leave that
+//! series untouched; a silent source is handled as the case says (stop: outputs complete up to
+//! the last time computed; hold; ramp to zero over ramp_s); a subscriber attaching late starts
+//! from the first sample it gets. The tests fail if samples are lost, reordered or altered, if a
+//! bad sample reaches the drive, if a policy does something else, if pause does not stop the
+//! clock, or if a stopped run loses its outputs. They need `python3 -m pip install
+//! eclipse-zenoh==1.10.2` (.ci/run does it); without it they fail.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+/// Sample spacing of the profile CSV, s.
+const H_S: f64 = 0.005;
+const RUN: &str = "lumped_live_input";
+
+fn python() -> String {
+    std::env::var("DPISIM_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
+fn repo(p: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
+}
+
+fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind a loopback port");
+    l.local_addr().expect("local addr").port()
+}
+
+/// eq. (A2), 60 L/min / 0.3 s, sampled every H_S to 1.4 s, as a pressure_drop_pa CSV.
+fn profile_csv(dir: &Path) -> PathBuf {
+    let drive = reference_drive();
+    let n = (1.4 / H_S).round() as usize;
+    let samples: Vec<(f64, f64)> = (0..=n).map(|k| (k as f64 * H_S, drive.pressure_drop_pa(k as f64 * H_S))).collect();
+    let path = dir.join("profile.csv");
+    dpisim::profile::write_csv(&path, dpisim::profile::CsvUnit::PressureDropPa, &samples).expect("profile.csv");
+    path
+}
+
+fn reference_drive() -> dpisim::profile::Drive {
+    let loaded = dpisim::case::load(&repo("cases/lumped_60lpm_0.3s.toml"), &[]).expect("the lumped case");
+    dpisim::profile::build(&loaded.case.drive, &loaded.base_dir).expect("its drive")
+}
+
+/// The test bench (viz/zenoh_bench.py), listening on `port`.
+struct Bench {
+    child: Child,
+    out: PathBuf,
+}
+
+impl Bench {
+    fn start(port: u16, csv: &Path, dir: &Path, extra: &[&str]) -> Bench {
+        let out = dir.join("bench.jsonl");
+        let ready = dir.join("bench.ready");
+        let mut child = Command::new(python())
+            .arg(repo("viz/zenoh_bench.py"))
+            .args(["--listen", &format!("tcp/127.0.0.1:{port}"), "--run", RUN, "--timeout", "40"])
+            .arg("--csv")
+            .arg(csv)
+            .arg("--out")
+            .arg(&out)
+            .arg("--ready")
+            .arg(&ready)
+            .args(extra)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("python3 runs (set DPISIM_PYTHON to choose the interpreter)");
+        let started = Instant::now();
+        while !ready.exists() {
+            if let Ok(Some(status)) = child.try_wait() {
+                let o = child.wait_with_output().expect("output");
+                panic!(
+                    "the Python bench exited ({status}) before opening its session — is eclipse-zenoh==1.10.2 installed? {}",
+                    String::from_utf8_lossy(&o.stderr)
+                );
+            }
+            assert!(started.elapsed() < Duration::from_secs(30), "the Python bench did not start within 30 s");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Bench { child, out }
+    }
+
+    /// Waits for the bench to exit (after run_finished); its records.
+    fn records(mut self) -> Vec<Value> {
+        let started = Instant::now();
+        while self.child.try_wait().expect("wait").is_none() {
+            if started.elapsed() > Duration::from_secs(45) {
+                let _ = self.child.kill();
+                panic!("the Python bench did not finish within 45 s");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let o = self.child.wait_with_output().expect("output");
+        assert!(o.status.success(), "the Python bench failed ({}): {}", o.status, String::from_utf8_lossy(&o.stderr));
+        let text = std::fs::read_to_string(&self.out).expect("the bench wrote its records");
+        text.lines().map(|l| serde_json::from_str(l).expect("one JSON object per line")).collect()
+    }
+}
+
+struct Run {
+    output: Output,
+    summary: Value,
+    series: BTreeMap<String, Vec<f64>>,
+}
+
+fn read_series(path: &Path) -> BTreeMap<String, Vec<f64>> {
+    let mut reader = csv::Reader::from_path(path).expect("series.csv");
+    let headers: Vec<String> = reader.headers().expect("header").iter().map(String::from).collect();
+    let mut series: BTreeMap<String, Vec<f64>> = headers.iter().map(|h| (h.clone(), Vec::new())).collect();
+    for row in reader.records() {
+        let row = row.expect("row");
+        for (h, v) in headers.iter().zip(row.iter()) {
+            series.get_mut(h).expect("column").push(v.parse().expect("a number"));
+        }
+    }
+    series
+}
+
+fn dpisim_run(case: &Path, dir: &Path, sets: &[String]) -> Run {
+    let out_dir = dir.join("run");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_dpisim"));
+    cmd.arg("run").arg(case).arg("--out").arg(&out_dir);
+    for s in sets {
+        cmd.args(["--set", s]);
+    }
+    let output = cmd.output().expect("dpisim runs");
+    let summary = std::fs::read_to_string(out_dir.join("summary.json"))
+        .unwrap_or_else(|e| panic!("summary.json ({e}); stderr: {}", String::from_utf8_lossy(&output.stderr)));
+    Run { summary: serde_json::from_str(&summary).expect("json"), series: read_series(&out_dir.join("series.csv")), output }
+}
+
+/// The live case, connected to the bench on `port`, streaming events and status there.
+fn live_run(port: u16, dir: &Path, sets: &[&str]) -> Run {
+    let mut all = vec![
+        "stream.zenoh.enabled=true".to_string(),
+        "stream.zenoh.listen=[]".to_string(),
+        format!("stream.zenoh.connect=[\"tcp/127.0.0.1:{port}\"]"),
+    ];
+    all.extend(sets.iter().map(|s| s.to_string()));
+    dpisim_run(&repo("cases/lumped_live_input.toml"), dir, &all)
+}
+
+/// The same scene driven by the CSV file.
+fn csv_run(csv: &Path, dir: &Path) -> Run {
+    let case = dir.join("csv_case.toml");
+    let text = format!(
+        "[case]\nname = \"csv\"\nend_time_s = 1.4\n[drive.profile]\nkind = \"csv\"\npath = \"{}\"\n\
+         [fluid]\nenabled = false\n[carriers]\nenabled = false\n[fines]\nenabled = false\n[output]\ninterval_s = 0.001\n",
+        csv.display()
+    );
+    std::fs::write(&case, text).expect("csv case");
+    let run = dpisim_run(&case, &dir.join("csv"), &[]);
+    assert!(run.output.status.success(), "the CSV run: {}", String::from_utf8_lossy(&run.output.stderr));
+    run
+}
+
+fn events(records: &[Value]) -> Vec<&Value> {
+    records.iter().filter(|r| r["key"] == format!("dpisim/{RUN}/events")).map(|r| &r["value"]).collect()
+}
+
+fn succeeded(run: &Run) {
+    assert!(run.output.status.success(), "dpisim run failed: {}", String::from_utf8_lossy(&run.output.stderr));
+}
+
+/// Column `name` of both runs agrees to 1e-9 relative (rounding of one interpolation).
+fn assert_same_column(live: &Run, csv: &Run, name: &str, rows: std::ops::Range<usize>) {
+    let (a, b) = (&live.series[name], &csv.series[name]);
+    for i in rows {
+        assert!((a[i] - b[i]).abs() <= 1e-9 * b[i].abs().max(1.0), "{name} at t = {}: live {} vs csv {}", csv.series["time_s"][i], a[i], b[i]);
+    }
+}
+
+#[test]
+fn live_input_reproduces_the_pressure_drop_series_of_the_same_csv_profile() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let csv = profile_csv(dir.path());
+    let port = free_port();
+    let bench = Bench::start(port, &csv, dir.path(), &[]);
+    let live = live_run(port, dir.path(), &[]);
+    let records = bench.records();
+    succeeded(&live);
+    let reference = csv_run(&csv, dir.path());
+    let n = reference.series["time_s"].len();
+    assert_eq!(n, 1401);
+    assert_eq!(live.series["time_s"], reference.series["time_s"]);
+    assert_same_column(&live, &reference, "pressure_drop_pa", 0..n);
+    assert_same_column(&live, &reference, "flow_rate_lpm", 0..n);
+    assert_eq!(live.summary["input_samples_accepted"], 281);
+    assert_eq!(live.summary["input_samples_rejected"], 0);
+    // Both within the interpolation error of the analytic profile: |f - I f| <= h^2/8 max|f''|,
+    // f'' by central differences on a 0.1 ms grid (its own error is far below the bound).
+    let drive = reference_drive();
+    let d = 1e-4;
+    let curvature = (1..14_000).map(|i| i as f64 * d).map(|t| {
+        (drive.pressure_drop_pa(t + d) - 2.0 * drive.pressure_drop_pa(t) + drive.pressure_drop_pa(t - d)).abs() / (d * d)
+    });
+    let bound = H_S * H_S / 8.0 * curvature.fold(0.0, f64::max);
+    let worst = live.series["time_s"]
+        .iter()
+        .zip(&live.series["pressure_drop_pa"])
+        .map(|(&t, &dp)| (dp - drive.pressure_drop_pa(t)).abs())
+        .fold(0.0, f64::max);
+    assert!(worst <= 1.01 * bound, "worst error vs eq. (A2) {worst} Pa, interpolation bound {bound} Pa");
+    assert!(worst > 0.0, "a sampled profile is not the analytic one");
+    // Live pacing: the run is never ahead of its input, and its status says by how much it lags.
+    let status: Vec<&Value> = records.iter().filter(|r| r["key"] == format!("dpisim/{RUN}/status")).map(|r| &r["value"]).collect();
+    assert!(status.len() > 100, "status samples arrive: {}", status.len());
+    assert!(status.iter().all(|s| s["input_lag_s"].as_f64().is_some_and(|l| l >= 0.0)), "lag >= 0 in live pacing");
+    assert_eq!(events(&records).last().map(|e| &e["event"]), Some(&Value::from("run_finished")));
+    // Paced by a real-time source: 1.4 s of profile take at least ~1.4 s.
+    assert!(live.summary["wall_time_s"].as_f64().unwrap() > 1.3, "{}", live.summary["wall_time_s"]);
+}
+
+#[test]
+fn bad_live_samples_are_rejected_counted_and_published_and_the_run_goes_on() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let csv = profile_csv(dir.path());
+    let port = free_port();
+    let bench = Bench::start(port, &csv, dir.path(), &["--inject", "nan@0.2", "backwards@0.4", "malformed@0.6", "negative@0.8"]);
+    let live = live_run(port, dir.path(), &[]);
+    let records = bench.records();
+    succeeded(&live);
+    let s = &live.summary;
+    assert_eq!(s["status"], "completed");
+    for (reason, n) in [("non_finite_value", 1), ("time_not_increasing", 1), ("malformed", 1), ("negative_value", 1), ("non_finite_time", 0)] {
+        assert_eq!(s[&format!("input_rejected_{reason}")], n, "{reason}: {s}");
+    }
+    assert_eq!((s["input_samples_accepted"].as_u64(), s["input_samples_rejected"].as_u64()), (Some(281), Some(4)));
+    assert!(s["input_first_rejection"].as_str().unwrap().contains("non_finite_value"), "{}", s["input_first_rejection"]);
+    let rejected: Vec<&str> =
+        events(&records).iter().filter(|e| e["event"] == "input_rejected").map(|e| e["reason"].as_str().unwrap()).collect();
+    assert_eq!(rejected, ["non_finite_value", "time_not_increasing", "malformed", "negative_value"]);
+    // The bad samples never reached the drive.
+    let reference = csv_run(&csv, dir.path());
+    assert_same_column(&live, &reference, "pressure_drop_pa", 0..1401);
+}
+
+/// A bench that goes silent after 0.5 s of profile; the run's timeout is 1 s of wall time.
+fn silent_after_half_a_second(policy: &str) -> (Run, Vec<Value>, Run) {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let csv = profile_csv(dir.path());
+    let port = free_port();
+    let bench = Bench::start(port, &csv, dir.path(), &["--stop-after-s", "0.5"]);
+    let on_timeout = format!("drive.profile.on_timeout={policy}");
+    let live = live_run(port, dir.path(), &["drive.profile.timeout_s=1.0", &on_timeout, "drive.profile.ramp_s=0.2"]);
+    let records = bench.records();
+    succeeded(&live);
+    let reference = csv_run(&csv, dir.path());
+    let timed_out: Vec<&Value> = events(&records).into_iter().filter(|e| e["event"] == "input_timed_out").collect();
+    assert_eq!(timed_out.len(), 1, "one timeout event: {:?}", events(&records));
+    assert_eq!(timed_out[0]["policy"], policy);
+    assert!((timed_out[0]["last_sample_s"].as_f64().unwrap() - 0.5).abs() < 1e-12, "{}", timed_out[0]);
+    (live, records, reference)
+}
+
+#[test]
+fn silent_live_source_with_stop_policy_stops_cleanly_with_outputs_written() {
+    let (live, records, reference) = silent_after_half_a_second("stop");
+    let s = &live.summary;
+    assert_eq!((s["status"].as_str(), s["stop_reason"].as_str()), (Some("stopped"), Some("input_timeout")), "{s}");
+    // Rows up to the last sample (t = 0.5), each the CSV run's: nothing computed is lost.
+    let t = &live.series["time_s"];
+    assert_eq!(t.len(), 501, "rows 0 ..= 0.5 s");
+    assert!((s["sim_time_s"].as_f64().unwrap() - 0.5).abs() < 1e-12, "{}", s["sim_time_s"]);
+    assert_same_column(&live, &reference, "pressure_drop_pa", 0..t.len());
+    let names: Vec<&str> = events(&records).iter().map(|e| e["event"].as_str().unwrap()).collect();
+    assert_eq!(names[names.len() - 2..], ["run_stopped", "run_finished"], "{names:?}");
+}
+
+#[test]
+fn silent_live_source_with_hold_policy_holds_the_last_value() {
+    let (live, _, reference) = silent_after_half_a_second("hold");
+    assert_eq!(live.summary["status"], "completed");
+    assert_same_column(&live, &reference, "pressure_drop_pa", 0..501);
+    let last = reference.series["pressure_drop_pa"][500];
+    assert!(live.series["pressure_drop_pa"][501..].iter().all(|&dp| (dp - last).abs() <= 1e-9 * last), "held at {last} Pa after 0.5 s");
+}
+
+#[test]
+fn silent_live_source_with_ramp_policy_ramps_to_zero_over_ramp_s() {
+    let (live, _, reference) = silent_after_half_a_second("ramp_to_zero");
+    assert_eq!(live.summary["status"], "completed");
+    assert_same_column(&live, &reference, "pressure_drop_pa", 0..501);
+    let last = reference.series["pressure_drop_pa"][500];
+    for (&t, &dp) in live.series["time_s"].iter().zip(&live.series["pressure_drop_pa"]).skip(501) {
+        let expected = last * (1.0 - (t - 0.5) / 0.2).max(0.0);
+        assert!((dp - expected).abs() <= 1e-9 * last, "t = {t}: {dp} vs the ramp's {expected}");
+    }
+}
+
+#[test]
+fn late_attaching_live_input_starts_from_the_first_sample_it_gets() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let csv = profile_csv(dir.path());
+    let port = free_port();
+    // The bench publishes from the moment it is up; the run connects 0.4 s later.
+    let bench = Bench::start(port, &csv, dir.path(), &["--wait-subscriber", "0"]);
+    std::thread::sleep(Duration::from_millis(400));
+    let live = live_run(port, dir.path(), &[]);
+    let records = bench.records();
+    succeeded(&live);
+    let s = &live.summary;
+    let first = s["input_first_sample_time_s"].as_f64().expect("a first sample");
+    let accepted = s["input_samples_accepted"].as_u64().unwrap();
+    assert!(first >= 0.3, "samples before the run attached are missed: first {first} s");
+    // From the first sample on, every sample arrived (reliable, in order).
+    assert_eq!(accepted, 281 - (first / H_S).round() as u64, "first {first} s");
+    assert_eq!(s["input_samples_rejected"], 0);
+    let published = records.iter().find_map(|r| r["published"].as_u64()).expect("the bench's count");
+    assert_eq!(published, 281);
+    let reference = csv_run(&csv, dir.path());
+    let k = (first / 0.001).round() as usize;
+    assert_same_column(&live, &reference, "pressure_drop_pa", k..1401);
+    let held = reference.series["pressure_drop_pa"][k];
+    assert!(live.series["pressure_drop_pa"][..k].iter().all(|&dp| (dp - held).abs() <= 1e-9 * held), "the first value is held before it");
+}
+
+fn control_replies<'a>(records: &'a [Value], cmd: &str) -> Vec<&'a Value> {
+    records.iter().filter(|r| r["control"] == cmd).collect()
+}
+
+#[test]
+fn control_pause_stops_the_clock_resume_restarts_it_and_status_reports() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let csv = profile_csv(dir.path());
+    let port = free_port();
+    // Paused at 0.3 s of input; two status queries 0.3 s of (real-time) input apart, while the
+    // samples keep coming: the run's clock must not move between them.
+    let control = ["jump@0.2", "pause@0.3", "status@0.5", "status@0.8", "resume@0.8", "resume@0.85"];
+    let mut args = vec!["--control"];
+    args.extend(control);
+    let bench = Bench::start(port, &csv, dir.path(), &args);
+    let live = live_run(port, dir.path(), &["drive.profile.timeout_s=5"]);
+    let records = bench.records();
+    succeeded(&live);
+    assert_eq!(live.summary["status"], "completed");
+    let jump = control_replies(&records, "jump");
+    assert_eq!(jump.len(), 1);
+    assert_eq!(jump[0]["ok"], false);
+    assert!(jump[0]["reply"].as_str().unwrap().contains("unknown command 'jump'"), "{}", jump[0]);
+    let pause = control_replies(&records, "pause");
+    assert_eq!((pause[0]["ok"].as_bool(), pause[0]["reply"]["state"].as_str()), (Some(true), Some("paused")));
+    let status = control_replies(&records, "status");
+    assert_eq!(status.len(), 2);
+    let (a, b) = (&status[0]["reply"], &status[1]["reply"]);
+    assert_eq!((a["state"].as_str(), b["state"].as_str()), (Some("paused"), Some("paused")));
+    assert_eq!(a["sim_time_s"], b["sim_time_s"], "nothing computed while paused");
+    assert_eq!(a["step"], b["step"]);
+    // Paused while waiting for the sample after 0.3 s: at most that step is finished.
+    let t = a["sim_time_s"].as_f64().unwrap();
+    assert!((0.29..=0.305).contains(&t), "paused where the input stood: {t}");
+    assert!(b["wall_time_s"].as_f64().unwrap() - a["wall_time_s"].as_f64().unwrap() >= 0.25, "{a} {b}");
+    assert!(a["input"]["accepted"].as_u64().unwrap() >= 60, "{a}");
+    let resume = control_replies(&records, "resume");
+    assert_eq!(resume[0]["reply"]["state"], "running");
+    assert_eq!(resume[1]["ok"], false, "a second resume of a running run is refused: {}", resume[1]);
+    assert_eq!(live.series["time_s"].len(), 1401);
+    let reference = csv_run(&csv, dir.path());
+    assert_same_column(&live, &reference, "pressure_drop_pa", 0..1401);
+}
+
+#[test]
+fn control_stop_ends_the_run_with_outputs_written() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let csv = profile_csv(dir.path());
+    let port = free_port();
+    let bench = Bench::start(port, &csv, dir.path(), &["--control", "stop@0.5"]);
+    let live = live_run(port, dir.path(), &[]);
+    let records = bench.records();
+    succeeded(&live);
+    let s = &live.summary;
+    assert_eq!((s["status"].as_str(), s["stop_reason"].as_str()), (Some("stopped"), Some("control_stop")), "{s}");
+    let stop = control_replies(&records, "stop");
+    assert_eq!(stop[0]["reply"]["state"], "stopping");
+    let t_end = s["sim_time_s"].as_f64().unwrap();
+    assert!(t_end <= 0.5 + 1e-12 && t_end > 0.3, "stopped where it stood: {t_end}");
+    let rows = live.series["time_s"].len();
+    assert_eq!(*live.series["time_s"].last().unwrap(), t_end, "series.csv complete to the last time computed");
+    let reference = csv_run(&csv, dir.path());
+    assert_same_column(&live, &reference, "pressure_drop_pa", 0..rows);
+    let last: Vec<&Value> = events(&records).into_iter().rev().take(2).collect();
+    assert_eq!((last[1]["event"].as_str(), last[1]["reason"].as_str()), (Some("run_stopped"), Some("control_stop")));
+    assert_eq!(last[0]["event"], "run_finished");
+}
+
+#[test]
+fn dpisim_feed_publishes_the_profile_in_real_time() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let port = free_port();
+    let out = dir.path().join("received.jsonl");
+    let ready = dir.path().join("ready");
+    // 1.4 s at 100 Hz: 141 samples; at speed 2 they take 0.7 s.
+    let mut peer = Command::new(python())
+        .arg(repo("viz/zenoh_subscriber.py"))
+        .args(["--listen", &format!("tcp/127.0.0.1:{port}"), "--run", "feedtest", "--count", "141", "--timeout", "30", "--quiet"])
+        .arg("--out")
+        .arg(&out)
+        .arg("--ready")
+        .arg(&ready)
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("python3 runs");
+    let started = Instant::now();
+    while !ready.exists() {
+        assert!(peer.try_wait().expect("wait").is_none(), "the Python subscriber exited early (eclipse-zenoh installed?)");
+        assert!(started.elapsed() < Duration::from_secs(30), "the subscriber did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let feed = Command::new(env!("CARGO_BIN_EXE_dpisim"))
+        .arg("feed")
+        .arg(repo("cases/lumped_60lpm_0.3s.toml"))
+        .args(["--zenoh", "--run", "feedtest", "--quantity", "pressure_drop", "--rate-hz", "100", "--speed", "2"])
+        .args(["--endpoint", &format!("tcp/127.0.0.1:{port}")])
+        .output()
+        .expect("dpisim feed runs");
+    assert!(feed.status.success(), "dpisim feed: {}", String::from_utf8_lossy(&feed.stderr));
+    let report: Value = serde_json::from_slice(&feed.stdout).expect("the feed's JSON report");
+    assert_eq!((report["samples"].as_u64(), report["subscriber_matched"].as_bool()), (Some(141), Some(true)));
+    let wall = report["wall_time_s"].as_f64().unwrap();
+    assert!((0.7..5.0).contains(&wall), "paced to speed 2: the last sample is due at 0.7 s, sent after {wall} s");
+    assert!(peer.wait().expect("the subscriber exits").success());
+    let received: Vec<Value> =
+        std::fs::read_to_string(&out).expect("samples").lines().map(|l| serde_json::from_str(l).expect("json")).collect();
+    assert_eq!(received.len(), 141);
+    let drive = reference_drive();
+    for (k, r) in received.iter().enumerate() {
+        assert_eq!(r["key"], "dpisim/feedtest/input/pressure_drop");
+        let t = k as f64 / 100.0;
+        assert_eq!(r["value"]["time_s"].as_f64(), Some(t.min(1.4)), "sample {k} in order");
+        assert_eq!(r["value"]["value"].as_f64(), Some(drive.pressure_drop_pa(t.min(1.4))), "sample {k}: the profile's value");
+    }
+}
+
+#[test]
+fn a_live_source_this_build_lacks_is_refused_by_name() {
+    let o = Command::new(env!("CARGO_BIN_EXE_dpisim"))
+        .arg("check")
+        .arg(repo("cases/lumped_live_input.toml"))
+        .args(["--set", "drive.profile.source=ros2"])
+        .output()
+        .expect("dpisim runs");
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && o.status.code() != Some(101), "refused, no panic: {err}");
+    assert!(err.contains("drive.profile.source") && err.contains("not in this build"), "{err}");
+}
