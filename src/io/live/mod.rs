@@ -429,11 +429,11 @@ mod tests {
         let mut trace = LiveTrace::new(Quantity::PressureDrop);
         for m in [
             Ok((0.0, 10.0).into()),
+            Ok((0.2, 30.0).into()),
             Ok((0.1, f64::NAN).into()),
             Ok((0.05, 5.0).into()),
-            Ok((0.1, -1.0).into()),
+            Ok((0.3, -1.0).into()),
             Err("payload of 12 bytes, expected 20".to_string()),
-            Ok((0.2, 30.0).into()),
         ] {
             tx.send(m).unwrap();
         }
