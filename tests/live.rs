@@ -458,3 +458,77 @@ fn a_live_source_this_build_lacks_is_refused_by_name() {
     assert!(!o.status.success() && o.status.code() != Some(101), "refused, no panic: {err}");
     assert!(err.contains("drive.profile.source") && err.contains("not in this build"), "{err}");
 }
+
+#[test]
+fn rmw_zenoh_peer_receives_the_topics_with_their_type_hash_keys_and_attachments() {
+    use dpisim::io::sinks::rmw_zenoh::{QOS_KEY, topic_key};
+    use dpisim::io::sinks::ros_types::{FLOAT64, STRING_MSG};
+    let dir = tempfile::tempdir().expect("temp dir");
+    let port = free_port();
+    let out = dir.path().join("rmw.jsonl");
+    let ready = dir.path().join("ready");
+    let mut peer = Command::new(python())
+        .arg(repo("viz/rmw_zenoh_subscriber.py"))
+        .args(["--listen", &format!("tcp/127.0.0.1:{port}"), "--domain", "7", "--timeout", "30"])
+        .arg("--out")
+        .arg(&out)
+        .arg("--ready")
+        .arg(&ready)
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("python3 runs");
+    let started = Instant::now();
+    while !ready.exists() {
+        assert!(peer.try_wait().expect("wait").is_none(), "the Python subscriber exited early (eclipse-zenoh installed?)");
+        assert!(started.elapsed() < Duration::from_secs(30), "the subscriber did not start");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let wall_before_ns = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as i64;
+    let sets: Vec<String> = vec![
+        "stream.zenoh.enabled=true".into(),
+        "stream.zenoh.listen=[]".into(),
+        format!("stream.zenoh.connect=[\"tcp/127.0.0.1:{port}\"]"),
+        "stream.ros2.domain_id=7".into(),
+    ];
+    let run = dpisim_run(&repo("cases/lumped_60lpm_0.3s.toml"), dir.path(), &sets);
+    succeeded(&run);
+    let wall_after_ns = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as i64;
+    let o = peer.wait_with_output().expect("the subscriber exits");
+    assert!(o.status.success(), "the rmw_zenoh subscriber: {}", String::from_utf8_lossy(&o.stderr));
+    let records: Vec<Value> =
+        std::fs::read_to_string(&out).expect("records").lines().map(|l| serde_json::from_str(l).expect("json")).collect();
+    let on = |key: &str| records.iter().filter(|r| r["key"] == key).collect::<Vec<_>>();
+    let dp_key = topic_key(7, "/dpisim/pressure_drop", &FLOAT64);
+    assert_eq!(dp_key, "7/dpisim/pressure_drop/std_msgs::msg::dds_::Float64_/RIHS01_705ba9c3d1a09df43737eb67095534de36fd426c0587779bda2bc51fe790182a");
+    let dp = on(&dp_key);
+    let q = on(&topic_key(7, "/dpisim/flow_rate", &FLOAT64));
+    let events = on(&topic_key(7, "/dpisim/events", &STRING_MSG));
+    let sent = run.summary["stream_frames_sent"].as_u64().unwrap();
+    assert!(dp.len() as u64 == sent || dp.len() as u64 + 1 == sent, "one sample per frame sent: {} of {sent}", dp.len());
+    // Attachment: 33 bytes; sequence 1, 2, 3, ... per publisher (nothing lost between sink and
+    // peer); wall-clock stamps inside the run; one 16-byte gid per publisher, distinct ones.
+    for (k, r) in dp.iter().enumerate() {
+        assert_eq!(r["attachment_len"], 33);
+        assert_eq!(r["sequence_number"].as_i64(), Some(k as i64 + 1));
+        let stamp = r["source_timestamp_ns"].as_i64().unwrap();
+        assert!((wall_before_ns..=wall_after_ns).contains(&stamp), "stamp {stamp} outside the run");
+        assert_eq!(r["gid"], dp[0]["gid"]);
+        assert_eq!(r["gid"].as_str().unwrap().len(), 32);
+    }
+    assert_ne!(dp[0]["gid"], q[0]["gid"], "publishers have their own gid");
+    // The values are those of series.csv, in order (the frames the sink sent are a subsequence).
+    let series = &run.series["pressure_drop_pa"];
+    let mut at = 0;
+    for r in &dp {
+        let v = r["value"].as_f64().unwrap();
+        at += series[at..].iter().position(|&s| s == v).unwrap_or_else(|| panic!("{v} Pa not in series.csv after row {at}"));
+    }
+    let last: Value = serde_json::from_str(events.last().expect("events")["value"].as_str().unwrap()).unwrap();
+    assert_eq!(last["event"], "run_finished");
+    // Liveliness: the node and a publisher token per topic, rmw_zenoh's format.
+    let tokens: Vec<Vec<&str>> =
+        records.iter().filter_map(|r| r["token"].as_str()).map(|t| t.split('/').collect::<Vec<_>>()).collect();
+    assert!(tokens.iter().any(|t| t.len() == 9 && t[0] == "@ros2_lv" && t[1] == "7" && t[5] == "NN" && t[7] == "%dpisim" && t[8] == "sim"), "{tokens:?}");
+    let dp_token = tokens.iter().find(|t| t.len() == 13 && t[5] == "MP" && t[9] == "%dpisim%pressure_drop").expect("a publisher token");
+    assert_eq!((dp_token[10], dp_token[11], dp_token[12]), ("std_msgs::msg::dds_::Float64_", FLOAT64.rihs01().as_str(), QOS_KEY));
+}

@@ -335,13 +335,22 @@ pub struct StreamConfig {
     pub run_name: String,
     /// Rate of particle-state frames, Hz of simulated time. Default 1000.
     pub particle_rate_hz: f64,
+    /// With `zenoh.enabled`: also publish the ROS 2 topics on the rmw_zenoh key layout
+    /// (`<stream.ros2.domain_id>/dpisim/...`, io::sinks::rmw_zenoh). Default true.
+    pub rmw_zenoh: bool,
     pub zenoh: ZenohConfig,
     pub ros2: Ros2Config,
 }
 
 impl Default for StreamConfig {
     fn default() -> Self {
-        Self { run_name: String::new(), particle_rate_hz: 1000.0, zenoh: ZenohConfig::default(), ros2: Ros2Config::default() }
+        Self {
+            run_name: String::new(),
+            particle_rate_hz: 1000.0,
+            rmw_zenoh: true,
+            zenoh: ZenohConfig::default(),
+            ros2: Ros2Config::default(),
+        }
     }
 }
 

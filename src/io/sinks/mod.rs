@@ -22,6 +22,9 @@
 
 pub mod cdr;
 #[cfg(feature = "zenoh")]
+pub mod rmw_zenoh;
+pub mod ros_types;
+#[cfg(feature = "zenoh")]
 pub mod zenoh;
 
 use std::sync::Arc;
@@ -365,15 +368,19 @@ impl Channel {
 }
 
 #[cfg(feature = "zenoh")]
-fn open_zenoh(cfg: &crate::case::ZenohConfig, run_name: &str, link: &RunLink) -> Result<Box<dyn Sink>, SinkError> {
-    match link.session() {
-        Some(session) => Ok(Box::new(zenoh::ZenohSink::on_session(session.clone(), run_name)?)),
-        None => Ok(Box::new(zenoh::ZenohSink::open(cfg, run_name)?)),
+fn open_zenoh(stream: &crate::case::StreamConfig, run_name: &str, link: &RunLink) -> Result<Box<dyn Sink>, SinkError> {
+    let sink = match link.session() {
+        Some(session) => zenoh::ZenohSink::on_session(session.clone(), run_name)?,
+        None => zenoh::ZenohSink::open(&stream.zenoh, run_name)?,
+    };
+    match stream.rmw_zenoh {
+        true => Ok(Box::new(sink.with_rmw_zenoh(stream.ros2.domain_id)?)),
+        false => Ok(Box::new(sink)),
     }
 }
 
 #[cfg(not(feature = "zenoh"))]
-fn open_zenoh(_cfg: &crate::case::ZenohConfig, _run_name: &str, _link: &RunLink) -> Result<Box<dyn Sink>, SinkError> {
+fn open_zenoh(_stream: &crate::case::StreamConfig, _run_name: &str, _link: &RunLink) -> Result<Box<dyn Sink>, SinkError> {
     Err(SinkError::Unavailable { sink: "zenoh", why: "dpisim was built without the `zenoh` cargo feature" })
 }
 
@@ -407,7 +414,7 @@ impl SinkSet {
         let mut set = Self::default();
         if stream.zenoh.enabled {
             let run_name = if stream.run_name.is_empty() { &case.case.name } else { &stream.run_name };
-            set.add(open_zenoh(&stream.zenoh, run_name, link)?, particle_interval_s)?;
+            set.add(open_zenoh(stream, run_name, link)?, particle_interval_s)?;
         }
         Ok(set)
     }

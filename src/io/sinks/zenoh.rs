@@ -52,6 +52,8 @@ pub struct ZenohSink {
     particles: Publisher<'static>,
     events: Publisher<'static>,
     status: Publisher<'static>,
+    /// The same topics on the rmw_zenoh key layout (`stream.rmw_zenoh`).
+    rmw: Option<super::rmw_zenoh::RmwZenoh>,
 }
 
 fn zerr(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> SinkError {
@@ -118,7 +120,14 @@ impl ZenohSink {
         let particles = declare("state/particles", CongestionControl::Drop)?;
         let events = declare("events", CongestionControl::Block)?;
         let status = declare("status", CongestionControl::Drop)?;
-        Ok(Self { session, owns_session: false, prefix, scalars, particles, events, status })
+        Ok(Self { session, owns_session: false, prefix, scalars, particles, events, status, rmw: None })
+    }
+
+    /// Also publishes on the rmw_zenoh key layout of ROS domain `domain_id`
+    /// ([`super::rmw_zenoh`]).
+    pub fn with_rmw_zenoh(mut self, domain_id: u16) -> Result<Self, SinkError> {
+        self.rmw = Some(super::rmw_zenoh::RmwZenoh::declare(&self.session, domain_id)?);
+        Ok(self)
     }
 
     /// `dpisim/<run>`.
@@ -156,6 +165,9 @@ impl Sink for ZenohSink {
         put(&self.status, status)?;
         for event in &frame.events {
             put(&self.events, cdr::string(&event.to_json()))?;
+        }
+        if let Some(rmw) = &mut self.rmw {
+            rmw.write(frame)?;
         }
         Ok(())
     }
