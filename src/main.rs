@@ -1,4 +1,4 @@
-//! The `dpisim` command line (DESIGN.md §6): check, run, geometry, profile.
+//! The `dpisim` command line (DESIGN.md §6): check, run, geometry, profile, replay.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -73,6 +73,32 @@ enum Command {
         #[arg(long, default_value_t = 15)]
         rows: usize,
     },
+    /// Publish a finished run's MCAP recording (DIR/run.mcap) again on the live topics.
+    Replay(ReplayArgs),
+}
+
+#[derive(Args)]
+struct ReplayArgs {
+    /// Output folder of a finished run that recorded run.mcap ([output.mcap] enabled = true).
+    dir: PathBuf,
+    /// Simulated seconds per wall second (1: real time, 0.1: ten times slower).
+    #[arg(long, default_value_t = 1.0, conflicts_with = "as_fast_as_possible")]
+    speed: f64,
+    /// Publish every frame at once, no pacing (stream sinks may then drop frames, counted).
+    #[arg(long)]
+    as_fast_as_possible: bool,
+    /// Publish on zenoh (peer mode, keys dpisim/<run>/..., the payloads of a live run).
+    #[arg(long)]
+    zenoh: bool,
+    /// zenoh endpoint to listen on (repeatable; default tcp/127.0.0.1:0).
+    #[arg(long, value_name = "ENDPOINT")]
+    listen: Vec<String>,
+    /// zenoh endpoint to connect to (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    connect: Vec<String>,
+    /// Run name in the keys (default: the recorded run's).
+    #[arg(long)]
+    run_name: Option<String>,
 }
 
 fn main() -> ExitCode {
@@ -117,7 +143,50 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             geometry(&load(&case)?, stl.as_ref(), report, png.as_deref())
         }
         Command::Profile { case, png, rows } => profile(&load(&case)?, png.as_deref(), rows),
+        Command::Replay(args) => replay(args),
     }
+}
+
+/// Reads DIR/run.mcap whole (refusing a truncated or corrupt file before publishing anything),
+/// then publishes its frames paced by simulated time; prints a JSON report.
+fn replay(args: ReplayArgs) -> Result<ExitCode> {
+    use dpisim::io::replay::{self, Pace};
+    let pace = if args.as_fast_as_possible { Pace::AsFastAsPossible } else { Pace::Speed(args.speed) };
+    if !(args.speed.is_finite() && args.speed > 0.0) {
+        anyhow::bail!("--speed: expected a number > 0, found {}", args.speed);
+    }
+    if !args.zenoh {
+        anyhow::bail!("nothing to publish on: give --zenoh (the sink this build replays to)");
+    }
+    let recording = replay::read(&args.dir)?;
+    let run_name = args.run_name.unwrap_or_else(|| recording.run_name.clone());
+    let mut cfg = dpisim::case::ZenohConfig { enabled: true, connect: args.connect, ..Default::default() };
+    if !args.listen.is_empty() {
+        cfg.listen = args.listen;
+    }
+    let mut sinks = replay::zenoh_sinks(&cfg, &run_name)?;
+    eprintln!("dpisim replay: {} ({} frames, {} messages) as dpisim/{run_name}", recording.path.display(), recording.frames.len(), recording.messages);
+    let report = replay::replay(&recording.frames, &mut sinks, pace);
+    let stats = sinks.finish();
+    let errors: u64 = stats.iter().map(|s| s.write_errors).sum();
+    let sinks: Vec<_> = stats
+        .iter()
+        .map(|s| serde_json::json!({"sink": s.name, "frames_sent": s.frames_sent, "frames_dropped": s.frames_dropped,
+            "write_errors": s.write_errors, "first_error": s.first_error}))
+        .collect();
+    let achieved = if report.wall_s > 0.0 { report.sim_span_s / report.wall_s } else { f64::INFINITY };
+    let out = serde_json::json!({
+        "recording": recording.path, "run_name": run_name, "case_name": recording.case_name,
+        "frames": report.frames, "messages": recording.messages, "sim_span_s": report.sim_span_s,
+        "wall_s": report.wall_s, "speed": if args.as_fast_as_possible { serde_json::Value::Null } else { args.speed.into() },
+        "achieved_speed": if achieved.is_finite() { achieved.into() } else { serde_json::Value::Null }, "sinks": sinks,
+    });
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    if errors > 0 {
+        eprintln!("dpisim replay: {errors} frame(s) could not be published (see first_error)");
+        return Ok(ExitCode::FAILURE);
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn load(args: &CaseArgs) -> Result<LoadedCase> {

@@ -4,6 +4,9 @@ mod cli;
 mod dem;
 mod dem_scene;
 mod fluid;
+// The MCAP recording read by the Python mcap packages, and `dpisim replay` to a zenoh peer.
+#[cfg(feature = "zenoh")]
+mod mcap_replay;
 mod geometry;
 mod output;
 mod profile;

@@ -20,7 +20,8 @@ Every sample's attachment: u64 step, f64 time_s (little endian), the frame it be
 
 The session is a zenoh peer with multicast and gossip scouting off: it talks only to the
 endpoints given here. With --out, every sample received is written, decoded, as one JSON object
-per line: {"key", "step", "time_s", "value"}.
+per line: {"key", "step", "time_s", "value", "received_s"} (received_s: this process's monotonic
+clock at arrival, s).
 """
 
 import argparse
@@ -160,7 +161,8 @@ def main() -> int:
         step, time_s = frame_of(sample.attachment)
         value = decode(sample.payload.to_bytes())
         with lock:
-            received.append({"key": key, "step": step, "time_s": time_s, "value": value})
+            received.append({"key": key, "step": step, "time_s": time_s, "value": value,
+                             "received_s": time.monotonic()})
         if not args.quiet:
             shown = f"{len(value['points'])} points" if topic == "state/particles" else value
             print(f"{key} step {step} t {time_s}: {shown}", flush=True)

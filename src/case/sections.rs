@@ -271,12 +271,22 @@ pub struct OutputConfig {
     pub section_interval_s: f64,
     /// Write the rerun recording `run.rrd`. Default false.
     pub rerun: bool,
+    pub mcap: McapConfig,
 }
 
 impl Default for OutputConfig {
     fn default() -> Self {
-        Self { dir: String::new(), interval_s: 1e-3, section_interval_s: 5e-3, rerun: false }
+        Self { dir: String::new(), interval_s: 1e-3, section_interval_s: 5e-3, rerun: false, mcap: McapConfig::default() }
     }
+}
+
+/// `[output.mcap]`: the MCAP recording `run.mcap` of the ROS 2 topics (rosbag2 storage profile;
+/// every frame, particle clouds at most `stream.particle_rate_hz`; `dpisim replay` reads it).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct McapConfig {
+    /// Record `run.mcap` in the output folder. Default false.
+    pub enabled: bool,
 }
 
 impl OutputConfig {

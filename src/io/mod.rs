@@ -1,9 +1,11 @@
 //! Outputs and inputs at the edge of the solver: the output folder (summary.json, series.csv),
-//! PNG figures, and the live stream sinks ([`sinks`]: zenoh; later ROS 2 and the rerun recording).
+//! PNG figures, the live stream sinks ([`sinks`]: zenoh, the MCAP recording; later ROS 2 and the
+//! rerun recording) and the replay of a recorded run ([`replay`]).
 
 pub mod bed;
 pub mod output;
 pub mod plot;
+pub mod replay;
 pub mod sinks;
 
 pub use output::{OutputDir, OutputError, SeriesWriter, Summary};

@@ -88,7 +88,7 @@ impl Schedule {
     pub fn for_case(case: &Case) -> Self {
         let fluid = case.fluid.enabled;
         let carriers = case.carriers.enabled;
-        let streaming = case.stream.zenoh.enabled || case.stream.ros2.enabled || case.output.rerun;
+        let streaming = case.stream.zenoh.enabled || case.stream.ros2.enabled || case.output.rerun || case.output.mcap.enabled;
         let mut stages = vec![Stage::Drive];
         if fluid {
             stages.push(Stage::Fluid);
@@ -349,7 +349,7 @@ impl Simulation {
     pub fn run(&mut self, out: &crate::io::OutputDir) -> Result<crate::io::Summary, SimError> {
         let wall = std::time::Instant::now();
         // Sinks first: one this build lacks is refused before anything is written.
-        let mut sinks = crate::io::sinks::SinkSet::from_case(&self.case)?;
+        let mut sinks = crate::io::sinks::SinkSet::from_case(&self.case, out)?;
         let stepped = self.run_steps(out, wall, &mut sinks);
         // Finished also on error: the workers flush and join, and what was sent stays sent.
         let stream_stats = sinks.finish();
@@ -385,6 +385,7 @@ impl Simulation {
             summary.set(&format!("stream_{}_frames_sent", s.name), s.frames_sent);
             summary.set(&format!("stream_{}_frames_dropped", s.name), s.frames_dropped);
             summary.set(&format!("stream_{}_write_errors", s.name), s.write_errors);
+            summary.set(&format!("stream_{}_particle_frames_sent", s.name), s.particle_frames_sent);
             if let Some(e) = &s.first_error {
                 summary.set(&format!("stream_{}_first_error", s.name), e.as_str());
             }

@@ -21,6 +21,7 @@
 //! per-sink [`SinkStats`] (frames sent, frames dropped), which the run writes into summary.json.
 
 pub mod cdr;
+pub mod mcap;
 #[cfg(feature = "zenoh")]
 pub mod zenoh;
 
@@ -192,6 +193,8 @@ pub enum SinkError {
     BadRunName { run_name: String, why: String },
     #[error("zenoh: {what}: {why}")]
     Zenoh { what: String, why: String },
+    #[error("MCAP recording {path}: {what}: {why}")]
+    Mcap { path: String, what: String, why: String },
     #[error("stream sink '{sink}' worker thread could not be started: {source}")]
     Spawn { sink: &'static str, source: std::io::Error },
 }
@@ -330,13 +333,18 @@ impl Channel {
 }
 
 #[cfg(feature = "zenoh")]
-fn open_zenoh(cfg: &crate::case::ZenohConfig, run_name: &str) -> Result<Box<dyn Sink>, SinkError> {
+pub(crate) fn open_zenoh(cfg: &crate::case::ZenohConfig, run_name: &str) -> Result<Box<dyn Sink>, SinkError> {
     Ok(Box::new(zenoh::ZenohSink::open(cfg, run_name)?))
 }
 
 #[cfg(not(feature = "zenoh"))]
-fn open_zenoh(_cfg: &crate::case::ZenohConfig, _run_name: &str) -> Result<Box<dyn Sink>, SinkError> {
+pub(crate) fn open_zenoh(_cfg: &crate::case::ZenohConfig, _run_name: &str) -> Result<Box<dyn Sink>, SinkError> {
     Err(SinkError::Unavailable { sink: "zenoh", why: "dpisim was built without the `zenoh` cargo feature" })
+}
+
+/// The run name of the stream keys and the recording: `stream.run_name`, else `case.name`.
+fn run_name(case: &Case) -> &str {
+    if case.stream.run_name.is_empty() { &case.case.name } else { &case.stream.run_name }
 }
 
 /// The enabled sinks of a run, one worker thread each.
@@ -348,10 +356,10 @@ pub struct SinkSet {
 }
 
 impl SinkSet {
-    /// The sinks the case enables (`[stream.zenoh]`); none when nothing is enabled. A sink this
-    /// build lacks (ROS 2, rerun, or zenoh built without the `zenoh` feature) is refused here,
-    /// before anything is computed.
-    pub fn from_case(case: &Case) -> Result<Self, SinkError> {
+    /// The sinks the case enables (`[stream.zenoh]`, `[output.mcap]` recorded into `out`); none
+    /// when nothing is enabled. A sink this build lacks (ROS 2, rerun, or zenoh built without the
+    /// `zenoh` feature) is refused here, before anything is computed.
+    pub fn from_case(case: &Case, out: &crate::io::OutputDir) -> Result<Self, SinkError> {
         let stream = &case.stream;
         if stream.ros2.enabled {
             return Err(SinkError::Unavailable { sink: "ros2", why: "the ROS 2 (DDS) sink is not implemented yet" });
@@ -362,8 +370,11 @@ impl SinkSet {
         let particle_interval_s = 1.0 / stream.particle_rate_hz;
         let mut set = Self::default();
         if stream.zenoh.enabled {
-            let run_name = if stream.run_name.is_empty() { &case.case.name } else { &stream.run_name };
-            set.add(open_zenoh(&stream.zenoh, run_name)?, particle_interval_s)?;
+            set.add(open_zenoh(&stream.zenoh, run_name(case))?, particle_interval_s)?;
+        }
+        if case.output.mcap.enabled {
+            let names = mcap::RunNames { run_name: run_name(case), case_name: &case.case.name };
+            set.add(Box::new(mcap::McapSink::create(&out.file(mcap::FILE_NAME), &names)?), particle_interval_s)?;
         }
         Ok(set)
     }
