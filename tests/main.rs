@@ -5,6 +5,9 @@ mod dem;
 mod dem_scene;
 mod fluid;
 mod fluid_scene;
+// The MCAP recording read by the Python mcap packages, and `dpisim replay` to a zenoh peer.
+#[cfg(feature = "zenoh")]
+mod mcap_replay;
 mod geometry;
 mod output;
 mod profile;

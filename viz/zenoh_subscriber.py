@@ -22,7 +22,8 @@ Every sample's attachment: u64 step, f64 time_s (little endian), the frame it be
 
 The session is a zenoh peer with multicast and gossip scouting off: it talks only to the
 endpoints given here. With --out, every sample received is written, decoded, as one JSON object
-per line: {"key", "step", "time_s", "value"}.
+per line: {"key", "step", "time_s", "value", "received_s"} (received_s: this process's monotonic
+clock at arrival, s).
 """
 
 import argparse
@@ -174,7 +175,8 @@ def main() -> int:
         step, time_s = frame_of(sample.attachment)
         value = decode(sample.payload.to_bytes())
         with lock:
-            received.append({"key": key, "step": step, "time_s": time_s, "value": value})
+            received.append({"key": key, "step": step, "time_s": time_s, "value": value,
+                             "received_s": time.monotonic()})
             if args.count and len(received) >= args.count:
                 finished.set()
         if not args.quiet:

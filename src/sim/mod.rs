@@ -90,7 +90,7 @@ impl Schedule {
     pub fn for_case(case: &Case) -> Self {
         let fluid = case.fluid.enabled;
         let carriers = case.carriers.enabled;
-        let streaming = case.stream.zenoh.enabled || case.stream.ros2.enabled || case.output.rerun;
+        let streaming = case.stream.zenoh.enabled || case.stream.ros2.enabled || case.output.rerun || case.output.mcap.enabled;
         let mut stages = vec![Stage::Drive];
         if fluid {
             stages.push(Stage::Fluid);
@@ -431,7 +431,7 @@ impl Simulation {
         // Sinks and links first: one this build lacks is refused before anything is written.
         // One zenoh session serves the sink, the live input and the control queryable.
         let link = crate::io::live::RunLink::open(&self.case)?;
-        let mut sinks = crate::io::sinks::SinkSet::from_case_linked(&self.case, &link)?;
+        let mut sinks = crate::io::sinks::SinkSet::from_case_linked(&self.case, out, &link)?;
         self.control = link.control()?;
         self.live = link.live_input(&self.case)?;
         let mut stepped = self.run_steps(out, wall, &mut sinks);
@@ -480,6 +480,7 @@ impl Simulation {
             summary.set(&format!("stream_{}_frames_sent", s.name), s.frames_sent);
             summary.set(&format!("stream_{}_frames_dropped", s.name), s.frames_dropped);
             summary.set(&format!("stream_{}_write_errors", s.name), s.write_errors);
+            summary.set(&format!("stream_{}_particle_frames_sent", s.name), s.particle_frames_sent);
             if let Some(e) = &s.first_error {
                 summary.set(&format!("stream_{}_first_error", s.name), e.as_str());
             }

@@ -21,6 +21,7 @@
 //! per-sink [`SinkStats`] (frames sent, frames dropped), which the run writes into summary.json.
 
 pub mod cdr;
+pub mod mcap;
 #[cfg(feature = "zenoh")]
 pub mod rmw_zenoh;
 pub mod ros_types;
@@ -229,6 +230,8 @@ pub enum SinkError {
     BadRunName { run_name: String, why: String },
     #[error("zenoh: {what}: {why}")]
     Zenoh { what: String, why: String },
+    #[error("MCAP recording {path}: {what}: {why}")]
+    Mcap { path: String, what: String, why: String },
     #[error("stream sink '{sink}' worker thread could not be started: {source}")]
     Spawn { sink: &'static str, source: std::io::Error },
 }
@@ -384,6 +387,17 @@ fn open_zenoh(_stream: &crate::case::StreamConfig, _run_name: &str, _link: &RunL
     Err(SinkError::Unavailable { sink: "zenoh", why: "dpisim was built without the `zenoh` cargo feature" })
 }
 
+/// A zenoh sink on a session of its own (`dpisim replay`: no run link, no ROS 2 layout).
+#[cfg(feature = "zenoh")]
+pub(crate) fn open_zenoh_plain(cfg: &crate::case::ZenohConfig, run_name: &str) -> Result<Box<dyn Sink>, SinkError> {
+    Ok(Box::new(zenoh::ZenohSink::open(cfg, run_name)?))
+}
+
+#[cfg(not(feature = "zenoh"))]
+pub(crate) fn open_zenoh_plain(_cfg: &crate::case::ZenohConfig, _run_name: &str) -> Result<Box<dyn Sink>, SinkError> {
+    Err(SinkError::Unavailable { sink: "zenoh", why: "dpisim was built without the `zenoh` cargo feature" })
+}
+
 /// The enabled sinks of a run, one worker thread each.
 #[derive(Default)]
 pub struct SinkSet {
@@ -393,16 +407,16 @@ pub struct SinkSet {
 }
 
 impl SinkSet {
-    /// The sinks the case enables (`[stream.zenoh]`); none when nothing is enabled. A sink this
-    /// build lacks (ROS 2, rerun, or zenoh built without the `zenoh` feature) is refused here,
-    /// before anything is computed.
-    pub fn from_case(case: &Case) -> Result<Self, SinkError> {
-        Self::from_case_linked(case, &RunLink::none())
+    /// The sinks the case enables (`[stream.zenoh]`, `[output.mcap]` recorded into `out`); none
+    /// when nothing is enabled. A sink this build lacks (ROS 2, rerun, or zenoh built without the
+    /// `zenoh` feature) is refused here, before anything is computed.
+    pub fn from_case(case: &Case, out: &crate::io::OutputDir) -> Result<Self, SinkError> {
+        Self::from_case_linked(case, out, &RunLink::none())
     }
 
     /// As [`SinkSet::from_case`]; the zenoh sink publishes on the run's session when `link` has
     /// one (the session the live input and the control queryable share).
-    pub fn from_case_linked(case: &Case, link: &RunLink) -> Result<Self, SinkError> {
+    pub fn from_case_linked(case: &Case, out: &crate::io::OutputDir, link: &RunLink) -> Result<Self, SinkError> {
         let stream = &case.stream;
         if stream.ros2.enabled {
             return Err(SinkError::Unavailable { sink: "ros2", why: "the ROS 2 (DDS) sink is not implemented yet" });
@@ -413,8 +427,11 @@ impl SinkSet {
         let particle_interval_s = 1.0 / stream.particle_rate_hz;
         let mut set = Self::default();
         if stream.zenoh.enabled {
-            let run_name = if stream.run_name.is_empty() { &case.case.name } else { &stream.run_name };
-            set.add(open_zenoh(stream, run_name, link)?, particle_interval_s)?;
+            set.add(open_zenoh(stream, crate::io::live::link::run_name(case), link)?, particle_interval_s)?;
+        }
+        if case.output.mcap.enabled {
+            let names = mcap::RunNames { run_name: crate::io::live::link::run_name(case), case_name: &case.case.name };
+            set.add(Box::new(mcap::McapSink::create(&out.file(mcap::FILE_NAME), &names)?), particle_interval_s)?;
         }
         Ok(set)
     }
