@@ -27,8 +27,9 @@
 //! Particles are processed in fixed chunks of [`CHUNK`] indices (the chunking does not depend on
 //! the number of threads); each chunk lists its contacts sorted by `(i, j)` and by `(i, wall)`,
 //! and evaluates them in parallel across chunks. The forces are then summed in that order —
-//! serially with one thread, gathered per particle in parallel with more (the same additions in
-//! the same order per particle, see `compute_forces`) — so the floating-point sums, and therefore
+//! with one thread by the pass itself as it goes (one sweep over the particles, no contact
+//! buffers), gathered per particle in parallel with more (the same additions in the same order
+//! per particle, see `compute_forces`) — so the floating-point sums, and therefore
 //! the whole trajectory, are bitwise identical for any thread count. Each pair force is applied as `+f` to i and `-f` to j, so momentum is
 //! conserved to round-off.
 //!
@@ -218,6 +219,90 @@ struct ChunkBuffers {
     /// same for walls (used by the parallel gather).
     pair_first: Vec<u32>,
     wall_first: Vec<u32>,
+}
+
+/// Where a contact pass hands its contacts, in (i, j) and (i, wall) order.
+trait ContactSink {
+    fn pair(&mut self, c: &PairContact);
+    fn wall(&mut self, c: &WallContact);
+    /// After particle i's pair contacts.
+    fn pairs_done(&mut self) {}
+    /// After particle i's wall contacts.
+    fn walls_done(&mut self) {}
+}
+
+/// One chunk's buffers (the parallel pass).
+impl ContactSink for ChunkBuffers {
+    #[inline(always)]
+    fn pair(&mut self, c: &PairContact) {
+        self.pairs.push(*c);
+    }
+    #[inline(always)]
+    fn wall(&mut self, c: &WallContact) {
+        self.walls.push(*c);
+    }
+    #[inline(always)]
+    fn pairs_done(&mut self) {
+        self.pair_first.push(self.pairs.len() as u32);
+    }
+    #[inline(always)]
+    fn walls_done(&mut self) {
+        self.wall_first.push(self.walls.len() as u32);
+    }
+}
+
+/// The serial end of a pass: the new history, the statistics and, with `forces`, the force and
+/// torque sums (`+f` on i, `-f` on j), in contact order.
+struct HistorySink<'a> {
+    forces: Option<(&'a mut [Vec3], &'a mut [Vec3])>,
+    ids: &'a [ParticleId],
+    new_pairs: &'a mut Vec<((ParticleId, ParticleId), ContactState)>,
+    new_walls: &'a mut Vec<((ParticleId, usize), ContactState)>,
+    /// Where the started collisions are recorded (none at set-up).
+    collisions: Option<&'a mut CollisionStatistics>,
+    info: &'a mut StepInfo,
+}
+
+impl ContactSink for HistorySink<'_> {
+    #[inline(always)]
+    fn pair(&mut self, c: &PairContact) {
+        if let Some((force, torque)) = &mut self.forces {
+            force[c.i] += c.forces.force_i;
+            force[c.j] -= c.forces.force_i;
+            torque[c.i] += c.forces.torque_i;
+            torque[c.j] += c.forces.torque_j;
+        }
+        self.new_pairs.push(((self.ids[c.i], self.ids[c.j]), c.state));
+        self.info.max_overlap_ratio = self.info.max_overlap_ratio.max(c.overlap_ratio);
+        if c.is_new {
+            self.info.particle_particle_started += 1;
+            if let Some(stats) = &mut self.collisions {
+                stats.particle_particle.record(c.forces.approach_speed);
+            }
+        }
+    }
+    #[inline(always)]
+    fn wall(&mut self, c: &WallContact) {
+        if let Some((force, torque)) = &mut self.forces {
+            force[c.i] += c.forces.force_i;
+            torque[c.i] += c.forces.torque_i;
+        }
+        self.new_walls.push(((self.ids[c.i], c.wall), c.state));
+        self.info.max_overlap_ratio = self.info.max_overlap_ratio.max(c.overlap_ratio);
+        if c.is_new {
+            self.info.particle_wall_started += 1;
+            if let Some(stats) = &mut self.collisions {
+                stats.particle_wall.record(c.forces.approach_speed);
+            }
+        }
+    }
+}
+
+/// Where [`contact_pass`] puts the contacts: straight into the sums (one thread) or into the
+/// chunks' buffers (in parallel).
+enum Target<'s, 'a> {
+    Serial(&'s mut HistorySink<'a>),
+    Chunks(&'s mut [ChunkBuffers]),
 }
 
 /// Cell list over the bounding box of the particles.
@@ -608,80 +693,75 @@ impl DemPipeline {
                     *w = p.angular_velocity[i] + p.torque[i] * (h / p.moment_of_inertia[i]);
                 });
         }
-        let input = PassInput {
-            particles: &state.particles,
-            history: &state.history,
-            walls,
-            materials: &params.materials,
-            neighbours: &self.neighbours,
-            velocity_pred: &self.velocity_pred,
-            omega_pred: &self.omega_pred,
-            dt_increment_s,
-        };
-        dispatch(&params.model, &input, &mut self.chunks[..n_chunks]);
-
         // Accumulation in (i, j) order: bitwise independent of the thread count. With one thread,
-        // one serial sweep over the contacts adds the forces and collects the history. With more,
-        // the forces are gathered per particle in parallel: particle k adds its contacts as the
-        // second body j (by increasing i, through a reverse list), then its own pair contacts (by
-        // increasing j), then its walls, starting from gravity plus the external force — the
-        // order in which the serial sweep adds them, so both give the same bits; the history and
-        // the statistics are then collected serially.
+        // one serial sweep over the particles evaluates the contacts and adds their forces at
+        // once (no contact buffers). With more, the contacts are evaluated per chunk into
+        // buffers and the forces gathered per particle in parallel: particle k adds its contacts
+        // as the second body j (by increasing i, through a reverse list), then its own pair
+        // contacts (by increasing j), then its walls, starting from gravity plus the external
+        // force — the order in which the serial sweep adds them, so both give the same bits; the
+        // history and the statistics are then collected serially from the buffers.
         let g = params.gravity_m_s2;
-        let parallel_gather = rayon::current_num_threads() > 1;
-        if parallel_gather {
-            self.gather_forces_parallel(&mut state.particles, g, n_chunks);
-        }
-        let p = &mut state.particles;
-        if !parallel_gather {
-            for i in 0..n {
-                p.force[i] = g * p.mass[i] + p.external_force[i];
-                p.torque[i] = Vec3::zeros();
-            }
-        }
         self.new_pairs.clear();
         self.new_walls.clear();
         let mut info = StepInfo {
             neighbour_list_rebuilt: rebuilt,
             ..StepInfo::default()
         };
-        for chunk in &self.chunks[..n_chunks] {
-            for c in &chunk.pairs {
-                if !parallel_gather {
-                    p.force[c.i] += c.forces.force_i;
-                    p.force[c.j] -= c.forces.force_i;
-                    p.torque[c.i] += c.forces.torque_i;
-                    p.torque[c.j] += c.forces.torque_j;
-                }
-                self.new_pairs.push(((p.id[c.i], p.id[c.j]), c.state));
-                info.max_overlap_ratio = info.max_overlap_ratio.max(c.overlap_ratio);
-                if c.is_new {
-                    info.particle_particle_started += 1;
-                    if record {
-                        state
-                            .collisions
-                            .particle_particle
-                            .record(c.forces.approach_speed);
+        let p = &mut state.particles;
+        let mut force = std::mem::take(&mut p.force);
+        let mut torque = std::mem::take(&mut p.torque);
+        let serial = rayon::current_num_threads() == 1;
+        if serial {
+            for i in 0..n {
+                force[i] = g * p.mass[i] + p.external_force[i];
+                torque[i] = Vec3::zeros();
+            }
+        }
+        {
+            let mut sink = HistorySink {
+                forces: serial.then_some((&mut force[..], &mut torque[..])),
+                ids: &state.particles.id,
+                new_pairs: &mut self.new_pairs,
+                new_walls: &mut self.new_walls,
+                collisions: record.then_some(&mut state.collisions),
+                info: &mut info,
+            };
+            // The particle set without its forces and torques (taken out above; the pass does
+            // not read them).
+            let input = PassInput {
+                particles: &state.particles,
+                history: &state.history,
+                walls,
+                materials: &params.materials,
+                neighbours: &self.neighbours,
+                velocity_pred: &self.velocity_pred,
+                omega_pred: &self.omega_pred,
+                dt_increment_s,
+            };
+            if serial {
+                dispatch(&params.model, &input, Target::Serial(&mut sink));
+            } else {
+                dispatch(
+                    &params.model,
+                    &input,
+                    Target::Chunks(&mut self.chunks[..n_chunks]),
+                );
+                for chunk in &self.chunks[..n_chunks] {
+                    for c in &chunk.pairs {
+                        sink.pair(c);
+                    }
+                    for c in &chunk.walls {
+                        sink.wall(c);
                     }
                 }
             }
-            for c in &chunk.walls {
-                if !parallel_gather {
-                    p.force[c.i] += c.forces.force_i;
-                    p.torque[c.i] += c.forces.torque_i;
-                }
-                self.new_walls.push(((p.id[c.i], c.wall), c.state));
-                info.max_overlap_ratio = info.max_overlap_ratio.max(c.overlap_ratio);
-                if c.is_new {
-                    info.particle_wall_started += 1;
-                    if record {
-                        state
-                            .collisions
-                            .particle_wall
-                            .record(c.forces.approach_speed);
-                    }
-                }
-            }
+        }
+        let p = &mut state.particles;
+        p.force = force;
+        p.torque = torque;
+        if !serial {
+            self.gather_forces_parallel(p, g, n_chunks);
         }
         info.particle_particle_contacts = self.new_pairs.len();
         info.particle_wall_contacts = self.new_walls.len();
@@ -790,9 +870,9 @@ fn kick_and_drift(p: &mut ParticleSet, dt: f64, drift: bool) {
 }
 
 /// `match` once on the model, then run the pass monomorphised for the chosen laws.
-fn dispatch(model: &ContactModel, input: &PassInput, chunks: &mut [ChunkBuffers]) {
+fn dispatch(model: &ContactModel, input: &PassInput, target: Target<'_, '_>) {
     match model.normal {
-        NormalModel::Hertz => dispatch_rolling(HertzLaw, model, input, chunks),
+        NormalModel::Hertz => dispatch_rolling(HertzLaw, model, input, target),
         NormalModel::Hooke {
             characteristic_speed_m_s,
         } => dispatch_rolling(
@@ -801,7 +881,7 @@ fn dispatch(model: &ContactModel, input: &PassInput, chunks: &mut [ChunkBuffers]
             },
             model,
             input,
-            chunks,
+            target,
         ),
     }
 }
@@ -810,11 +890,11 @@ fn dispatch_rolling<N: NormalLaw>(
     n: N,
     model: &ContactModel,
     input: &PassInput,
-    chunks: &mut [ChunkBuffers],
+    target: Target<'_, '_>,
 ) {
     match model.rolling {
-        RollingModel::None => dispatch_cohesion(n, NoRolling, model, input, chunks),
-        RollingModel::Cdt => dispatch_cohesion(n, CdtRolling, model, input, chunks),
+        RollingModel::None => dispatch_cohesion(n, NoRolling, model, input, target),
+        RollingModel::Cdt => dispatch_cohesion(n, CdtRolling, model, input, target),
         RollingModel::Epsd {
             viscous_damping_ratio,
         } => dispatch_cohesion(
@@ -824,7 +904,7 @@ fn dispatch_rolling<N: NormalLaw>(
             },
             model,
             input,
-            chunks,
+            target,
         ),
     }
 }
@@ -834,12 +914,12 @@ fn dispatch_cohesion<N: NormalLaw, R: RollingLaw>(
     r: R,
     model: &ContactModel,
     input: &PassInput,
-    chunks: &mut [ChunkBuffers],
+    target: Target<'_, '_>,
 ) {
     match model.cohesion {
-        CohesionModel::None => dispatch_attraction(n, r, NoCohesion, model, input, chunks),
+        CohesionModel::None => dispatch_attraction(n, r, NoCohesion, model, input, target),
         CohesionModel::SimplifiedJkr => {
-            dispatch_attraction(n, r, SjkrCohesion, model, input, chunks)
+            dispatch_attraction(n, r, SjkrCohesion, model, input, target)
         }
     }
 }
@@ -850,7 +930,7 @@ fn dispatch_attraction<N: NormalLaw, R: RollingLaw, C: CohesionLaw>(
     cohesion: C,
     model: &ContactModel,
     input: &PassInput,
-    chunks: &mut [ChunkBuffers],
+    target: Target<'_, '_>,
 ) {
     match model.attraction {
         NormalAttraction::ClippedAtZero => contact_pass(
@@ -861,7 +941,7 @@ fn dispatch_attraction<N: NormalLaw, R: RollingLaw, C: CohesionLaw>(
                 attraction: Clipped,
             },
             input,
-            chunks,
+            target,
         ),
         NormalAttraction::Allowed => contact_pass(
             &Kernel {
@@ -871,7 +951,7 @@ fn dispatch_attraction<N: NormalLaw, R: RollingLaw, C: CohesionLaw>(
                 attraction: Unclipped,
             },
             input,
-            chunks,
+            target,
         ),
     }
 }
@@ -879,139 +959,169 @@ fn dispatch_attraction<N: NormalLaw, R: RollingLaw, C: CohesionLaw>(
 fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
     kernel: &Kernel<N, R, C, A>,
     input: &PassInput,
-    chunks: &mut [ChunkBuffers],
+    target: Target<'_, '_>,
+) {
+    let n = input.particles.position.len();
+    // The contacts of a range of particles come in increasing key order, like the old history:
+    // one binary search per range, then a merge cursor.
+    let cursors = |first: usize| {
+        let id = input.particles.id[first];
+        (
+            input.history.particle_pairs.partition_point(|e| e.0 < (id, 0)),
+            input.history.particle_walls.partition_point(|e| e.0 < (id, 0)),
+        )
+    };
+    match target {
+        Target::Serial(sink) => {
+            if n > 0 {
+                let (mut pair_cursor, mut wall_cursor) = cursors(0);
+                for i in 0..n {
+                    contacts_of(kernel, input, i, &mut pair_cursor, &mut wall_cursor, sink);
+                }
+            }
+        }
+        Target::Chunks(chunks) => chunks
+            .par_iter_mut()
+            .enumerate()
+            .for_each(|(chunk_index, buf)| {
+                buf.pairs.clear();
+                buf.walls.clear();
+                buf.pair_first.clear();
+                buf.wall_first.clear();
+                buf.pair_first.push(0);
+                buf.wall_first.push(0);
+                let start = chunk_index * CHUNK;
+                let end = (start + CHUNK).min(n);
+                if start >= end {
+                    return;
+                }
+                let (mut pair_cursor, mut wall_cursor) = cursors(start);
+                for i in start..end {
+                    contacts_of(kernel, input, i, &mut pair_cursor, &mut wall_cursor, buf);
+                }
+            }),
+    }
+}
+
+/// The contacts of particle i (pairs `j > i` by increasing j, then walls by increasing index),
+/// handed to `sink` in that order; `pair_cursor`, `wall_cursor`: merge cursors into the old
+/// history, at or before i's first key.
+#[inline(always)]
+fn contacts_of<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw, S: ContactSink>(
+    kernel: &Kernel<N, R, C, A>,
+    input: &PassInput,
+    i: usize,
+    pair_cursor: &mut usize,
+    wall_cursor: &mut usize,
+    sink: &mut S,
 ) {
     let p = input.particles;
-    let n = p.len();
     let dt = input.dt_increment_s;
-    // End-of-step predictions, computed once per step (see `compute_forces`).
     let v_pred = |i: usize| input.velocity_pred[i];
     let w_pred = |i: usize| input.omega_pred[i];
-    chunks
-        .par_iter_mut()
-        .enumerate()
-        .for_each(|(chunk_index, buf)| {
-            buf.pairs.clear();
-            buf.walls.clear();
-            buf.pair_first.clear();
-            buf.wall_first.clear();
-            buf.pair_first.push(0);
-            buf.wall_first.push(0);
-            let start = chunk_index * CHUNK;
-            let end = (start + CHUNK).min(n);
-            if start >= end {
-                return;
-            }
-            // The chunk's contacts come in increasing key order, like the old history: one binary
-            // search per chunk, then a merge cursor.
-            let old_pairs = &input.history.particle_pairs;
-            let old_walls = &input.history.particle_walls;
-            let first = p.id[start];
-            let mut pair_cursor = old_pairs.partition_point(|e| e.0 < (first, 0));
-            let mut wall_cursor = old_walls.partition_point(|e| e.0 < (first, 0));
-            for i in start..end {
-                let xi = p.position[i];
-                let ri = p.radius[i];
-                for &j in input.neighbours.of(i) {
-                    let rj = p.radius[j];
-                    let d_vec = xi - p.position[j];
-                    let dist2 = d_vec.norm_squared();
-                    let r_sum = ri + rj;
-                    if dist2 >= r_sum * r_sum || dist2 == 0.0 {
-                        continue;
-                    }
-                    let dist = dist2.sqrt();
-                    let overlap = r_sum - dist;
-                    let (mi, mj) = (p.mass[i], p.mass[j]);
-                    let rolling_inertia = 1.0
-                        / (1.0 / (p.moment_of_inertia[i] + mi * ri * ri)
-                            + 1.0 / (p.moment_of_inertia[j] + mj * rj * rj));
-                    let a_sq =
-                        (r_sum * r_sum - dist2) * (dist2 - (ri - rj) * (ri - rj)) / (4.0 * dist2);
-                    let geom = ContactGeometry {
-                        normal: d_vec / dist,
-                        overlap,
-                        contact_area: std::f64::consts::PI * a_sq.max(0.0),
-                        r_eff: ri * rj / r_sum,
-                        m_eff: mi * mj / (mi + mj),
-                        lever_i: ri - 0.5 * overlap,
-                        lever_j: rj - 0.5 * overlap,
-                        rolling_inertia,
-                    };
-                    let kin = ContactKinematics {
-                        velocity_rel: p.velocity[i] - p.velocity[j],
-                        omega_i: p.angular_velocity[i],
-                        omega_j: p.angular_velocity[j],
-                        velocity_rel_pred: v_pred(i) - v_pred(j),
-                        omega_i_pred: w_pred(i),
-                        omega_j_pred: w_pred(j),
-                    };
-                    let key = (p.id[i], p.id[j]);
-                    while pair_cursor < old_pairs.len() && old_pairs[pair_cursor].0 < key {
-                        pair_cursor += 1;
-                    }
-                    let (mut cstate, is_new) = match old_pairs.get(pair_cursor) {
-                        Some(e) if e.0 == key => (e.1, false),
-                        _ => (ContactState::default(), true),
-                    };
-                    let coeff = input.materials.pair(p.material[i], p.material[j]);
-                    let forces = kernel.evaluate(coeff, &geom, &kin, &mut cstate, dt);
-                    buf.pairs.push(PairContact {
-                        i,
-                        j,
-                        forces,
-                        state: cstate,
-                        is_new,
-                        overlap_ratio: overlap / ri.min(rj),
-                    });
-                }
-                buf.pair_first.push(buf.pairs.len() as u32);
-                for &w in input.neighbours.walls_of(i) {
-                    let wall = &input.walls.walls[w];
-                    let (d, normal) = wall.distance_and_normal(&xi);
-                    if d >= ri {
-                        continue;
-                    }
-                    let overlap = ri - d;
-                    let mi = p.mass[i];
-                    let geom = ContactGeometry {
-                        normal,
-                        overlap,
-                        contact_area: std::f64::consts::PI * (ri * ri - d * d).max(0.0),
-                        r_eff: ri,
-                        m_eff: mi,
-                        lever_i: ri - 0.5 * overlap,
-                        lever_j: 0.0,
-                        rolling_inertia: p.moment_of_inertia[i] + mi * ri * ri,
-                    };
-                    let kin = ContactKinematics {
-                        velocity_rel: p.velocity[i] - wall.velocity_m_s,
-                        omega_i: p.angular_velocity[i],
-                        omega_j: Vec3::zeros(),
-                        velocity_rel_pred: v_pred(i) - wall.velocity_m_s,
-                        omega_i_pred: w_pred(i),
-                        omega_j_pred: Vec3::zeros(),
-                    };
-                    let key = (p.id[i], w);
-                    while wall_cursor < old_walls.len() && old_walls[wall_cursor].0 < key {
-                        wall_cursor += 1;
-                    }
-                    let (mut cstate, is_new) = match old_walls.get(wall_cursor) {
-                        Some(e) if e.0 == key => (e.1, false),
-                        _ => (ContactState::default(), true),
-                    };
-                    let coeff = input.materials.pair(p.material[i], wall.material);
-                    let forces = kernel.evaluate(coeff, &geom, &kin, &mut cstate, dt);
-                    buf.walls.push(WallContact {
-                        i,
-                        wall: w,
-                        forces,
-                        state: cstate,
-                        is_new,
-                        overlap_ratio: overlap / ri,
-                    });
-                }
-                buf.wall_first.push(buf.walls.len() as u32);
-            }
+    let old_pairs = &input.history.particle_pairs;
+    let old_walls = &input.history.particle_walls;
+    let xi = p.position[i];
+    let ri = p.radius[i];
+    for &j in input.neighbours.of(i) {
+        let rj = p.radius[j];
+        let d_vec = xi - p.position[j];
+        let dist2 = d_vec.norm_squared();
+        let r_sum = ri + rj;
+        if dist2 >= r_sum * r_sum || dist2 == 0.0 {
+            continue;
+        }
+        let dist = dist2.sqrt();
+        let overlap = r_sum - dist;
+        let (mi, mj) = (p.mass[i], p.mass[j]);
+        let rolling_inertia = 1.0
+            / (1.0 / (p.moment_of_inertia[i] + mi * ri * ri)
+                + 1.0 / (p.moment_of_inertia[j] + mj * rj * rj));
+        let a_sq =
+            (r_sum * r_sum - dist2) * (dist2 - (ri - rj) * (ri - rj)) / (4.0 * dist2);
+        let geom = ContactGeometry {
+            normal: d_vec / dist,
+            overlap,
+            contact_area: std::f64::consts::PI * a_sq.max(0.0),
+            r_eff: ri * rj / r_sum,
+            m_eff: mi * mj / (mi + mj),
+            lever_i: ri - 0.5 * overlap,
+            lever_j: rj - 0.5 * overlap,
+            rolling_inertia,
+        };
+        let kin = ContactKinematics {
+            velocity_rel: p.velocity[i] - p.velocity[j],
+            omega_i: p.angular_velocity[i],
+            omega_j: p.angular_velocity[j],
+            velocity_rel_pred: v_pred(i) - v_pred(j),
+            omega_i_pred: w_pred(i),
+            omega_j_pred: w_pred(j),
+        };
+        let key = (p.id[i], p.id[j]);
+        while *pair_cursor < old_pairs.len() && old_pairs[*pair_cursor].0 < key {
+            *pair_cursor += 1;
+        }
+        let (mut cstate, is_new) = match old_pairs.get(*pair_cursor) {
+            Some(e) if e.0 == key => (e.1, false),
+            _ => (ContactState::default(), true),
+        };
+        let coeff = input.materials.pair(p.material[i], p.material[j]);
+        let forces = kernel.evaluate(coeff, &geom, &kin, &mut cstate, dt);
+        sink.pair(&PairContact {
+            i,
+            j,
+            forces,
+            state: cstate,
+            is_new,
+            overlap_ratio: overlap / ri.min(rj),
         });
+    }
+    sink.pairs_done();
+    for &w in input.neighbours.walls_of(i) {
+        let wall = &input.walls.walls[w];
+        let (d, normal) = wall.distance_and_normal(&xi);
+        if d >= ri {
+            continue;
+        }
+        let overlap = ri - d;
+        let mi = p.mass[i];
+        let geom = ContactGeometry {
+            normal,
+            overlap,
+            contact_area: std::f64::consts::PI * (ri * ri - d * d).max(0.0),
+            r_eff: ri,
+            m_eff: mi,
+            lever_i: ri - 0.5 * overlap,
+            lever_j: 0.0,
+            rolling_inertia: p.moment_of_inertia[i] + mi * ri * ri,
+        };
+        let kin = ContactKinematics {
+            velocity_rel: p.velocity[i] - wall.velocity_m_s,
+            omega_i: p.angular_velocity[i],
+            omega_j: Vec3::zeros(),
+            velocity_rel_pred: v_pred(i) - wall.velocity_m_s,
+            omega_i_pred: w_pred(i),
+            omega_j_pred: Vec3::zeros(),
+        };
+        let key = (p.id[i], w);
+        while *wall_cursor < old_walls.len() && old_walls[*wall_cursor].0 < key {
+            *wall_cursor += 1;
+        }
+        let (mut cstate, is_new) = match old_walls.get(*wall_cursor) {
+            Some(e) if e.0 == key => (e.1, false),
+            _ => (ContactState::default(), true),
+        };
+        let coeff = input.materials.pair(p.material[i], wall.material);
+        let forces = kernel.evaluate(coeff, &geom, &kin, &mut cstate, dt);
+        sink.wall(&WallContact {
+            i,
+            wall: w,
+            forces,
+            state: cstate,
+            is_new,
+            overlap_ratio: overlap / ri,
+        });
+    }
+    sink.walls_done();
 }
+
