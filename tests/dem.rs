@@ -1165,11 +1165,23 @@ fn absurd_speed_and_non_finite_force_name_the_particle() {
     let id = particles.add_sphere(fast);
     let mut state = DemState::new(particles);
     match DemPipeline::new().step(&mut state, &floor(), &p) {
-        Err(DemError::AbsurdSpeed {
-            id: got, speed_m_s, ..
-        }) => {
+        Err(err @ DemError::AbsurdSpeed { .. }) => {
+            let DemError::AbsurdSpeed {
+                id: got, speed_m_s, ..
+            } = err
+            else {
+                unreachable!()
+            };
             assert_eq!(got, id);
             assert!((speed_m_s - 500.0).abs() < 1e-6);
+            // The message names the particle, where it is and when: after one step of 1 us at
+            // 500 m/s it is at z = 2 m + 0.5 mm.
+            let msg = err.to_string();
+            assert!(
+                msg.contains(&format!("particle {id} at (0.000000e0, 0.000000e0, 2.000500e0) m"))
+                    && msg.contains("t = 1.000000000e-6 s"),
+                "{msg}"
+            );
         }
         other => panic!("expected AbsurdSpeed, got {other:?}"),
     }
@@ -1192,8 +1204,14 @@ fn absurd_speed_and_non_finite_force_name_the_particle() {
     let err = DemPipeline::new()
         .step(&mut state, &floor(), &p)
         .unwrap_err();
-    eprintln!("{err}");
+    let msg = err.to_string();
     assert!(matches!(err, DemError::NonFiniteForce { id: got, .. } if got == id));
+    // At set-up (forces before the first half kick), t = 0: the particle where it was placed.
+    assert!(
+        msg.contains(&format!("particle {id} at (0.000000e0, 0.000000e0, {:.6e}) m", 0.5 * PAPER_RADIUS))
+            && msg.contains("t = 0.000000000e0 s"),
+        "{msg}"
+    );
 }
 
 // ---------------------------------------------------------------------------------------------
