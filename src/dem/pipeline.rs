@@ -629,13 +629,25 @@ impl DemPipeline {
                 materials: params.materials.len(),
             });
         }
+        let n = state.particles.len();
+        self.velocity_pred.resize(n, Vec3::zeros());
+        self.omega_pred.resize(n, Vec3::zeros());
         if state.particles.forces_stale() {
+            // Set-up: the "predictions" are the current velocities (no increment).
+            self.velocity_pred.copy_from_slice(&state.particles.velocity);
+            self.omega_pred
+                .copy_from_slice(&state.particles.angular_velocity);
             self.compute_forces(state, walls, params, 0.0, false)?;
             state.particles.mark_forces_current();
         }
-        kick_and_drift(&mut state.particles, dt, true);
+        kick_drift_predict(
+            &mut state.particles,
+            dt,
+            &mut self.velocity_pred,
+            &mut self.omega_pred,
+        );
         let mut info = self.compute_forces(state, walls, params, dt, true)?;
-        kick_and_drift(&mut state.particles, dt, false);
+        kick(&mut state.particles, dt);
         state.time_s += dt;
         state.steps += 1;
         info.time_s = state.time_s;
@@ -677,21 +689,6 @@ impl DemPipeline {
         let n_chunks = n.div_ceil(CHUNK);
         if self.chunks.len() < n_chunks {
             self.chunks.resize_with(n_chunks, ChunkBuffers::default);
-        }
-        // End-of-step prediction from the previous force (still in the set during this pass).
-        {
-            let p = &state.particles;
-            let h = 0.5 * dt_increment_s;
-            self.velocity_pred.resize(n, Vec3::zeros());
-            self.omega_pred.resize(n, Vec3::zeros());
-            self.velocity_pred
-                .par_iter_mut()
-                .zip(self.omega_pred.par_iter_mut())
-                .enumerate()
-                .for_each(|(i, (v, w))| {
-                    *v = p.velocity[i] + p.force[i] * (h / p.mass[i]);
-                    *w = p.angular_velocity[i] + p.torque[i] * (h / p.moment_of_inertia[i]);
-                });
         }
         // Accumulation in (i, j) order: bitwise independent of the thread count. With one thread,
         // one serial sweep over the particles evaluates the contacts and adds their forces at
@@ -849,23 +846,42 @@ impl DemPipeline {
     }
 }
 
-/// Half kick `v += F/m dt/2`, `ω += T/I dt/2`, then (if `drift`) `x += v dt`, in one parallel
-/// pass (one synchronisation per step phase instead of three; the same arithmetic per particle).
-fn kick_and_drift(p: &mut ParticleSet, dt: f64, drift: bool) {
+/// First half kick `v += F/m dt/2`, `ω += T/I dt/2`, drift `x += v dt`, and the end-of-step
+/// predictions `v + F/m dt/2`, `ω + T/I dt/2` from the same (previous) force, for the force
+/// pass (see the module docs), in one parallel pass.
+fn kick_drift_predict(p: &mut ParticleSet, dt: f64, v_pred: &mut [Vec3], w_pred: &mut [Vec3]) {
     let h = 0.5 * dt;
     let (force, torque, mass, inertia) = (&p.force, &p.torque, &p.mass, &p.moment_of_inertia);
     p.position
         .par_iter_mut()
         .zip(p.velocity.par_iter_mut())
         .zip(p.angular_velocity.par_iter_mut())
+        .zip(v_pred.par_iter_mut().zip(w_pred.par_iter_mut()))
         .enumerate()
         .with_min_len(256)
-        .for_each(|(i, ((x, v), w))| {
+        .for_each(|(i, (((x, v), w), (vp, wp)))| {
+            let dv = force[i] * (h / mass[i]);
+            let dw = torque[i] * (h / inertia[i]);
+            *v += dv;
+            *w += dw;
+            *x += *v * dt;
+            *vp = *v + dv;
+            *wp = *w + dw;
+        });
+}
+
+/// Second half kick `v += F/m dt/2`, `ω += T/I dt/2`.
+fn kick(p: &mut ParticleSet, dt: f64) {
+    let h = 0.5 * dt;
+    let (force, torque, mass, inertia) = (&p.force, &p.torque, &p.mass, &p.moment_of_inertia);
+    p.velocity
+        .par_iter_mut()
+        .zip(p.angular_velocity.par_iter_mut())
+        .enumerate()
+        .with_min_len(256)
+        .for_each(|(i, (v, w))| {
             *v += force[i] * (h / mass[i]);
             *w += torque[i] * (h / inertia[i]);
-            if drift {
-                *x += *v * dt;
-            }
         });
 }
 
