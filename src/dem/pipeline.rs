@@ -272,7 +272,8 @@ impl ContactSink for HistorySink<'_> {
             torque[c.i] += c.forces.torque_i;
             torque[c.j] += c.forces.torque_j;
         }
-        self.new_pairs.push(((self.ids[c.i], self.ids[c.j]), c.state));
+        self.new_pairs
+            .push(((self.ids[c.i], self.ids[c.j]), c.state));
         self.info.max_overlap_ratio = self.info.max_overlap_ratio.max(c.overlap_ratio);
         if c.is_new {
             self.info.particle_particle_started += 1;
@@ -634,7 +635,8 @@ impl DemPipeline {
         self.omega_pred.resize(n, Vec3::zeros());
         if state.particles.forces_stale() {
             // Set-up: the "predictions" are the current velocities (no increment).
-            self.velocity_pred.copy_from_slice(&state.particles.velocity);
+            self.velocity_pred
+                .copy_from_slice(&state.particles.velocity);
             self.omega_pred
                 .copy_from_slice(&state.particles.angular_velocity);
             self.compute_forces(state, walls, params, 0.0, false)?;
@@ -669,8 +671,9 @@ impl DemPipeline {
     }
 
     /// Forces and torques at the current positions and velocities (gravity and the external force
-    /// included), stored in
-    /// the particle set; the history is replaced by that of the touching contacts.
+    /// included), stored in the particle set; the history is replaced by that of the touching
+    /// contacts. `self.velocity_pred`, `self.omega_pred` must hold the end-of-step predictions
+    /// (written by `kick_drift_predict`; the velocities themselves at set-up).
     fn compute_forces(
         &mut self,
         state: &mut DemState,
@@ -983,8 +986,14 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
     let cursors = |first: usize| {
         let id = input.particles.id[first];
         (
-            input.history.particle_pairs.partition_point(|e| e.0 < (id, 0)),
-            input.history.particle_walls.partition_point(|e| e.0 < (id, 0)),
+            input
+                .history
+                .particle_pairs
+                .partition_point(|e| e.0 < (id, 0)),
+            input
+                .history
+                .particle_walls
+                .partition_point(|e| e.0 < (id, 0)),
         )
     };
     match target {
@@ -996,26 +1005,28 @@ fn contact_pass<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw>(
                 }
             }
         }
-        Target::Chunks(chunks) => chunks
-            .par_iter_mut()
-            .enumerate()
-            .for_each(|(chunk_index, buf)| {
-                buf.pairs.clear();
-                buf.walls.clear();
-                buf.pair_first.clear();
-                buf.wall_first.clear();
-                buf.pair_first.push(0);
-                buf.wall_first.push(0);
-                let start = chunk_index * CHUNK;
-                let end = (start + CHUNK).min(n);
-                if start >= end {
-                    return;
-                }
-                let (mut pair_cursor, mut wall_cursor) = cursors(start);
-                for i in start..end {
-                    contacts_of(kernel, input, i, &mut pair_cursor, &mut wall_cursor, buf);
-                }
-            }),
+        Target::Chunks(chunks) => {
+            chunks
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(chunk_index, buf)| {
+                    buf.pairs.clear();
+                    buf.walls.clear();
+                    buf.pair_first.clear();
+                    buf.wall_first.clear();
+                    buf.pair_first.push(0);
+                    buf.wall_first.push(0);
+                    let start = chunk_index * CHUNK;
+                    let end = (start + CHUNK).min(n);
+                    if start >= end {
+                        return;
+                    }
+                    let (mut pair_cursor, mut wall_cursor) = cursors(start);
+                    for i in start..end {
+                        contacts_of(kernel, input, i, &mut pair_cursor, &mut wall_cursor, buf);
+                    }
+                })
+        }
     }
 }
 
@@ -1053,8 +1064,7 @@ fn contacts_of<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw, S:
         let rolling_inertia = 1.0
             / (1.0 / (p.moment_of_inertia[i] + mi * ri * ri)
                 + 1.0 / (p.moment_of_inertia[j] + mj * rj * rj));
-        let a_sq =
-            (r_sum * r_sum - dist2) * (dist2 - (ri - rj) * (ri - rj)) / (4.0 * dist2);
+        let a_sq = (r_sum * r_sum - dist2) * (dist2 - (ri - rj) * (ri - rj)) / (4.0 * dist2);
         let geom = ContactGeometry {
             normal: d_vec / dist,
             overlap,
@@ -1140,4 +1150,3 @@ fn contacts_of<N: NormalLaw, R: RollingLaw, C: CohesionLaw, A: AttractionLaw, S:
     }
     sink.walls_done();
 }
-
