@@ -1164,19 +1164,18 @@ fn absurd_speed_and_non_finite_force_name_the_particle() {
     fast.velocity = Vec3::new(0.0, 0.0, 500.0);
     let id = particles.add_sphere(fast);
     let mut state = DemState::new(particles);
-    match DemPipeline::new().step(&mut state, &floor(), &p) {
-        Err(err @ DemError::AbsurdSpeed { .. }) => {
-            let DemError::AbsurdSpeed {
-                id: got, speed_m_s, ..
-            } = err
-            else {
-                unreachable!()
-            };
+    let err = DemPipeline::new()
+        .step(&mut state, &floor(), &p)
+        .unwrap_err();
+    let msg = err.to_string();
+    match err {
+        DemError::AbsurdSpeed {
+            id: got, speed_m_s, ..
+        } => {
             assert_eq!(got, id);
             assert!((speed_m_s - 500.0).abs() < 1e-6);
             // The message names the particle, where it is and when: after one step of 1 us at
             // 500 m/s it is at z = 2 m + 0.5 mm.
-            let msg = err.to_string();
             assert!(
                 msg.contains(&format!("particle {id} at (0.000000e0, 0.000000e0, 2.000500e0) m"))
                     && msg.contains("t = 1.000000000e-6 s"),
