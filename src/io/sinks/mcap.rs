@@ -1,8 +1,8 @@
 //! The MCAP recording of the ROS 2 topics, `<out>/run.mcap` (`[output.mcap] enabled = true`).
 //!
-//! The file follows rosbag2's MCAP storage profile, so standard tools read it (Foxglove, the
-//! `mcap` CLI, the Python `mcap` + `mcap-ros2-support` packages; tested with the latter in
-//! tests/mcap_replay.rs): header profile `ros2`, message encoding `cdr` (the payloads of
+//! The file follows rosbag2's MCAP storage profile, for the standard tools (Foxglove, the `mcap`
+//! CLI, rosbag2's MCAP plugin; tested here with the Python `mcap` + `mcap-ros2-support` packages
+//! in tests/mcap_replay.rs, no ROS installation being available): header profile `ros2`, message encoding `cdr` (the payloads of
 //! [`super::cdr`], the same bytes the zenoh sink publishes), schema encoding `ros2msg` with the
 //! full `.msg` text, a dependency appended after a line of 80 `=` and `MSG: pkg/Type`, depth first
 //! and in sorted order, as rosbag2's `LocalMessageDefinitionSource` writes it.
