@@ -150,6 +150,7 @@ def main() -> int:
     ap.add_argument("--until-finished", action="store_true", help="exit after the run_finished event")
     ap.add_argument("--timeout", type=float, default=0.0, help="exit after this many seconds (0: never)")
     ap.add_argument("--count", type=int, default=0, help="exit after this many samples (0: no limit)")
+    ap.add_argument("--raw", action="store_true", help="decode only events; record other payloads by size (throughput runs)")
     ap.add_argument("--quiet", action="store_true", help="print nothing per sample")
     args = ap.parse_args()
 
@@ -172,13 +173,14 @@ def main() -> int:
         if decode is None:
             return
         step, time_s = frame_of(sample.attachment)
-        value = decode(sample.payload.to_bytes())
+        payload = sample.payload.to_bytes()
+        value = {"bytes": len(payload)} if args.raw and topic != "events" else decode(payload)
         with lock:
             received.append({"key": key, "step": step, "time_s": time_s, "value": value})
             if args.count and len(received) >= args.count:
                 finished.set()
         if not args.quiet:
-            shown = f"{len(value['points'])} points" if topic == "state/particles" else value
+            shown = f"{len(value['points'])} points" if topic == "state/particles" and not args.raw else value
             print(f"{key} step {step} t {time_s}: {shown}", flush=True)
         if topic == "events" and value.get("event") == "run_finished":
             finished.set()

@@ -480,8 +480,11 @@ impl Simulation {
         let columns = self.series_columns();
         let mut series = crate::io::SeriesWriter::create(&out.file("series.csv"), &columns)?;
         // A live drive needs its input at t = 0 before the first row.
-        self.cover_input(0.0)?;
-        self.drive_stage();
+        if self.live.is_some() {
+            self.cover_input(0.0)?;
+            self.drive_stage();
+            self.observe_stage(0.0, self.state);
+        }
         let first = self.series_row();
         series.write_row(&first)?;
         let mut protector_announced = false;

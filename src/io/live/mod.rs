@@ -238,12 +238,12 @@ impl LiveInput {
             if covered || self.params.pacing == LivePacing::Buffered && !self.silent_too_long() {
                 break Coverage::Ready;
             }
+            if interrupted() {
+                break Coverage::Interrupted;
+            }
             if self.silent_too_long() || self.closed {
                 self.time_out(t_s, trace);
                 continue;
-            }
-            if interrupted() {
-                break Coverage::Interrupted;
             }
             let left = self.params.timeout.saturating_sub(self.silent_since.elapsed());
             match self.rx.recv_timeout(left.min(Duration::from_millis(20))) {
