@@ -208,10 +208,13 @@ fn feed(args: &FeedArgs) -> Result<ExitCode> {
     if !args.zenoh {
         anyhow::bail!("dpisim feed: choose a transport: --zenoh (the only one in this build)");
     }
-    for (name, v) in [("--speed", args.speed), ("--rate-hz", args.rate_hz), ("--wait-s", args.wait_s + 1.0)] {
+    for (name, v) in [("--speed", args.speed), ("--rate-hz", args.rate_hz)] {
         if !(v.is_finite() && v > 0.0) {
             anyhow::bail!("{name}: expected a finite value > 0, found {v}");
         }
+    }
+    if !(args.wait_s.is_finite() && args.wait_s >= 0.0) {
+        anyhow::bail!("--wait-s: expected a finite value >= 0, found {}", args.wait_s);
     }
     let (drive, case_name, case_end_s) = feed_drive(args)?;
     let quantity = match args.quantity.as_deref() {
@@ -233,7 +236,7 @@ fn feed(args: &FeedArgs) -> Result<ExitCode> {
         rate_hz: args.rate_hz,
         duration_s,
         session: dpisim::case::ZenohConfig { enabled: true, listen: args.listen.clone(), connect: args.connect.clone(), multicast_scouting: false },
-        wait_for_subscriber: std::time::Duration::from_secs_f64(args.wait_s.max(0.0)),
+        wait_for_subscriber: std::time::Duration::from_secs_f64(args.wait_s),
     };
     eprintln!("dpisim feed: {} as {} on {key}, {duration_s} s at {} Hz, speed {}", drive.description(), quantity.name(), args.rate_hz, args.speed);
     let report = dpisim::io::live::feed::feed(&drive, &opts)?;
@@ -246,7 +249,9 @@ fn feed(args: &FeedArgs) -> Result<ExitCode> {
 }
 
 #[cfg(not(feature = "zenoh"))]
-fn feed(_args: &FeedArgs) -> Result<ExitCode> {
+fn feed(args: &FeedArgs) -> Result<ExitCode> {
+    // A bad profile is still named first.
+    feed_drive(args)?;
     anyhow::bail!("dpisim feed: not in this build (built without the `zenoh` cargo feature)")
 }
 

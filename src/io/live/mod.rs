@@ -359,11 +359,7 @@ impl LiveInput {
     fn time_out(&mut self, t_s: f64, trace: &mut LiveTrace) {
         self.timed_out = true;
         self.stats.timed_out_at_s = Some(t_s);
-        let policy = match self.params.on_timeout {
-            LiveTimeout::Stop => "stop",
-            LiveTimeout::Hold => "hold",
-            LiveTimeout::RampToZero => "ramp_to_zero",
-        };
+        let policy = policy_name(self.params.on_timeout);
         self.events.push(Event::InputTimedOut { time_s: t_s, last_sample_s: trace.end_s().unwrap_or(f64::NAN), policy });
         if self.params.on_timeout == LiveTimeout::RampToZero {
             if let Some((t_last, v_last)) = trace.last() {
@@ -391,11 +387,6 @@ impl LiveInput {
     /// The summary.json keys of the input.
     pub fn summarise(&self, s: &mut crate::io::Summary) {
         let st = &self.stats;
-        let policy = match self.params.on_timeout {
-            LiveTimeout::Stop => "stop",
-            LiveTimeout::Hold => "hold",
-            LiveTimeout::RampToZero => "ramp_to_zero",
-        };
         s.set("input_samples_received", st.received);
         s.set("input_samples_accepted", st.accepted);
         s.set("input_samples_rejected", st.rejected_total());
@@ -408,8 +399,17 @@ impl LiveInput {
         s.set("input_max_lag_s", st.max_lag_s);
         s.set("input_max_wall_lag_s", st.max_wall_lag_s);
         s.set("input_timed_out_at_s", st.timed_out_at_s.map_or(serde_json::Value::Null, Into::into));
-        s.set("input_timeout_policy", policy);
+        s.set("input_timeout_policy", policy_name(self.params.on_timeout));
         s.set("input_source_closed", st.source_closed);
+    }
+}
+
+/// The case-file name of a timeout policy.
+fn policy_name(p: LiveTimeout) -> &'static str {
+    match p {
+        LiveTimeout::Stop => "stop",
+        LiveTimeout::Hold => "hold",
+        LiveTimeout::RampToZero => "ramp_to_zero",
     }
 }
 
