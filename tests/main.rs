@@ -11,3 +11,6 @@ mod rig_flow;
 // Real peers (a Python eclipse-zenoh subscriber); needs the `zenoh` feature (on by default).
 #[cfg(feature = "zenoh")]
 mod stream;
+// ROS 2 over DDS with a real peer (a Python cyclonedds process); needs the `ros2` feature (on by default).
+#[cfg(feature = "ros2")]
+mod ros2;

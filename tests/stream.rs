@@ -330,7 +330,7 @@ fn zenoh_peer_decodes_the_particle_point_cloud() {
 
 #[test]
 fn a_sink_this_build_lacks_is_refused_before_any_output() {
-    for (set, sink) in [("stream.ros2.enabled=true", "ros2"), ("output.rerun=true", "rerun")] {
+    for (set, sink) in [("output.rerun=true", "rerun")] {
         let dir = tempfile::tempdir().expect("temp dir");
         let o = Command::new(env!("CARGO_BIN_EXE_dpisim"))
             .arg("run")

@@ -309,21 +309,28 @@ impl Default for ZenohConfig {
     }
 }
 
-/// `[stream.ros2]`: publication on ROS 2 over DDS.
+/// `[stream.ros2]`: publication on ROS 2 over DDS (node `/dpisim/sim`, topics `/dpisim/...`;
+/// io::sinks::ros2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Ros2Config {
     /// Publish on ROS 2 (DDS). Default false.
     pub enabled: bool,
-    /// DDS domain id. Default 0.
+    /// DDS domain id (ROS_DOMAIN_ID). Default 0.
     pub domain_id: u16,
-    /// Restrict the participant to 127.0.0.1. Default true.
+    /// Restrict the participant to 127.0.0.1 (no multicast, discovery on the loopback
+    /// interface only). Default true: set false to reach ROS 2 nodes on other machines.
     pub loopback_only: bool,
+    /// Rate of `/dpisim/particles` clouds, Hz of simulated time. Default: `stream.particle_rate_hz`.
+    pub particle_rate_hz: Option<f64>,
+    /// Before the first frame, wait up to this long for a subscriber on every dpisim topic, s
+    /// (the run then starts at once). Default 0: do not wait.
+    pub wait_for_subscribers_s: f64,
 }
 
 impl Default for Ros2Config {
     fn default() -> Self {
-        Self { enabled: false, domain_id: 0, loopback_only: true }
+        Self { enabled: false, domain_id: 0, loopback_only: true, particle_rate_hz: None, wait_for_subscribers_s: 0.0 }
     }
 }
 
@@ -351,5 +358,9 @@ impl StreamConfig {
         if self.ros2.domain_id > 232 {
             p.push(join(at, "ros2.domain_id"), "a DDS domain id in [0, 232]", self.ros2.domain_id);
         }
+        if let Some(rate) = self.ros2.particle_rate_hz {
+            p.positive(at, "ros2.particle_rate_hz", rate);
+        }
+        p.non_negative(at, "ros2.wait_for_subscribers_s", self.ros2.wait_for_subscribers_s);
     }
 }

@@ -21,6 +21,8 @@
 //! per-sink [`SinkStats`] (frames sent, frames dropped), which the run writes into summary.json.
 
 pub mod cdr;
+#[cfg(feature = "ros2")]
+pub mod ros2;
 #[cfg(feature = "zenoh")]
 pub mod zenoh;
 
@@ -192,6 +194,8 @@ pub enum SinkError {
     BadRunName { run_name: String, why: String },
     #[error("zenoh: {what}: {why}")]
     Zenoh { what: String, why: String },
+    #[error("ROS 2 (DDS): {what}: {why}")]
+    Ros2 { what: String, why: String },
     #[error("stream sink '{sink}' worker thread could not be started: {source}")]
     Spawn { sink: &'static str, source: std::io::Error },
 }
@@ -339,6 +343,16 @@ fn open_zenoh(_cfg: &crate::case::ZenohConfig, _run_name: &str) -> Result<Box<dy
     Err(SinkError::Unavailable { sink: "zenoh", why: "dpisim was built without the `zenoh` cargo feature" })
 }
 
+#[cfg(feature = "ros2")]
+fn open_ros2(cfg: &crate::case::Ros2Config) -> Result<Box<dyn Sink>, SinkError> {
+    Ok(Box::new(ros2::Ros2Sink::open(cfg)?))
+}
+
+#[cfg(not(feature = "ros2"))]
+fn open_ros2(_cfg: &crate::case::Ros2Config) -> Result<Box<dyn Sink>, SinkError> {
+    Err(SinkError::Unavailable { sink: "ros2", why: "dpisim was built without the `ros2` cargo feature" })
+}
+
 /// The enabled sinks of a run, one worker thread each.
 #[derive(Default)]
 pub struct SinkSet {
@@ -348,14 +362,11 @@ pub struct SinkSet {
 }
 
 impl SinkSet {
-    /// The sinks the case enables (`[stream.zenoh]`); none when nothing is enabled. A sink this
-    /// build lacks (ROS 2, rerun, or zenoh built without the `zenoh` feature) is refused here,
-    /// before anything is computed.
+    /// The sinks the case enables (`[stream.zenoh]`, `[stream.ros2]`); none when nothing is
+    /// enabled. A sink this build lacks (rerun, or zenoh / ROS 2 built without their cargo
+    /// feature) is refused here, before anything is computed.
     pub fn from_case(case: &Case) -> Result<Self, SinkError> {
         let stream = &case.stream;
-        if stream.ros2.enabled {
-            return Err(SinkError::Unavailable { sink: "ros2", why: "the ROS 2 (DDS) sink is not implemented yet" });
-        }
         if case.output.rerun {
             return Err(SinkError::Unavailable { sink: "rerun", why: "the rerun recording is not implemented yet" });
         }
@@ -364,6 +375,10 @@ impl SinkSet {
         if stream.zenoh.enabled {
             let run_name = if stream.run_name.is_empty() { &case.case.name } else { &stream.run_name };
             set.add(open_zenoh(&stream.zenoh, run_name)?, particle_interval_s)?;
+        }
+        if stream.ros2.enabled {
+            let rate_hz = stream.ros2.particle_rate_hz.unwrap_or(stream.particle_rate_hz);
+            set.add(open_ros2(&stream.ros2)?, 1.0 / rate_hz)?;
         }
         Ok(set)
     }

@@ -1,0 +1,349 @@
+//! ROS 2 over DDS with a real peer (DESIGN.md §7): a Python process using Eclipse Cyclone DDS
+//! (`cyclonedds` package, viz/ros2_peer.py: loopback interface only, multicast off, 127.0.0.1 as
+//! its only peer) defines the ROS 2 types by their DDS names (`std_msgs::msg::dds_::Float64_`,
+//! `sensor_msgs::msg::dds_::PointCloud2_`, ...) and talks to what dpisim's RustDDS participant
+//! (also loopback only) publishes or subscribes.
+//!
+//! Contract:
+//! - every `/dpisim/pressure_drop` sample the peer receives is, bit for bit, the
+//!   `pressure_drop_pa` of a series.csv row, in row order (DDS carries no step number, so the
+//!   samples are matched to rows as an in-order subsequence; CSV prints the shortest round-trip
+//!   decimal, so equality is exact); the `/dpisim/flow_rate` sample of the same frame is that
+//!   row's L/min in m^3/s (one division: 1e-12 relative); the peer gets every frame the sink sent
+//!   (reliable QoS, and the run waits for the peer's subscriptions before its first frame);
+//!   exactly one dose-protector event with summary.json's time, `run_finished` last;
+//! - the `/dpisim/particles` clouds of a DEM run decode, from their own field table, to the
+//!   particle of the run: stamp = a series.csv time, speed = sqrt(2 KE / m) from that row's
+//!   kinetic energy and the bed mass (relative 1e-6: the FLOAT32 rounding, 6e-8, with margin),
+//!   and the last cloud's position is particles.csv's, as FLOAT32;
+//! - flow-rate samples the Python peer publishes (`std_msgs/Float64MultiArray`, `[time_s,
+//!   value]`) arrive through `spawn_input_source` as the same f64 values, in order, none lost
+//!   or added; a malformed sample (three values) arrives as an `Err` naming the topic, in its
+//!   place.
+//!
+//! Discovery takes a moment: every wait is bounded (the peer's readiness, the run's wait for
+//! subscribers, the peer's wait for a matched reader) and fails with a message saying which.
+//! Each test uses its own DDS domain (derived from the process id), so tests running at the same
+//! time do not hear each other. These fail if a type name, field order, QoS or topic name changes
+//! on one side only, if frames are lost or reordered, or if the participant leaves loopback when
+//! the peer is confined to it. They need `python3 -m pip install cyclonedds==11.0.1` (.ci/run
+//! does it); without it they fail, loudly.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+fn python() -> String {
+    std::env::var("DPISIM_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
+fn peer_script() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("viz/ros2_peer.py")
+}
+
+fn case(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("cases").join(name)
+}
+
+/// A DDS domain for one test: 100..=219, from the process id, `k` in 0..4 per test.
+fn domain(k: u32) -> u16 {
+    (100 + (std::process::id() % 30) * 4 + k) as u16
+}
+
+struct Peer {
+    child: Child,
+    out: PathBuf,
+    _dir: tempfile::TempDir,
+}
+
+impl Peer {
+    /// Starts viz/ros2_peer.py with `args` and waits (at most 60 s) for its readers or writer.
+    fn start(args: &[&str]) -> Peer {
+        let dir = tempfile::tempdir().expect("temp dir");
+        let out = dir.path().join("received.jsonl");
+        let ready = dir.path().join("ready");
+        let mut child = Command::new(python())
+            .arg(peer_script())
+            .args(args)
+            .arg("--out")
+            .arg(&out)
+            .arg("--ready")
+            .arg(&ready)
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("python3 runs (set DPISIM_PYTHON to choose the interpreter)");
+        let started = Instant::now();
+        while !ready.exists() {
+            if let Ok(Some(status)) = child.try_wait() {
+                let o = child.wait_with_output().expect("output");
+                panic!(
+                    "the Python DDS peer exited ({status}) before it was ready — is cyclonedds==11.0.1 installed \
+                     (python3 -m pip install cyclonedds==11.0.1)? stderr: {}",
+                    String::from_utf8_lossy(&o.stderr)
+                );
+            }
+            assert!(started.elapsed() < Duration::from_secs(60), "the Python DDS peer was not ready within 60 s");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Peer { child, out, _dir: dir }
+    }
+
+    /// Waits (at most 90 s) for the peer to exit successfully; what it wrote, one JSON per line.
+    fn finish(mut self) -> Vec<Value> {
+        let started = Instant::now();
+        let status = loop {
+            if let Some(status) = self.child.try_wait().expect("wait") {
+                break status;
+            }
+            if started.elapsed() > Duration::from_secs(90) {
+                let _ = self.child.kill();
+                panic!("the Python DDS peer did not finish within 90 s");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let o = self.child.wait_with_output().expect("output");
+        assert!(status.success(), "the Python DDS peer failed ({status}): {}", String::from_utf8_lossy(&o.stderr));
+        let text = std::fs::read_to_string(&self.out).unwrap_or_default();
+        text.lines().map(|l| serde_json::from_str(l).expect("one JSON object per line")).collect()
+    }
+}
+
+struct Run {
+    dir: tempfile::TempDir,
+    summary: Value,
+    /// series.csv by column name.
+    series: BTreeMap<String, Vec<f64>>,
+}
+
+fn dpisim_run(case: &Path, sets: &[String]) -> Run {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_dpisim"));
+    cmd.arg("run").arg(case).arg("--out").arg(dir.path());
+    for s in sets {
+        cmd.args(["--set", s]);
+    }
+    let o = cmd.output().expect("dpisim runs");
+    assert!(o.status.success(), "dpisim run failed: {}", String::from_utf8_lossy(&o.stderr));
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).expect("summary.json")).expect("json");
+    let series = read_csv(&dir.path().join("series.csv"));
+    Run { dir, summary, series }
+}
+
+fn read_csv(path: &Path) -> BTreeMap<String, Vec<f64>> {
+    let mut reader = csv::Reader::from_path(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let headers: Vec<String> = reader.headers().expect("header").iter().map(String::from).collect();
+    let mut columns: BTreeMap<String, Vec<f64>> = headers.iter().map(|h| (h.clone(), Vec::new())).collect();
+    for row in reader.records() {
+        let row = row.expect("row");
+        for (h, v) in headers.iter().zip(row.iter()) {
+            columns.get_mut(h).expect("column").push(v.parse().expect("a number"));
+        }
+    }
+    columns
+}
+
+fn u64_of(v: &Value, key: &str) -> u64 {
+    v[key].as_u64().unwrap_or_else(|| panic!("summary.json has no integer '{key}': {v}"))
+}
+
+fn on<'a>(received: &'a [Value], topic: &str) -> Vec<&'a Value> {
+    received.iter().filter(|r| r["topic"] == topic).map(|r| &r["value"]).collect()
+}
+
+/// The sets that switch the sink on for domain `d`, waiting up to 30 s for the peer's readers.
+fn ros2_sets(d: u16) -> Vec<String> {
+    vec![
+        "stream.ros2.enabled=true".into(),
+        format!("stream.ros2.domain_id={d}"),
+        "stream.ros2.loopback_only=true".into(),
+        "stream.ros2.wait_for_subscribers_s=30".into(),
+    ]
+}
+
+/// Row indices of series `column` matching `values` as an in-order subsequence (exact f64).
+fn rows_of(values: &[f64], column: &[f64], what: &str) -> Vec<usize> {
+    let mut rows = Vec::with_capacity(values.len());
+    let mut next = 0;
+    for (k, v) in values.iter().enumerate() {
+        let found = column[next..].iter().position(|c| c == v).map(|i| next + i);
+        let row = found.unwrap_or_else(|| panic!("{what} sample {k} = {v} is no series.csv row at or after row {next}"));
+        rows.push(row);
+        next = row + 1;
+    }
+    rows
+}
+
+fn listen_args(d: u16) -> Vec<String> {
+    vec!["listen".into(), "--domain".into(), d.to_string(), "--timeout".into(), "60".into()]
+}
+
+#[test]
+fn ros2_peer_receives_the_pressure_drop_series_of_the_run() {
+    let d = domain(0);
+    let args = listen_args(d);
+    let peer = Peer::start(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let run = dpisim_run(&case("lumped_60lpm_0.3s.toml"), &ros2_sets(d));
+    let received = peer.finish();
+
+    let frames = run.series["time_s"].len() as u64;
+    let sent = u64_of(&run.summary, "stream_ros2_frames_sent");
+    let dropped = u64_of(&run.summary, "stream_ros2_frames_dropped");
+    assert_eq!(u64_of(&run.summary, "stream_ros2_write_errors"), 0, "{}", run.summary);
+    assert!(sent + dropped >= frames, "every frame accounted for: sent {sent} + dropped {dropped} vs {frames}");
+
+    let pressure: Vec<f64> = on(&received, "/dpisim/pressure_drop").iter().map(|v| v.as_f64().expect("a number")).collect();
+    let flow: Vec<f64> = on(&received, "/dpisim/flow_rate").iter().map(|v| v.as_f64().expect("a number")).collect();
+    let n = pressure.len() as u64;
+    // Every frame sent carries the scalars, except a final events-only flush.
+    assert!(n == sent || n + 1 == sent, "the peer got every frame sent: {n} of {sent}");
+    assert!(n >= 64, "at least a channel's worth of frames went out and arrived: {n}");
+    assert_eq!(flow.len(), pressure.len(), "one flow_rate per pressure_drop");
+    let rows = rows_of(&pressure, &run.series["pressure_drop_pa"], "pressure_drop");
+    for (k, row) in rows.iter().enumerate() {
+        let expected = run.series["flow_rate_lpm"][*row] / 60_000.0;
+        assert!((flow[k] - expected).abs() <= 1e-12 * expected.abs(), "flow_rate {k} (row {row}): {} vs {expected}", flow[k]);
+    }
+    eprintln!("{frames} frames: {sent} sent, {dropped} dropped by the channel, {n} received");
+
+    let events = on(&received, "/dpisim/events");
+    let opened: Vec<_> = events.iter().filter(|e| e["event"] == "dose_protector_opened").collect();
+    assert_eq!(opened.len(), 1, "one dose_protector_opened event: {events:?}");
+    assert_eq!(opened[0]["time_s"], run.summary["dose_protector_time_s"], "event time vs summary.json");
+    let last = events.last().expect("events arrived");
+    assert_eq!(last["event"], "run_finished", "run_finished comes last: {events:?}");
+    assert_eq!(last["step"].as_u64(), Some(u64_of(&run.summary, "drive_steps")));
+}
+
+#[test]
+fn ros2_peer_decodes_the_particle_cloud_of_a_dem_run() {
+    let d = domain(1);
+    let args = listen_args(d);
+    let peer = Peer::start(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let mut sets = ros2_sets(d);
+    sets.extend(["case.end_time_s=0.02".to_string(), "stream.ros2.particle_rate_hz=1000".into()]);
+    let run = dpisim_run(&case("dem_restitution_drop.toml"), &sets);
+    let received = peer.finish();
+
+    let sent = u64_of(&run.summary, "stream_ros2_frames_sent");
+    let clouds = on(&received, "/dpisim/particles");
+    // Output every 1 ms, clouds at 1000 Hz: every frame sent carries one (the flush aside).
+    let n = clouds.len() as u64;
+    assert!(n >= 1 && (n == sent || n + 1 == sent), "a cloud per frame sent: {n} of {sent}");
+    let mass_kg = run.summary["bed_mass_mg"].as_f64().expect("bed_mass_mg") * 1e-6;
+    let times = &run.series["time_s"];
+    let energy = &run.series["kinetic_energy_j"];
+    for (k, c) in clouds.iter().enumerate() {
+        assert_eq!(c["frame_id"], "device");
+        assert_eq!((c["height"].as_u64(), c["width"].as_u64(), c["point_step"].as_u64()), (Some(1), Some(1), Some(36)));
+        let names: Vec<&str> = c["fields"].as_array().unwrap().iter().map(|f| f["name"].as_str().unwrap()).collect();
+        assert_eq!(names, ["x", "y", "z", "vx", "vy", "vz", "diameter", "speed", "id"]);
+        let stamp = c["stamp_s"].as_f64().unwrap();
+        let row = times.iter().position(|t| (t - stamp).abs() < 1e-9).unwrap_or_else(|| panic!("cloud {k}: stamp {stamp} is no series.csv time"));
+        let p = &c["points"][0];
+        assert_eq!(p["id"].as_u64(), Some(0));
+        assert_eq!(p["diameter"].as_f64(), Some(300e-6_f32 as f64));
+        let speed = (2.0 * energy[row] / mass_kg).sqrt();
+        let got = p["speed"].as_f64().unwrap();
+        assert!((got - speed).abs() <= 1e-6 * speed + 1e-12, "cloud {k} (t = {stamp}): speed {got} vs sqrt(2 KE / m) = {speed}");
+    }
+    // The last cloud is the end state, written to particles.csv.
+    let end = read_csv(&run.dir.path().join("particles.csv"));
+    let last = &clouds.last().unwrap()["points"][0];
+    assert!((clouds.last().unwrap()["stamp_s"].as_f64().unwrap() - 0.02).abs() < 1e-9, "the last cloud is at the end time");
+    for axis in ["x", "y", "z"] {
+        let expected = end[&format!("{axis}_m")][0] as f32 as f64;
+        let got = last[axis].as_f64().unwrap();
+        assert_eq!(got, expected, "end position {axis}: cloud vs particles.csv (id,x_m,y_m,z_m,diameter_m) as FLOAT32");
+    }
+}
+
+#[test]
+fn ros2_input_source_receives_the_samples_a_python_peer_publishes() {
+    use dpisim::case::Ros2Config;
+    use dpisim::io::sinks::ros2::{INPUT_FLOW_RATE_TOPIC, spawn_input_source};
+
+    let d = domain(2);
+    let cfg = Ros2Config { domain_id: d, loopback_only: true, ..Default::default() };
+    let (tx, rx) = mpsc::channel();
+    let source = spawn_input_source(&cfg, INPUT_FLOW_RATE_TOPIC, tx).expect("the DDS input source starts");
+    // A breath's first 0.5 s at 100 Hz: values not round in binary, so any conversion shows.
+    let samples: Vec<[f64; 2]> = (0..50).map(|i| [i as f64 * 0.01, 60.0 * (i as f64 * 0.031).sin().abs()]).collect();
+    let bad_at = 25;
+    let mut published: Vec<Value> = samples.iter().map(|s| serde_json::json!(s)).collect();
+    published.insert(bad_at, serde_json::json!([0.25, 1.0, 2.0]));
+    let list = serde_json::to_string(&published).unwrap();
+    let domain = d.to_string();
+    let peer = Peer::start(&["publish", "--domain", &domain, "--timeout", "45", "--topic", INPUT_FLOW_RATE_TOPIC, "--samples", &list]);
+
+    let mut got = Vec::new();
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while got.len() < published.len() {
+        let left = deadline.saturating_duration_since(Instant::now());
+        match rx.recv_timeout(left) {
+            Ok(s) => got.push(s),
+            Err(_) => panic!("{} of {} samples arrived within 60 s: {got:?}", got.len(), published.len()),
+        }
+    }
+    peer.finish(); // it exits 0 only once every sample was acknowledged
+    // Nothing more arrives: no duplicates.
+    assert!(rx.recv_timeout(Duration::from_millis(300)).is_err(), "no extra sample");
+    source.stop();
+    let err = got.remove(bad_at).expect_err("the three-value sample is refused");
+    assert!(err.contains(INPUT_FLOW_RATE_TOPIC) && err.contains("[time_s, value]"), "{err}");
+    let ok: Vec<(f64, f64)> = got.into_iter().map(|s| s.expect("a well-formed sample")).collect();
+    let expected: Vec<(f64, f64)> = samples.iter().map(|s| (s[0], s[1])).collect();
+    assert_eq!(ok, expected, "the same values, in order");
+}
+
+#[test]
+fn ros2_input_publisher_feeds_the_input_source() {
+    use dpisim::case::Ros2Config;
+    use dpisim::io::sinks::ros2::{InputPublisher, spawn_input_source};
+
+    let cfg = Ros2Config { domain_id: domain(3), loopback_only: true, ..Default::default() };
+    let topic = "/dpisim/input/pressure_drop";
+    let (tx, rx) = mpsc::channel();
+    let source = spawn_input_source(&cfg, topic, tx).expect("input source");
+    let feed = InputPublisher::open(&cfg, topic).expect("input publisher");
+    assert!(feed.wait_for_subscriber(Duration::from_secs(30)), "the source's subscription was not discovered within 30 s");
+    let samples: Vec<(f64, f64)> = (0..20).map(|i| (i as f64 * 0.05, 1000.0 + i as f64 * 3.7)).collect();
+    for (t, v) in &samples {
+        feed.publish(*t, *v).expect("published");
+    }
+    let mut got = Vec::new();
+    while got.len() < samples.len() {
+        match rx.recv_timeout(Duration::from_secs(30)) {
+            Ok(s) => got.push(s.expect("well formed")),
+            Err(_) => panic!("{} of {} samples arrived: {got:?}", got.len(), samples.len()),
+        }
+    }
+    feed.finish();
+    source.stop();
+    assert_eq!(got, samples);
+}
+
+#[test]
+fn ros2_case_keys_are_checked_by_name() {
+    for (set, key) in [
+        ("stream.ros2.particle_rate_hz=-5", "stream.ros2.particle_rate_hz"),
+        ("stream.ros2.wait_for_subscribers_s=-1", "stream.ros2.wait_for_subscribers_s"),
+        ("stream.ros2.domain_id=300", "stream.ros2.domain_id"),
+        ("stream.ros2.domain=3", "domain"),
+    ] {
+        let o = Command::new(env!("CARGO_BIN_EXE_dpisim"))
+            .arg("check")
+            .arg(case("lumped_60lpm_0.3s.toml"))
+            .args(["--set", set])
+            .output()
+            .expect("dpisim runs");
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && o.status.code() != Some(101), "{set}: refused, no panic: {err}");
+        assert!(err.contains(key), "{set}: the message names {key}: {err}");
+    }
+}
