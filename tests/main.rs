@@ -18,3 +18,6 @@ mod stream;
 // Live input, `dpisim feed`, control (a Python eclipse-zenoh bench); needs the `zenoh` feature.
 #[cfg(feature = "zenoh")]
 mod live;
+// ROS 2 over DDS with a real peer (a Python cyclonedds process); needs the `ros2` feature (on by default).
+#[cfg(feature = "ros2")]
+mod ros2;

@@ -25,6 +25,8 @@ pub mod mcap;
 #[cfg(feature = "zenoh")]
 pub mod rmw_zenoh;
 pub mod ros_types;
+#[cfg(feature = "ros2")]
+pub mod ros2;
 #[cfg(feature = "zenoh")]
 pub mod zenoh;
 
@@ -232,6 +234,8 @@ pub enum SinkError {
     Zenoh { what: String, why: String },
     #[error("MCAP recording {path}: {what}: {why}")]
     Mcap { path: String, what: String, why: String },
+    #[error("ROS 2 (DDS): {what}: {why}")]
+    Ros2 { what: String, why: String },
     #[error("stream sink '{sink}' worker thread could not be started: {source}")]
     Spawn { sink: &'static str, source: std::io::Error },
 }
@@ -398,6 +402,16 @@ pub(crate) fn open_zenoh_plain(_cfg: &crate::case::ZenohConfig, _run_name: &str)
     Err(SinkError::Unavailable { sink: "zenoh", why: "dpisim was built without the `zenoh` cargo feature" })
 }
 
+#[cfg(feature = "ros2")]
+fn open_ros2(cfg: &crate::case::Ros2Config) -> Result<Box<dyn Sink>, SinkError> {
+    Ok(Box::new(ros2::Ros2Sink::open(cfg)?))
+}
+
+#[cfg(not(feature = "ros2"))]
+fn open_ros2(_cfg: &crate::case::Ros2Config) -> Result<Box<dyn Sink>, SinkError> {
+    Err(SinkError::Unavailable { sink: "ros2", why: "dpisim was built without the `ros2` cargo feature" })
+}
+
 /// The enabled sinks of a run, one worker thread each.
 #[derive(Default)]
 pub struct SinkSet {
@@ -407,9 +421,10 @@ pub struct SinkSet {
 }
 
 impl SinkSet {
-    /// The sinks the case enables (`[stream.zenoh]`, `[output.mcap]` recorded into `out`); none
-    /// when nothing is enabled. A sink this build lacks (ROS 2, rerun, or zenoh built without the
-    /// `zenoh` feature) is refused here, before anything is computed.
+    /// The sinks the case enables (`[stream.zenoh]`, `[stream.ros2]`, `[output.mcap]` recorded into
+    /// `out`); none
+    /// when nothing is enabled. A sink this build lacks (rerun, or zenoh / ROS 2 built without
+    /// their cargo feature) is refused here, before anything is computed.
     pub fn from_case(case: &Case, out: &crate::io::OutputDir) -> Result<Self, SinkError> {
         Self::from_case_linked(case, out, &RunLink::none())
     }
@@ -418,9 +433,6 @@ impl SinkSet {
     /// one (the session the live input and the control queryable share).
     pub fn from_case_linked(case: &Case, out: &crate::io::OutputDir, link: &RunLink) -> Result<Self, SinkError> {
         let stream = &case.stream;
-        if stream.ros2.enabled {
-            return Err(SinkError::Unavailable { sink: "ros2", why: "the ROS 2 (DDS) sink is not implemented yet" });
-        }
         if case.output.rerun {
             return Err(SinkError::Unavailable { sink: "rerun", why: "the rerun recording is not implemented yet" });
         }
@@ -432,6 +444,10 @@ impl SinkSet {
         if case.output.mcap.enabled {
             let names = mcap::RunNames { run_name: crate::io::live::link::run_name(case), case_name: &case.case.name };
             set.add(Box::new(mcap::McapSink::create(&out.file(mcap::FILE_NAME), &names)?), particle_interval_s)?;
+        }
+        if stream.ros2.enabled {
+            let rate_hz = stream.ros2.particle_rate_hz.unwrap_or(stream.particle_rate_hz);
+            set.add(open_ros2(&stream.ros2)?, 1.0 / rate_hz)?;
         }
         Ok(set)
     }
