@@ -373,10 +373,7 @@ fn open_zenoh(stream: &crate::case::StreamConfig, run_name: &str, link: &RunLink
         Some(session) => zenoh::ZenohSink::on_session(session.clone(), run_name)?,
         None => zenoh::ZenohSink::open(&stream.zenoh, run_name)?,
     };
-    match stream.rmw_zenoh {
-        true => Ok(Box::new(sink.with_rmw_zenoh(stream.ros2.domain_id)?)),
-        false => Ok(Box::new(sink)),
-    }
+    if stream.rmw_zenoh { Ok(Box::new(sink.with_rmw_zenoh(stream.ros2.domain_id)?)) } else { Ok(Box::new(sink)) }
 }
 
 #[cfg(not(feature = "zenoh"))]
