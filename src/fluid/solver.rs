@@ -977,13 +977,7 @@ impl FluidSolver {
         let mut rate = f64::INFINITY;
         for steps in 1..=steady.max_steps {
             let info = self.step(state, params)?;
-            let mut change: f64 = 0.0;
-            for a in 0..3 {
-                for (new, old) in state.velocity(a).iter().zip(&self.work.u_n[a]) {
-                    change = change.max((new - old).abs());
-                }
-            }
-            rate = change / (info.dt_s * info.max_face_speed_m_s.max(f64::MIN_POSITIVE));
+            rate = self.change_rate_per_s(state, info.dt_s);
             if rate < steady.tolerance_per_s {
                 return Ok(SteadyReport { steps, time_s: state.time_s, change_rate_per_s: rate });
             }
