@@ -1,5 +1,4 @@
-//! The `dpisim` command line (DESIGN.md §6): check, run, geometry, profile, feed.
-//! The `dpisim` command line (DESIGN.md §6): check, run, geometry, profile, replay.
+//! The `dpisim` command line (DESIGN.md §6): check, run, geometry, profile, feed, replay.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -76,6 +75,8 @@ enum Command {
     },
     /// Publish a profile as live input samples in real time, as a test bench would.
     Feed(FeedArgs),
+    /// Publish a finished run's MCAP recording (DIR/run.mcap) again on the live topics.
+    Replay(ReplayArgs),
 }
 
 /// `dpisim feed`: the profile is a case file (its [drive]), a profile CSV, or a patient preset
@@ -117,8 +118,6 @@ struct FeedArgs {
     /// Seconds to wait for a subscriber before the first sample.
     #[arg(long, default_value_t = 10.0)]
     wait_s: f64,
-    /// Publish a finished run's MCAP recording (DIR/run.mcap) again on the live topics.
-    Replay(ReplayArgs),
 }
 
 #[derive(Args)]
@@ -188,6 +187,7 @@ fn dispatch(command: Command) -> Result<ExitCode> {
         }
         Command::Profile { case, png, rows } => profile(&load(&case)?, png.as_deref(), rows),
         Command::Feed(args) => feed(&args),
+        Command::Replay(args) => replay(args),
     }
 }
 
@@ -280,10 +280,6 @@ fn feed(args: &FeedArgs) -> Result<ExitCode> {
     // A bad profile is still named first.
     feed_drive(args)?;
     anyhow::bail!("dpisim feed: not in this build (built without the `zenoh` cargo feature)")
-}
-
-        Command::Replay(args) => replay(args),
-    }
 }
 
 /// Reads DIR/run.mcap whole (refusing a truncated or corrupt file before publishing anything),
