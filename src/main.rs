@@ -88,10 +88,21 @@ struct FeedArgs {
     /// Override a value of a case file (repeatable).
     #[arg(long = "set", value_name = "KEY=VALUE")]
     overrides: Vec<String>,
-    /// Publish on zenoh (the only transport in this build).
-    #[arg(long)]
+    /// Publish on zenoh.
+    #[arg(long, conflicts_with = "ros2")]
     zenoh: bool,
-    /// The key (default dpisim/<run>/input/<quantity>).
+    /// Publish on ROS 2 over DDS (std_msgs/Float64MultiArray [time_s, value]; loopback only
+    /// unless --ros2-any-network).
+    #[arg(long)]
+    ros2: bool,
+    /// DDS domain of --ros2.
+    #[arg(long, default_value_t = 0)]
+    ros2_domain: u16,
+    /// --ros2: do not restrict the participant to 127.0.0.1.
+    #[arg(long)]
+    ros2_any_network: bool,
+    /// The key (default dpisim/<run>/input/<quantity>); with --ros2 the topic (default
+    /// /dpisim/input/<quantity>).
     #[arg(long)]
     key: Option<String>,
     /// The <run> of the default key (default: the case name, else "live").
@@ -232,8 +243,8 @@ fn default_device() -> dpisim::profile::DeviceModel {
 #[cfg(feature = "zenoh")]
 fn feed(args: &FeedArgs) -> Result<ExitCode> {
     use dpisim::profile::Quantity;
-    if !args.zenoh {
-        anyhow::bail!("dpisim feed: choose a transport: --zenoh (the only one in this build)");
+    if !args.zenoh && !args.ros2 {
+        anyhow::bail!("dpisim feed: choose a transport: --zenoh or --ros2");
     }
     for (name, v) in [("--speed", args.speed), ("--rate-hz", args.rate_hz)] {
         if !(v.is_finite() && v > 0.0) {
@@ -255,7 +266,11 @@ fn feed(args: &FeedArgs) -> Result<ExitCode> {
     }
     let topic = if quantity == Quantity::FlowRate { "flow_rate" } else { "pressure_drop" };
     let run = args.run.clone().or(case_name).unwrap_or_else(|| "live".into());
-    let key = args.key.clone().unwrap_or_else(|| format!("dpisim/{run}/input/{topic}"));
+    let key = match (&args.key, args.ros2) {
+        (Some(key), _) => key.clone(),
+        (None, true) => format!("/dpisim/input/{topic}"),
+        (None, false) => format!("dpisim/{run}/input/{topic}"),
+    };
     let opts = dpisim::io::live::feed::FeedOptions {
         key: key.clone(),
         quantity,
@@ -266,13 +281,24 @@ fn feed(args: &FeedArgs) -> Result<ExitCode> {
         wait_for_subscriber: std::time::Duration::from_secs_f64(args.wait_s),
     };
     eprintln!("dpisim feed: {} as {} on {key}, {duration_s} s at {} Hz, speed {}", drive.description(), quantity.name(), args.rate_hz, args.speed);
-    let report = dpisim::io::live::feed::feed(&drive, &opts)?;
+    let report = if args.ros2 { feed_ros2(&drive, &opts, args)? } else { dpisim::io::live::feed::feed(&drive, &opts)? };
     if !report.subscriber_matched {
         eprintln!("dpisim feed: warning: no subscriber matched {key} within {} s; the samples went out to nobody", args.wait_s);
     }
     let json = serde_json::json!({ "key": key, "samples": report.samples, "wall_time_s": report.wall_time_s, "subscriber_matched": report.subscriber_matched });
     println!("{json}");
     Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(all(feature = "zenoh", feature = "ros2"))]
+fn feed_ros2(drive: &dpisim::profile::Drive, opts: &dpisim::io::live::feed::FeedOptions, args: &FeedArgs) -> Result<dpisim::io::live::feed::FeedReport> {
+    let cfg = dpisim::case::Ros2Config { domain_id: args.ros2_domain, loopback_only: !args.ros2_any_network, ..Default::default() };
+    Ok(dpisim::io::live::feed::feed_ros2(drive, opts, &cfg)?)
+}
+
+#[cfg(all(feature = "zenoh", not(feature = "ros2")))]
+fn feed_ros2(_: &dpisim::profile::Drive, _: &dpisim::io::live::feed::FeedOptions, _: &FeedArgs) -> Result<dpisim::io::live::feed::FeedReport> {
+    anyhow::bail!("dpisim feed --ros2: not in this build (built without the `ros2` cargo feature)")
 }
 
 #[cfg(not(feature = "zenoh"))]

@@ -452,6 +452,8 @@ fn dpisim_feed_publishes_the_profile_in_real_time() {
     }
 }
 
+/// Only in a build without the `ros2` feature (with it, tests/ros2.rs drives a run over DDS).
+#[cfg(not(feature = "ros2"))]
 #[test]
 fn a_live_source_this_build_lacks_is_refused_by_name() {
     let o = Command::new(env!("CARGO_BIN_EXE_dpisim"))

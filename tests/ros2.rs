@@ -19,7 +19,11 @@
 //! - flow-rate samples the Python peer publishes (`std_msgs/Float64MultiArray`, `[time_s,
 //!   value]`) arrive through `spawn_input_source` as the same f64 values, in order, none lost
 //!   or added; a malformed sample (three values) arrives as an `Err` naming the topic, in its
-//!   place.
+//!   place;
+//! - a run whose drive comes live over DDS (`drive.profile.source = "ros2"`, the peer publishing
+//!   eq. (A2) sampled every 5 ms) computes the same pressure-drop and flow-rate columns as the
+//!   same samples given as a CSV profile, to 1e-9 relative: both interpolate linearly between the
+//!   same f64 numbers (CSV text and CDR both carry them exactly), so only rounding may differ.
 //!
 //! Discovery takes a moment: every wait is bounded (the peer's readiness, the run's wait for
 //! subscribers, the peer's wait for a matched reader) and fails with a message saying which.
@@ -49,9 +53,10 @@ fn case(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("cases").join(name)
 }
 
-/// A DDS domain for one test: 100..=219, from the process id, `k` in 0..4 per test.
+/// A DDS domain for one test: 100..=229 (the highest usable id is 232), from the process id, `k`
+/// in 0..5 per test.
 fn domain(k: u32) -> u16 {
-    (100 + (std::process::id() % 30) * 4 + k) as u16
+    (100 + (std::process::id() % 26) * 5 + k) as u16
 }
 
 struct Peer {
@@ -270,7 +275,7 @@ fn ros2_input_source_receives_the_samples_a_python_peer_publishes() {
 
     let d = domain(2);
     let cfg = Ros2Config { domain_id: d, loopback_only: true, ..Default::default() };
-    let (tx, rx) = mpsc::channel();
+    let (tx, rx) = mpsc::channel::<Result<(f64, f64), String>>();
     let source = spawn_input_source(&cfg, INPUT_FLOW_RATE_TOPIC, tx).expect("the DDS input source starts");
     // A breath's first 0.5 s at 100 Hz: values not round in binary, so any conversion shows.
     let samples: Vec<[f64; 2]> = (0..50).map(|i| [i as f64 * 0.01, 60.0 * (i as f64 * 0.031).sin().abs()]).collect();
@@ -308,7 +313,7 @@ fn ros2_input_publisher_feeds_the_input_source() {
 
     let cfg = Ros2Config { domain_id: domain(3), loopback_only: true, ..Default::default() };
     let topic = "/dpisim/input/pressure_drop";
-    let (tx, rx) = mpsc::channel();
+    let (tx, rx) = mpsc::channel::<Result<(f64, f64), String>>();
     let source = spawn_input_source(&cfg, topic, tx).expect("input source");
     let feed = InputPublisher::open(&cfg, topic).expect("input publisher");
     assert!(feed.wait_for_subscriber(Duration::from_secs(30)), "the source's subscription was not discovered within 30 s");
@@ -345,5 +350,47 @@ fn ros2_case_keys_are_checked_by_name() {
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(!o.status.success() && o.status.code() != Some(101), "{set}: refused, no panic: {err}");
         assert!(err.contains(key), "{set}: the message names {key}: {err}");
+    }
+}
+
+#[test]
+fn ros2_peer_drives_a_live_run_like_the_same_csv_profile() {
+    let d = domain(4);
+    // eq. (A2) of the lumped case (60 L/min, 0.3 s) every 5 ms to its end time, 1.4 s.
+    let loaded = dpisim::case::load(&case("lumped_60lpm_0.3s.toml"), &[]).expect("the lumped case");
+    let drive = dpisim::profile::build(&loaded.case.drive, &loaded.base_dir).expect("its drive");
+    let samples: Vec<(f64, f64)> = (0..=280).map(|k| k as f64 * 0.005).map(|t| (t, drive.pressure_drop_pa(t))).collect();
+
+    let sets: Vec<String> = vec![
+        "drive.profile.source=ros2".into(),
+        format!("stream.ros2.domain_id={d}"),
+        // DDS discovery of the peer takes a few seconds before its first sample.
+        "drive.profile.timeout_s=30".into(),
+    ];
+    let live = std::thread::spawn(move || dpisim_run(&case("lumped_live_input.toml"), &sets));
+    let list = serde_json::to_string(&samples.iter().map(|(t, v)| [*t, *v]).collect::<Vec<_>>()).unwrap();
+    let domain = d.to_string();
+    let peer = Peer::start(&["publish", "--domain", &domain, "--timeout", "60", "--topic", "/dpisim/input/pressure_drop", "--samples", &list]);
+    peer.finish();
+    let live = live.join().expect("the live run");
+    assert_eq!(live.summary["status"], "completed", "{}", live.summary);
+    assert_eq!(u64_of(&live.summary, "input_samples_accepted"), samples.len() as u64);
+
+    let csv_dir = tempfile::tempdir().expect("temp dir");
+    let csv = csv_dir.path().join("profile.csv");
+    dpisim::profile::write_csv(&csv, dpisim::profile::CsvUnit::PressureDropPa, &samples).expect("profile.csv");
+    let csv_case = csv_dir.path().join("csv_case.toml");
+    let text = format!(
+        "[case]\nname = \"csv\"\nend_time_s = 1.4\n[drive.profile]\nkind = \"csv\"\npath = \"{}\"\n\
+         [fluid]\nenabled = false\n[carriers]\nenabled = false\n[fines]\nenabled = false\n[output]\ninterval_s = 0.001\n",
+        csv.display()
+    );
+    std::fs::write(&csv_case, text).expect("csv case");
+    let reference = dpisim_run(&csv_case, &[]);
+    assert_eq!(live.series["time_s"], reference.series["time_s"]);
+    for name in ["pressure_drop_pa", "flow_rate_lpm"] {
+        for (i, (a, b)) in live.series[name].iter().zip(&reference.series[name]).enumerate() {
+            assert!((a - b).abs() <= 1e-9 * b.abs().max(1.0), "{name} at row {i}: live {a} vs csv {b}");
+        }
     }
 }

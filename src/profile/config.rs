@@ -303,7 +303,9 @@ pub enum LiveSource {
     /// A zenoh subscriber on `key`, in the run's zenoh session (`[stream.zenoh]` endpoints).
     #[default]
     Zenoh,
-    /// A ROS 2 topic (DDS): not in this build.
+    /// A ROS 2 topic over DDS (`std_msgs/Float64MultiArray`, `data = [time_s, value]`) on
+    /// `/dpisim/input/<quantity>`, or `/` + `key`; participant as `[stream.ros2]` (domain,
+    /// loopback). Needs the `ros2` cargo feature.
     Ros2,
 }
 
@@ -343,11 +345,12 @@ pub enum LiveTimeout {
 pub struct LiveConfig {
     /// "flow_rate" (L/min) or "pressure_drop" (Pa). Required.
     pub quantity: Quantity,
-    /// "zenoh" (default); "ros2" is not in this build.
+    /// "zenoh" (default) or "ros2".
     #[serde(default)]
     pub source: LiveSource,
     /// The zenoh key of the samples. Default `dpisim/<run>/input/flow_rate` or
-    /// `dpisim/<run>/input/pressure_drop` (`<run>` = `stream.run_name`, else `case.name`).
+    /// `dpisim/<run>/input/pressure_drop` (`<run>` = `stream.run_name`, else `case.name`). With
+    /// `source = "ros2"` the topic is `/` + key (default `/dpisim/input/<quantity>`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub key: Option<String>,
     /// "live" (default: wait for the sample covering t) or "buffered" (never wait).
@@ -566,8 +569,8 @@ impl DriveConfig {
         }
 
         if let ProfileConfig::Live(c) = &self.profile {
-            if c.source == LiveSource::Ros2 {
-                problems.push(join(&pat, "source"), "\"zenoh\" (the ROS 2 live source is not in this build)", "\"ros2\"");
+            if c.source == LiveSource::Ros2 && !cfg!(feature = "ros2") {
+                problems.push(join(&pat, "source"), "\"zenoh\" (built without the `ros2` cargo feature)", "\"ros2\"");
             }
             problems.positive(&pat, "timeout_s", c.timeout_s);
             problems.positive(&pat, "ramp_s", c.ramp_s);

@@ -430,7 +430,7 @@ impl Simulation {
         let wall = std::time::Instant::now();
         // Sinks and links first: one this build lacks is refused before anything is written.
         // One zenoh session serves the sink, the live input and the control queryable.
-        let link = crate::io::live::RunLink::open(&self.case)?;
+        let mut link = crate::io::live::RunLink::open(&self.case)?;
         let mut sinks = crate::io::sinks::SinkSet::from_case_linked(&self.case, out, &link)?;
         self.control = link.control()?;
         self.live = link.live_input(&self.case)?;

@@ -69,6 +69,28 @@ pub fn feed(drive: &Drive, opts: &FeedOptions) -> Result<FeedReport, LiveError> 
             std::thread::sleep(Duration::from_millis(10));
         }
     }
+    let (n, wall_time_s) = paced(drive, opts, |s| {
+        publisher.put(super::zenoh::encode_sample(s)).wait().map_err(zerr(format!("put on {}", opts.key)))
+    })?;
+    drop(publisher);
+    session.close().wait().map_err(zerr("closing the session".into()))?;
+    Ok(FeedReport { samples: n, wall_time_s, subscriber_matched: matched })
+}
+
+/// The feed over ROS 2 (DDS): `std_msgs/Float64MultiArray` `[time_s, value]` on `topic`
+/// (`opts.key`), participant as `cfg` (domain, loopback only); `opts.session` is not used.
+#[cfg(feature = "ros2")]
+pub fn feed_ros2(drive: &Drive, opts: &FeedOptions, cfg: &crate::case::Ros2Config) -> Result<FeedReport, LiveError> {
+    let publisher = crate::io::sinks::ros2::InputPublisher::open(cfg, &opts.key)?;
+    let matched = publisher.wait_for_subscriber(opts.wait_for_subscriber);
+    let (n, wall_time_s) = paced(drive, opts, |s| Ok(publisher.publish(s.time_s, s.value)?))?;
+    publisher.finish();
+    Ok(FeedReport { samples: n, wall_time_s, subscriber_matched: matched })
+}
+
+/// Sends the samples of the feed through `put`, sample k once t_k / speed wall seconds have
+/// passed since the first; (samples sent, wall seconds).
+fn paced(drive: &Drive, opts: &FeedOptions, mut put: impl FnMut(LiveSample) -> Result<(), LiveError>) -> Result<(u64, f64), LiveError> {
     let samples = samples(drive, opts.quantity, opts.rate_hz, opts.duration_s);
     let started = Instant::now();
     for s in &samples {
@@ -76,10 +98,7 @@ pub fn feed(drive: &Drive, opts: &FeedOptions) -> Result<FeedReport, LiveError> 
         if let Some(wait) = due.checked_sub(started.elapsed()) {
             std::thread::sleep(wait);
         }
-        publisher.put(super::zenoh::encode_sample(*s)).wait().map_err(zerr(format!("put on {}", opts.key)))?;
+        put(*s)?;
     }
-    let wall_time_s = started.elapsed().as_secs_f64();
-    drop(publisher);
-    session.close().wait().map_err(zerr("closing the session".into()))?;
-    Ok(FeedReport { samples: samples.len() as u64, wall_time_s, subscriber_matched: matched })
+    Ok((samples.len() as u64, started.elapsed().as_secs_f64()))
 }

@@ -34,11 +34,29 @@ pub fn input_key(case: &Case) -> Option<String> {
     Some(c.key.clone().unwrap_or_else(|| format!("dpisim/{}/input/{topic}", run_name(case))))
 }
 
+/// The ROS 2 topic of a `source = "ros2"` live profile: `/` + `drive.profile.key` when given,
+/// else `/dpisim/input/flow_rate` or `/dpisim/input/pressure_drop` (messages
+/// `std_msgs/Float64MultiArray`, `data = [time_s, value]`).
+pub fn input_topic(case: &Case) -> String {
+    let ProfileConfig::Live(c) = &case.drive.profile else { return String::new() };
+    let topic = match c.quantity {
+        crate::profile::Quantity::FlowRate => "flow_rate",
+        crate::profile::Quantity::PressureDrop => "pressure_drop",
+    };
+    match &c.key {
+        Some(key) => format!("/{key}"),
+        None => format!("/dpisim/input/{topic}"),
+    }
+}
+
 /// The run's zenoh session, if it needs one.
 pub struct RunLink {
     run_name: String,
     #[cfg(feature = "zenoh")]
     session: Option<::zenoh::Session>,
+    /// The DDS subscriber of a `source = "ros2"` live input (stopped by `close`).
+    #[cfg(feature = "ros2")]
+    ros2_input: Option<crate::io::sinks::ros2::InputSource>,
 }
 
 impl RunLink {
@@ -48,6 +66,8 @@ impl RunLink {
             run_name: String::new(),
             #[cfg(feature = "zenoh")]
             session: None,
+            #[cfg(feature = "ros2")]
+            ros2_input: None,
         }
     }
 
@@ -55,8 +75,8 @@ impl RunLink {
     pub fn open(case: &Case) -> Result<Self, LiveError> {
         let live_zenoh = matches!(&case.drive.profile, ProfileConfig::Live(c) if c.source == LiveSource::Zenoh);
         if let ProfileConfig::Live(c) = &case.drive.profile {
-            if c.source == LiveSource::Ros2 {
-                return Err(LiveError::Unavailable { name: "ros2", why: "the ROS 2 live source is not implemented yet" });
+            if c.source == LiveSource::Ros2 && !cfg!(feature = "ros2") {
+                return Err(LiveError::Unavailable { name: "ros2", why: "dpisim was built without the `ros2` cargo feature" });
             }
         }
         let needed = live_zenoh || case.stream.zenoh.enabled;
@@ -97,10 +117,22 @@ impl RunLink {
         Ok(Control::none())
     }
 
-    /// The live input of a `kind = "live"` drive, subscribed to its key; None for other drives.
-    pub fn live_input(&self, case: &Case) -> Result<Option<LiveInput>, LiveError> {
+    /// The live input of a `kind = "live"` drive, subscribed to its zenoh key or ROS 2 topic
+    /// ([`input_topic`]); None for other drives.
+    pub fn live_input(&mut self, case: &Case) -> Result<Option<LiveInput>, LiveError> {
         let ProfileConfig::Live(c) = &case.drive.profile else { return Ok(None) };
         let params = LiveParams::from_config(c);
+        if c.source == LiveSource::Ros2 {
+            #[cfg(feature = "ros2")]
+            {
+                let (tx, rx) = std::sync::mpsc::channel();
+                let source = crate::io::sinks::ros2::spawn_input_source(&case.stream.ros2, &input_topic(case), tx)?;
+                self.ros2_input = Some(source);
+                return Ok(Some(LiveInput::new(rx, params)));
+            }
+            #[cfg(not(feature = "ros2"))]
+            return Err(LiveError::Unavailable { name: "ros2", why: "dpisim was built without the `ros2` cargo feature" });
+        }
         #[cfg(feature = "zenoh")]
         if let (Some(session), Some(key)) = (&self.session, input_key(case)) {
             let rx = super::zenoh::subscribe(session, &key)?;
@@ -112,6 +144,10 @@ impl RunLink {
 
     /// Closes the session (after the sinks have finished).
     pub fn close(self) {
+        #[cfg(feature = "ros2")]
+        if let Some(source) = self.ros2_input {
+            source.stop();
+        }
         #[cfg(feature = "zenoh")]
         if let Some(session) = self.session {
             use ::zenoh::Wait;

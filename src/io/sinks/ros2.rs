@@ -363,10 +363,15 @@ impl Drop for InputSource {
 /// Subscribes to `topic` (`std_msgs/Float64MultiArray`, `data = [time_s, value]`, QoS
 /// [`INPUT_QOS`]) as the node `/dpisim/input` on `cfg.domain_id` (loopback only with
 /// `cfg.loopback_only`), and sends each sample received into `tx` on a thread of its own:
-/// `Ok((time_s, value))` as published (range checks are the live input's), `Err(description)`
+/// `Ok((time_s, value).into())` as published (range checks are the live input's; `S` is
+/// `(f64, f64)` or the live input's `LiveSample`), `Err(description)`
 /// for a sample that is not two values or cannot be decoded. The thread ends when stopped or when
 /// the receiver is dropped.
-pub fn spawn_input_source(cfg: &Ros2Config, topic: &str, tx: Sender<Result<(f64, f64), String>>) -> Result<InputSource, SinkError> {
+pub fn spawn_input_source<S: From<(f64, f64)> + Send + 'static>(
+    cfg: &Ros2Config,
+    topic: &str,
+    tx: Sender<Result<S, String>>,
+) -> Result<InputSource, SinkError> {
     let context = context(cfg)?;
     let mut node = node(&context, NAMESPACE, "input")?;
     let t = self::topic(&node, topic, "std_msgs", "Float64MultiArray", &INPUT_QOS)?;
@@ -395,7 +400,7 @@ pub fn spawn_input_source(cfg: &Ros2Config, topic: &str, tx: Sender<Result<(f64,
                 }
                 loop {
                     let sample = match subscription.take() {
-                        Ok(Some((m, _info))) => input_sample(&topic, &m),
+                        Ok(Some((m, _info))) => input_sample(&topic, &m).map(S::from),
                         Ok(None) => break,
                         Err(e) => Err(format!("{topic}: a sample that is not a std_msgs/Float64MultiArray: {e}")),
                     };
