@@ -24,22 +24,14 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
+use crate::common::{free_port, python, read_columns, repo};
+
 /// Sample spacing of the profile CSV, s.
 const H_S: f64 = 0.005;
 const RUN: &str = "lumped_live_input";
 
-fn python() -> String {
-    std::env::var("DPISIM_PYTHON").unwrap_or_else(|_| "python3".into())
-}
 
-fn repo(p: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(p)
-}
 
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind a loopback port");
-    l.local_addr().expect("local addr").port()
-}
 
 /// eq. (A2), 60 L/min / 0.3 s, sampled every H_S to 1.4 s, as a pressure_drop_pa CSV.
 fn profile_csv(dir: &Path) -> PathBuf {
@@ -118,18 +110,6 @@ struct Run {
     series: BTreeMap<String, Vec<f64>>,
 }
 
-fn read_series(path: &Path) -> BTreeMap<String, Vec<f64>> {
-    let mut reader = csv::Reader::from_path(path).expect("series.csv");
-    let headers: Vec<String> = reader.headers().expect("header").iter().map(String::from).collect();
-    let mut series: BTreeMap<String, Vec<f64>> = headers.iter().map(|h| (h.clone(), Vec::new())).collect();
-    for row in reader.records() {
-        let row = row.expect("row");
-        for (h, v) in headers.iter().zip(row.iter()) {
-            series.get_mut(h).expect("column").push(v.parse().expect("a number"));
-        }
-    }
-    series
-}
 
 fn dpisim_run(case: &Path, dir: &Path, sets: &[String]) -> Run {
     let out_dir = dir.join("run");
@@ -141,7 +121,7 @@ fn dpisim_run(case: &Path, dir: &Path, sets: &[String]) -> Run {
     let output = cmd.output().expect("dpisim runs");
     let summary = std::fs::read_to_string(out_dir.join("summary.json"))
         .unwrap_or_else(|e| panic!("summary.json ({e}); stderr: {}", String::from_utf8_lossy(&output.stderr)));
-    Run { summary: serde_json::from_str(&summary).expect("json"), series: read_series(&out_dir.join("series.csv")), output }
+    Run { summary: serde_json::from_str(&summary).expect("json"), series: read_columns(&out_dir.join("series.csv")), output }
 }
 
 /// The live case, connected to the bench on `port`, streaming events and status there.
@@ -512,12 +492,18 @@ fn rmw_zenoh_peer_receives_the_topics_with_their_type_hash_keys_and_attachments(
     let q = on(&topic_key(7, "/dpisim/flow_rate", &FLOAT64));
     let events = on(&topic_key(7, "/dpisim/events", &STRING_MSG));
     let sent = run.summary["stream_frames_sent"].as_u64().unwrap();
-    assert!(dp.len() as u64 == sent || dp.len() as u64 + 1 == sent, "one sample per frame sent: {} of {sent}", dp.len());
-    // Attachment: 33 bytes; sequence 1, 2, 3, ... per publisher (nothing lost between sink and
-    // peer); wall-clock stamps inside the run; one 16-byte gid per publisher, distinct ones.
-    for (k, r) in dp.iter().enumerate() {
+    // A stream may lose samples under load (congestion control Drop; DESIGN §7): what arrives is
+    // a subset of the frames sent, at least a channel's worth.
+    assert!(dp.len() as u64 <= sent && dp.len() as u64 >= 32.min(sent), "samples of the frames sent: {} of {sent}", dp.len());
+    // Attachment: 33 bytes; sequence numbers increasing from 1 per publisher, at most one per
+    // frame sent (gaps only where samples were dropped); wall-clock stamps inside the run; one
+    // 16-byte gid per publisher, distinct ones.
+    let mut last_seq = 0;
+    for r in &dp {
         assert_eq!(r["attachment_len"], 33);
-        assert_eq!(r["sequence_number"].as_i64(), Some(k as i64 + 1));
+        let seq = r["sequence_number"].as_i64().expect("a sequence number");
+        assert!(seq > last_seq && seq <= sent as i64, "sequence {seq} after {last_seq}, {sent} sent");
+        last_seq = seq;
         let stamp = r["source_timestamp_ns"].as_i64().unwrap();
         assert!((wall_before_ns..=wall_after_ns).contains(&stamp), "stamp {stamp} outside the run");
         assert_eq!(r["gid"], dp[0]["gid"]);

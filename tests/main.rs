@@ -1,6 +1,7 @@
 //! The one integration-test binary (each extra binary would relink the whole dependency tree).
 
 mod cli;
+mod common;
 mod dem;
 mod dem_scene;
 mod fluid;

@@ -32,13 +32,9 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-fn python() -> String {
-    std::env::var("DPISIM_PYTHON").unwrap_or_else(|_| "python3".into())
-}
+use crate::common::{python, repo};
 
-fn repo(path: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
-}
+
 
 fn dpisim() -> Command {
     Command::new(env!("CARGO_BIN_EXE_dpisim"))

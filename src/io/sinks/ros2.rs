@@ -18,8 +18,10 @@
 //!
 //! QoS, chosen so that any ROS 2 subscriber matches (a reliable writer serves reliable and
 //! best-effort readers alike; volatile serves volatile readers):
-//! - data ([`SCALAR_QOS`]): reliable, volatile, keep last 100 — the default QoS of a ROS 2
-//!   subscriber (reliable, volatile) and the sensor-data QoS (best effort) both match;
+//! - data ([`SCALAR_QOS`]): reliable, volatile, keep last 1000 — the default QoS of a ROS 2
+//!   subscriber (reliable, volatile) and the sensor-data QoS (best effort) both match; the depth
+//!   holds a burst of a fast scene (a drive-only run writes thousands of frames a second) until a
+//!   slow reader has acknowledged it (with 100, a loaded reader lost samples);
 //! - particles ([`PARTICLE_QOS`]): reliable, volatile, keep last 5 (a cloud of 1000 carriers is
 //!   36 kB; only the newest few are worth repairing);
 //! - events ([`EVENTS_QOS`]): reliable, transient local, keep last 100 — "latched": a subscriber
@@ -64,11 +66,11 @@ pub const NODE_NAME: &str = "sim";
 /// The default live-input topic: `std_msgs/Float64MultiArray`, `data = [time_s, flow_rate_lpm]`.
 pub const INPUT_FLOW_RATE_TOPIC: &str = "/dpisim/input/flow_rate";
 
-/// Scalars: reliable, volatile, keep last 100; `publish` waits at most 100 ms for window space.
+/// Scalars: reliable, volatile, keep last 1000; `publish` waits at most 100 ms for window space.
 pub const SCALAR_QOS: QosProfile = QosProfile::publisher_default()
     .reliability_reliable(WhenFull::Wait(Duration::from_millis(100)))
     .durability(Durability::Volatile)
-    .history(History::KeepLast { depth: 100 });
+    .history(History::KeepLast { depth: 1000 });
 /// Particle clouds: reliable, volatile, keep last 5.
 pub const PARTICLE_QOS: QosProfile = SCALAR_QOS.history(History::KeepLast { depth: 5 });
 /// Events: reliable, transient local ("latched"), keep last 100; waits at most 1 s.
@@ -77,7 +79,7 @@ pub const EVENTS_QOS: QosProfile = QosProfile::publisher_default()
     .durability(Durability::TransientLocal)
     .history(History::KeepLast { depth: 100 });
 /// Live input: reliable, volatile, keep last 1000 (no sample of a breath should be lost).
-pub const INPUT_QOS: QosProfile = SCALAR_QOS.history(History::KeepLast { depth: 1000 });
+pub const INPUT_QOS: QosProfile = SCALAR_QOS;
 
 /// How long `finish` keeps the participant up after the last sample when a subscriber was seen.
 pub const FINISH_LINGER: Duration = Duration::from_secs(1);

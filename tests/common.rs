@@ -1,0 +1,35 @@
+//! Helpers shared by the test modules that run real peers (Python processes) and read outputs.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The Python of the peers: `DPISIM_PYTHON`, else `python3`.
+pub fn python() -> String {
+    std::env::var("DPISIM_PYTHON").unwrap_or_else(|_| "python3".into())
+}
+
+/// A path in the repository.
+pub fn repo(path: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(path)
+}
+
+/// A loopback port that was free a moment ago.
+#[allow(dead_code)] // not used in a build without the zenoh feature
+pub fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind a loopback port");
+    l.local_addr().expect("local addr").port()
+}
+
+/// A numeric CSV (series.csv) by column name.
+pub fn read_columns(path: &Path) -> BTreeMap<String, Vec<f64>> {
+    let mut reader = csv::Reader::from_path(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let headers: Vec<String> = reader.headers().expect("header").iter().map(String::from).collect();
+    let mut columns: BTreeMap<String, Vec<f64>> = headers.iter().map(|h| (h.clone(), Vec::new())).collect();
+    for row in reader.records() {
+        let row = row.expect("row");
+        for (h, v) in headers.iter().zip(row.iter()) {
+            columns.get_mut(h).expect("column").push(v.parse().expect("a number"));
+        }
+    }
+    columns
+}
