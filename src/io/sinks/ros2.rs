@@ -81,6 +81,9 @@ pub const EVENTS_QOS: QosProfile = QosProfile::publisher_default()
 /// Live input: reliable, volatile, keep last 1000 (no sample of a breath should be lost).
 pub const INPUT_QOS: QosProfile = SCALAR_QOS;
 
+/// How long the feed publisher waits after it sees a subscriber, for the subscriber to match it.
+pub const DISCOVERY_SETTLE: Duration = Duration::from_secs(1);
+
 /// How long `finish` keeps the participant up after the last sample when a subscriber was seen.
 pub const FINISH_LINGER: Duration = Duration::from_secs(1);
 
@@ -434,7 +437,9 @@ impl InputPublisher {
     }
 
     /// Waits (polling discovery every 10 ms) until the topic has a subscriber or `timeout`
-    /// passes; true when it has one.
+    /// passes; true when it has one. Then waits [`DISCOVERY_SETTLE`] more: discovery is two
+    /// one-way handshakes, and a reader that has not yet matched this writer drops its first
+    /// samples (seen in CI: 0 of 20 arrived when publishing at once).
     pub fn wait_for_subscriber(&self, timeout: Duration) -> bool {
         let deadline = Instant::now() + timeout;
         while self.node.subscription_count(&self.topic) == 0 {
@@ -443,6 +448,7 @@ impl InputPublisher {
             }
             std::thread::sleep(Duration::from_millis(10));
         }
+        std::thread::sleep(DISCOVERY_SETTLE);
         true
     }
 
