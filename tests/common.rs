@@ -1,7 +1,10 @@
 //! Helpers shared by the test modules that run real peers (Python processes) and read outputs.
 
 use std::collections::BTreeMap;
+use std::io::Read;
 use std::path::{Path, PathBuf};
+use std::process::Child;
+use std::time::{Duration, Instant};
 
 /// The Python of the peers: `DPISIM_PYTHON`, else `python3`.
 pub fn python() -> String {
@@ -32,4 +35,22 @@ pub fn read_columns(path: &Path) -> BTreeMap<String, Vec<f64>> {
         }
     }
     columns
+}
+
+/// Waits until a peer process has created its `ready` file, at most `limit`; fails the test if
+/// the peer exits first (naming `what`, the `hint` and its stderr when piped) or time runs out.
+#[allow(dead_code)] // not used in a build without the zenoh feature
+pub fn wait_until_ready(child: &mut Child, ready: &Path, what: &str, hint: &str, limit: Duration) {
+    let started = Instant::now();
+    while !ready.exists() {
+        if let Ok(Some(status)) = child.try_wait() {
+            let mut stderr = String::new();
+            if let Some(mut e) = child.stderr.take() {
+                let _ = e.read_to_string(&mut stderr);
+            }
+            panic!("{what} exited ({status}) before it was ready — {hint}; stderr: {stderr}");
+        }
+        assert!(started.elapsed() < limit, "{what} was not ready within {limit:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }

@@ -24,7 +24,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::common::{free_port, python, read_columns, repo};
+use crate::common::{free_port, python, read_columns, repo, wait_until_ready};
 
 /// Sample spacing of the profile CSV, s.
 const H_S: f64 = 0.005;
@@ -72,18 +72,7 @@ impl Bench {
             .stderr(Stdio::piped())
             .spawn()
             .expect("python3 runs (set DPISIM_PYTHON to choose the interpreter)");
-        let started = Instant::now();
-        while !ready.exists() {
-            if let Ok(Some(status)) = child.try_wait() {
-                let o = child.wait_with_output().expect("output");
-                panic!(
-                    "the Python bench exited ({status}) before opening its session — is eclipse-zenoh==1.10.2 installed? {}",
-                    String::from_utf8_lossy(&o.stderr)
-                );
-            }
-            assert!(started.elapsed() < Duration::from_secs(30), "the Python bench did not start within 30 s");
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        wait_until_ready(&mut child, &ready, "the Python bench", "is eclipse-zenoh==1.10.2 installed?", Duration::from_secs(30));
         Bench { child, out }
     }
 
@@ -401,12 +390,7 @@ fn dpisim_feed_publishes_the_profile_in_real_time() {
         .stderr(Stdio::piped())
         .spawn()
         .expect("python3 runs");
-    let started = Instant::now();
-    while !ready.exists() {
-        assert!(peer.try_wait().expect("wait").is_none(), "the Python subscriber exited early (eclipse-zenoh installed?)");
-        assert!(started.elapsed() < Duration::from_secs(30), "the subscriber did not start");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_until_ready(&mut peer, &ready, "the Python subscriber", "eclipse-zenoh installed?", Duration::from_secs(30));
     let feed = Command::new(env!("CARGO_BIN_EXE_dpisim"))
         .arg("feed")
         .arg(repo("cases/lumped_60lpm_0.3s.toml"))
@@ -465,12 +449,7 @@ fn rmw_zenoh_peer_receives_the_topics_with_their_type_hash_keys_and_attachments(
         .stderr(Stdio::piped())
         .spawn()
         .expect("python3 runs");
-    let started = Instant::now();
-    while !ready.exists() {
-        assert!(peer.try_wait().expect("wait").is_none(), "the Python subscriber exited early (eclipse-zenoh installed?)");
-        assert!(started.elapsed() < Duration::from_secs(30), "the subscriber did not start");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_until_ready(&mut peer, &ready, "the Python subscriber", "eclipse-zenoh installed?", Duration::from_secs(30));
     let wall_before_ns = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as i64;
     let sets: Vec<String> = vec![
         "stream.zenoh.enabled=true".into(),

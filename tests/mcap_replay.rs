@@ -32,7 +32,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::common::{python, repo};
+use crate::common::{python, repo, wait_until_ready};
 
 
 
@@ -258,14 +258,7 @@ impl Peer {
             .stderr(Stdio::piped())
             .spawn()
             .expect("python3 runs");
-        let started = Instant::now();
-        while !ready.exists() {
-            if let Ok(Some(status)) = child.try_wait() {
-                panic!("the Python zenoh peer exited ({status}) before subscribing — is eclipse-zenoh==1.10.2 installed?");
-            }
-            assert!(started.elapsed() < Duration::from_secs(60), "the Python peer did not subscribe within 60 s");
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        wait_until_ready(&mut child, &ready, "the Python zenoh peer", "is eclipse-zenoh==1.10.2 installed?", Duration::from_secs(60));
         Peer { child, port, out, _dir: dir }
     }
 

@@ -41,7 +41,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::common::{python, read_columns};
+use crate::common::{python, read_columns, wait_until_ready};
 
 
 fn peer_script() -> PathBuf {
@@ -89,19 +89,7 @@ impl Peer {
             .stderr(Stdio::piped())
             .spawn()
             .expect("python3 runs (set DPISIM_PYTHON to choose the interpreter)");
-        let started = Instant::now();
-        while !ready.exists() {
-            if let Ok(Some(status)) = child.try_wait() {
-                let o = child.wait_with_output().expect("output");
-                panic!(
-                    "the Python DDS peer exited ({status}) before it was ready — is cyclonedds==11.0.1 installed \
-                     (python3 -m pip install cyclonedds==11.0.1)? stderr: {}",
-                    String::from_utf8_lossy(&o.stderr)
-                );
-            }
-            assert!(started.elapsed() < Duration::from_secs(60), "the Python DDS peer was not ready within 60 s");
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        wait_until_ready(&mut child, &ready, "the Python DDS peer", "is cyclonedds==11.0.1 installed (python3 -m pip install cyclonedds==11.0.1)?", Duration::from_secs(60));
         Peer { child, out, _dir: dir }
     }
 

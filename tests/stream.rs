@@ -33,7 +33,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::common::{free_port, python};
+use crate::common::{free_port, python, wait_until_ready};
 
 
 fn subscriber_script() -> PathBuf {
@@ -69,19 +69,7 @@ impl Peer {
             .stderr(Stdio::piped())
             .spawn()
             .expect("python3 runs (set DPISIM_PYTHON to choose the interpreter)");
-        let started = Instant::now();
-        while !ready.exists() {
-            if let Ok(Some(status)) = child.try_wait() {
-                let o = child.wait_with_output().expect("output");
-                panic!(
-                    "the Python zenoh peer exited ({status}) before subscribing — is eclipse-zenoh==1.10.2 installed \
-                     (python3 -m pip install eclipse-zenoh==1.10.2)? stderr: {}",
-                    String::from_utf8_lossy(&o.stderr)
-                );
-            }
-            assert!(started.elapsed() < Duration::from_secs(60), "the Python peer did not subscribe within 60 s");
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        wait_until_ready(&mut child, &ready, "the Python zenoh peer", "is eclipse-zenoh==1.10.2 installed (python3 -m pip install eclipse-zenoh==1.10.2)?", Duration::from_secs(60));
         Peer { child, out, _dir: dir }
     }
 
