@@ -1,4 +1,4 @@
-//! The `dpisim` command line (DESIGN.md §6): check, run, geometry, profile.
+//! The `dpisim` command line (DESIGN.md §6): check, run, geometry, profile, feed, replay.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -73,6 +73,86 @@ enum Command {
         #[arg(long, default_value_t = 15)]
         rows: usize,
     },
+    /// Publish a profile as live input samples in real time, as a test bench would.
+    Feed(FeedArgs),
+    /// Publish a finished run's MCAP recording (DIR/run.mcap) again on the live topics.
+    Replay(ReplayArgs),
+}
+
+/// `dpisim feed`: the profile is a case file (its [drive]), a profile CSV, or a patient preset
+/// (healthy_adult, asthma, copd, child).
+#[derive(Args)]
+struct FeedArgs {
+    /// Case file (.toml), profile CSV (.csv) or patient preset name.
+    profile: String,
+    /// Override a value of a case file (repeatable).
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    overrides: Vec<String>,
+    /// Publish on zenoh.
+    #[arg(long, conflicts_with = "ros2")]
+    zenoh: bool,
+    /// Publish on ROS 2 over DDS (std_msgs/Float64MultiArray [time_s, value]; loopback only
+    /// unless --ros2-any-network).
+    #[arg(long)]
+    ros2: bool,
+    /// DDS domain of --ros2.
+    #[arg(long, default_value_t = 0)]
+    ros2_domain: u16,
+    /// --ros2: do not restrict the participant to 127.0.0.1.
+    #[arg(long)]
+    ros2_any_network: bool,
+    /// The key (default dpisim/<run>/input/<quantity>); with --ros2 the topic (default
+    /// /dpisim/input/<quantity>).
+    #[arg(long)]
+    key: Option<String>,
+    /// The <run> of the default key (default: the case name, else "live").
+    #[arg(long)]
+    run: Option<String>,
+    /// flow_rate (L/min) or pressure_drop (Pa); default: the profile's own quantity.
+    #[arg(long, value_parser = ["flow_rate", "pressure_drop"])]
+    quantity: Option<String>,
+    /// Profile seconds per wall second (1 = real time).
+    #[arg(long, default_value_t = 1.0)]
+    speed: f64,
+    /// Samples per second of profile time.
+    #[arg(long, default_value_t = 1000.0)]
+    rate_hz: f64,
+    /// Profile seconds to publish (default: the case's end time, else the profile's length).
+    #[arg(long)]
+    duration_s: Option<f64>,
+    /// Endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable).
+    #[arg(long = "endpoint", value_name = "ENDPOINT")]
+    connect: Vec<String>,
+    /// Endpoint to listen on (repeatable; default none).
+    #[arg(long = "listen", value_name = "ENDPOINT")]
+    listen: Vec<String>,
+    /// Seconds to wait for a subscriber before the first sample.
+    #[arg(long, default_value_t = 10.0)]
+    wait_s: f64,
+}
+
+#[derive(Args)]
+struct ReplayArgs {
+    /// Output folder of a finished run that recorded run.mcap ([output.mcap] enabled = true).
+    dir: PathBuf,
+    /// Simulated seconds per wall second (1: real time, 0.1: ten times slower).
+    #[arg(long, default_value_t = 1.0, conflicts_with = "as_fast_as_possible")]
+    speed: f64,
+    /// Publish every frame at once, no pacing (stream sinks may then drop frames, counted).
+    #[arg(long)]
+    as_fast_as_possible: bool,
+    /// Publish on zenoh (peer mode, keys dpisim/<run>/..., the payloads of a live run).
+    #[arg(long)]
+    zenoh: bool,
+    /// zenoh endpoint to listen on (repeatable; default tcp/127.0.0.1:0).
+    #[arg(long, value_name = "ENDPOINT")]
+    listen: Vec<String>,
+    /// zenoh endpoint to connect to (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    connect: Vec<String>,
+    /// Run name in the keys (default: the recorded run's).
+    #[arg(long)]
+    run_name: Option<String>,
 }
 
 fn main() -> ExitCode {
@@ -117,7 +197,157 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             geometry(&load(&case)?, stl.as_ref(), report, png.as_deref())
         }
         Command::Profile { case, png, rows } => profile(&load(&case)?, png.as_deref(), rows),
+        Command::Feed(args) => feed(&args),
+        Command::Replay(args) => replay(args),
     }
+}
+
+/// The drive `dpisim feed` publishes, with the run name and duration a case gives.
+fn feed_drive(args: &FeedArgs) -> Result<(dpisim::profile::Drive, Option<String>, Option<f64>)> {
+    use dpisim::profile::{self, DriveConfig, DriveMode, PatientConfig, PatientPreset, ProfileConfig};
+    let path = Path::new(&args.profile);
+    let ext = path.extension().and_then(|e| e.to_str()).unwrap_or("");
+    if ext == "toml" {
+        let loaded = case::load(path, &args.overrides)?;
+        if matches!(loaded.case.drive.profile, ProfileConfig::Live(_)) {
+            anyhow::bail!("{}: drive.profile.kind = \"live\" has no samples to feed; give a case with a profile", path.display());
+        }
+        let drive = profile::build(&loaded.case.drive, &loaded.base_dir)?;
+        return Ok((drive, Some(loaded.case.case.name.clone()), Some(loaded.case.case.end_time_s)));
+    }
+    if !args.overrides.is_empty() {
+        anyhow::bail!("--set applies to a case file only, not to {}", args.profile);
+    }
+    if ext == "csv" {
+        let series = profile::read_csv(path, None)?;
+        let description = format!("time series {}", path.display());
+        return Ok((profile::Drive::new(profile::Profile::Series(series), default_device(), description), None, None));
+    }
+    let preset: PatientPreset = serde_json::from_value(serde_json::Value::String(args.profile.clone())).map_err(|_| {
+        anyhow::anyhow!("{}: expected a case file (.toml), a profile CSV (.csv) or a patient preset (healthy_adult, asthma, copd, child)", args.profile)
+    })?;
+    let cfg = DriveConfig {
+        mode: DriveMode::Flow,
+        profile: ProfileConfig::Patient(PatientConfig { preset, pif_lpm: None, t_peak_s: None, volume_l: None }),
+        ..DriveConfig::default()
+    };
+    Ok((profile::build(&cfg, Path::new("."))?, None, None))
+}
+
+fn default_device() -> dpisim::profile::DeviceModel {
+    let d = dpisim::profile::DeviceConfig::default();
+    dpisim::profile::DeviceModel { resistance_kpa05_min_per_l: d.resistance_kpa05_min_per_l, inertance_pa_s2_per_m3: d.inertance_pa_s2_per_m3 }
+}
+
+/// Publishes a profile as live samples (`io::live::feed`).
+#[cfg(feature = "zenoh")]
+fn feed(args: &FeedArgs) -> Result<ExitCode> {
+    use dpisim::profile::Quantity;
+    if !args.zenoh && !args.ros2 {
+        anyhow::bail!("dpisim feed: choose a transport: --zenoh or --ros2");
+    }
+    for (name, v) in [("--speed", args.speed), ("--rate-hz", args.rate_hz)] {
+        if !(v.is_finite() && v > 0.0) {
+            anyhow::bail!("{name}: expected a finite value > 0, found {v}");
+        }
+    }
+    if !(args.wait_s.is_finite() && args.wait_s >= 0.0) {
+        anyhow::bail!("--wait-s: expected a finite value >= 0, found {}", args.wait_s);
+    }
+    let (drive, case_name, case_end_s) = feed_drive(args)?;
+    let quantity = match args.quantity.as_deref() {
+        Some("flow_rate") => Quantity::FlowRate,
+        Some(_) => Quantity::PressureDrop,
+        None => drive.native_quantity(),
+    };
+    let duration_s = args.duration_s.or(case_end_s).unwrap_or_else(|| drive.suggested_duration_s());
+    if !(duration_s.is_finite() && duration_s > 0.0) {
+        anyhow::bail!("--duration-s: expected a finite value > 0, found {duration_s}");
+    }
+    let topic = if quantity == Quantity::FlowRate { "flow_rate" } else { "pressure_drop" };
+    let run = args.run.clone().or(case_name).unwrap_or_else(|| "live".into());
+    let key = match (&args.key, args.ros2) {
+        (Some(key), _) => key.clone(),
+        (None, true) => format!("/dpisim/input/{topic}"),
+        (None, false) => format!("dpisim/{run}/input/{topic}"),
+    };
+    let opts = dpisim::io::live::feed::FeedOptions {
+        key: key.clone(),
+        quantity,
+        speed: args.speed,
+        rate_hz: args.rate_hz,
+        duration_s,
+        session: dpisim::case::ZenohConfig { enabled: true, listen: args.listen.clone(), connect: args.connect.clone(), multicast_scouting: false },
+        wait_for_subscriber: std::time::Duration::from_secs_f64(args.wait_s),
+    };
+    eprintln!("dpisim feed: {} as {} on {key}, {duration_s} s at {} Hz, speed {}", drive.description(), quantity.name(), args.rate_hz, args.speed);
+    let report = if args.ros2 { feed_ros2(&drive, &opts, args)? } else { dpisim::io::live::feed::feed(&drive, &opts)? };
+    if !report.subscriber_matched {
+        eprintln!("dpisim feed: warning: no subscriber matched {key} within {} s; the samples went out to nobody", args.wait_s);
+    }
+    let json = serde_json::json!({ "key": key, "samples": report.samples, "wall_time_s": report.wall_time_s, "subscriber_matched": report.subscriber_matched });
+    println!("{json}");
+    Ok(ExitCode::SUCCESS)
+}
+
+#[cfg(all(feature = "zenoh", feature = "ros2"))]
+fn feed_ros2(drive: &dpisim::profile::Drive, opts: &dpisim::io::live::feed::FeedOptions, args: &FeedArgs) -> Result<dpisim::io::live::feed::FeedReport> {
+    let cfg = dpisim::case::Ros2Config { domain_id: args.ros2_domain, loopback_only: !args.ros2_any_network, ..Default::default() };
+    Ok(dpisim::io::live::feed::feed_ros2(drive, opts, &cfg)?)
+}
+
+#[cfg(all(feature = "zenoh", not(feature = "ros2")))]
+fn feed_ros2(_: &dpisim::profile::Drive, _: &dpisim::io::live::feed::FeedOptions, _: &FeedArgs) -> Result<dpisim::io::live::feed::FeedReport> {
+    anyhow::bail!("dpisim feed --ros2: not in this build (built without the `ros2` cargo feature)")
+}
+
+#[cfg(not(feature = "zenoh"))]
+fn feed(args: &FeedArgs) -> Result<ExitCode> {
+    // A bad profile is still named first.
+    feed_drive(args)?;
+    anyhow::bail!("dpisim feed: not in this build (built without the `zenoh` cargo feature)")
+}
+
+/// Reads DIR/run.mcap whole (refusing a truncated or corrupt file before publishing anything),
+/// then publishes its frames paced by simulated time; prints a JSON report.
+fn replay(args: ReplayArgs) -> Result<ExitCode> {
+    use dpisim::io::replay::{self, Pace};
+    let pace = if args.as_fast_as_possible { Pace::AsFastAsPossible } else { Pace::Speed(args.speed) };
+    if !(args.speed.is_finite() && args.speed > 0.0) {
+        anyhow::bail!("--speed: expected a number > 0, found {}", args.speed);
+    }
+    if !args.zenoh {
+        anyhow::bail!("nothing to publish on: give --zenoh (the sink this build replays to)");
+    }
+    let recording = replay::read(&args.dir)?;
+    let run_name = args.run_name.unwrap_or_else(|| recording.run_name.clone());
+    let mut cfg = dpisim::case::ZenohConfig { enabled: true, connect: args.connect, ..Default::default() };
+    if !args.listen.is_empty() {
+        cfg.listen = args.listen;
+    }
+    let mut sinks = replay::zenoh_sinks(&cfg, &run_name)?;
+    eprintln!("dpisim replay: {} ({} frames, {} messages) as dpisim/{run_name}", recording.path.display(), recording.frames.len(), recording.messages);
+    let report = replay::replay(&recording.frames, &mut sinks, pace);
+    let stats = sinks.finish();
+    let errors: u64 = stats.iter().map(|s| s.write_errors).sum();
+    let sinks: Vec<_> = stats
+        .iter()
+        .map(|s| serde_json::json!({"sink": s.name, "frames_sent": s.frames_sent, "frames_dropped": s.frames_dropped,
+            "write_errors": s.write_errors, "first_error": s.first_error}))
+        .collect();
+    let achieved = if report.wall_s > 0.0 { report.sim_span_s / report.wall_s } else { f64::INFINITY };
+    let out = serde_json::json!({
+        "recording": recording.path, "run_name": run_name, "case_name": recording.case_name,
+        "frames": report.frames, "messages": recording.messages, "sim_span_s": report.sim_span_s,
+        "wall_s": report.wall_s, "speed": if args.as_fast_as_possible { serde_json::Value::Null } else { args.speed.into() },
+        "achieved_speed": if achieved.is_finite() { achieved.into() } else { serde_json::Value::Null }, "sinks": sinks,
+    });
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    if errors > 0 {
+        eprintln!("dpisim replay: {errors} frame(s) could not be published (see first_error)");
+        return Ok(ExitCode::FAILURE);
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn load(args: &CaseArgs) -> Result<LoadedCase> {
@@ -149,6 +379,9 @@ fn run(loaded: &LoadedCase, out: Option<&Path>) -> Result<ExitCode> {
 /// Prints the drive over time (both quantities, the other one through the device model), the
 /// dose-protector trigger time, and plots it.
 fn profile(loaded: &LoadedCase, png: Option<&Path>, rows: usize) -> Result<ExitCode> {
+    if matches!(loaded.case.drive.profile, dpisim::profile::ProfileConfig::Live(_)) {
+        anyhow::bail!("{}: drive.profile.kind = \"live\": the profile arrives while the run goes; nothing to tabulate", loaded.path.display());
+    }
     let drive = dpisim::profile::build(&loaded.case.drive, &loaded.base_dir)?;
     let t_end = drive.suggested_duration_s();
     let threshold_pa = loaded.case.dose_protector.trigger_pressure_drop_pa;

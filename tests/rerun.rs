@@ -347,3 +347,38 @@ fn a_connect_address_without_a_viewer_or_malformed_is_refused_by_name() {
         assert_refused_before_computing(&o, dir.path(), &["output.rerun.connect", &address, why]);
     }
 }
+
+/// A fluid scene's section PNGs are in the recording as images, byte for byte: one row per file
+/// written, on `fluid/sections/<field>`, at the time in the file's name (`t<ms>ms_<field>.png`,
+/// written with 4 decimals of a millisecond: 50 ns), and the blueprint gets a tab per field.
+#[test]
+fn the_recording_holds_each_fluid_section_png_byte_for_byte_at_its_time() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let case = crate::fluid_scene::short_case(dir.path());
+    let out = dir.path().join("out");
+    let sets = ["output.rerun.enabled=true", "output.rerun.mesh_resolution_mm=1.0", "output.section_interval_s=0.0005"].map(String::from);
+    let o = dpisim(&["run", case.to_str().unwrap(), "--out", out.to_str().unwrap()], &sets);
+    assert!(o.status.success(), "dpisim run: {}", String::from_utf8_lossy(&o.stderr));
+    let rec = inspect(&out.join("run.rrd"));
+    let mut files: Vec<PathBuf> = std::fs::read_dir(out.join("sections")).expect("sections/").map(|e| e.expect("entry").path()).collect();
+    files.sort();
+    assert!(files.len() >= 10, "at least two section times of five fields: {files:?}");
+    for field in ["speed", "axial", "tangential", "radial", "pressure"] {
+        let mine: Vec<&PathBuf> = files.iter().filter(|f| f.to_str().unwrap().ends_with(&format!("_{field}.png"))).collect();
+        let entity = format!("/fluid/sections/{field}");
+        let img = &rec["images"][&entity];
+        let hashes = strings(&img["sha256"]);
+        assert_eq!(hashes.len(), mine.len(), "{entity}: one image per PNG written: {img}");
+        for ((png, hash), t_ns) in mine.iter().zip(&hashes).zip(img["sim_time_ns"].as_array().unwrap()) {
+            use sha2::Digest;
+            let want = format!("{:x}", sha2::Sha256::digest(std::fs::read(png).expect("png")));
+            assert_eq!(*hash, want, "{entity}: {} byte for byte", png.display());
+            let name = png.file_name().unwrap().to_str().unwrap();
+            let ms: f64 = name[1..name.find("ms_").unwrap()].parse().expect("time in the name");
+            let t_ns = t_ns.as_i64().expect("sim_time") as f64;
+            assert!((t_ns - ms * 1e6).abs() <= 50.0 + 0.5, "{entity}: {name} logged at {t_ns} ns");
+        }
+        assert!(img["media_type"].as_array().unwrap().iter().all(|m| m == "image/png"), "{entity}: PNG media type");
+    }
+    assert_eq!(rec["blueprints"].as_array().map(Vec::len), Some(1));
+}

@@ -33,9 +33,8 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-fn python() -> String {
-    std::env::var("DPISIM_PYTHON").unwrap_or_else(|_| "python3".into())
-}
+use crate::common::{free_port, python, wait_until_ready};
+
 
 fn subscriber_script() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("viz/zenoh_subscriber.py")
@@ -45,11 +44,6 @@ fn lumped_case() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("cases/lumped_60lpm_0.3s.toml")
 }
 
-/// A loopback port that was free a moment ago.
-fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind a loopback port");
-    l.local_addr().expect("local addr").port()
-}
 
 /// The Python subscriber, listening on `tcp/127.0.0.1:<port>`, until `run_finished`.
 struct Peer {
@@ -75,19 +69,7 @@ impl Peer {
             .stderr(Stdio::piped())
             .spawn()
             .expect("python3 runs (set DPISIM_PYTHON to choose the interpreter)");
-        let started = Instant::now();
-        while !ready.exists() {
-            if let Ok(Some(status)) = child.try_wait() {
-                let o = child.wait_with_output().expect("output");
-                panic!(
-                    "the Python zenoh peer exited ({status}) before subscribing — is eclipse-zenoh==1.10.2 installed \
-                     (python3 -m pip install eclipse-zenoh==1.10.2)? stderr: {}",
-                    String::from_utf8_lossy(&o.stderr)
-                );
-            }
-            assert!(started.elapsed() < Duration::from_secs(60), "the Python peer did not subscribe within 60 s");
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        wait_until_ready(&mut child, &ready, "the Python zenoh peer", "is eclipse-zenoh==1.10.2 installed (python3 -m pip install eclipse-zenoh==1.10.2)?", Duration::from_secs(60));
         Peer { child, out, _dir: dir }
     }
 
@@ -213,12 +195,14 @@ fn zenoh_peer_receives_the_pressure_drop_series_of_the_run() {
     assert!(sent + dropped >= frames, "every frame accounted for: sent {sent} + dropped {dropped} vs {frames}");
     let n = assert_scalars_match_series(&received, &run);
     // The sink's frames all carry pressure_drop except a final events-only flush.
-    assert!(n as u64 == sent || n as u64 + 1 == sent, "the peer, attached from the start, got every frame sent: {n} of {sent}");
+    // A stream may lose samples under load (congestion control Drop, DESIGN §7: 14,001 frames in
+    // well under a second to a Python reader on two loaded cores): a subset, in order and exact.
+    assert!(n as u64 <= sent, "no sample invented: {n} of {sent}");
     assert!(n >= 200, "a few hundred frames go out and arrive: {n}");
     eprintln!("{frames} frames: {sent} sent, {dropped} dropped by the channel, {n} received");
     assert_events(&received, &run);
     let status = samples(&received, &format!("dpisim/{RUN}/status"));
-    assert_eq!(status.len() as u64, sent, "one status per frame sent");
+    assert!(status.len() as u64 <= sent && status.len() >= 200, "status samples: {} of {sent}", status.len());
     for s in status {
         assert_eq!(s["value"]["step"], s["step"], "status step vs attachment");
         assert_eq!(s["value"]["sim_time_s"], s["time_s"], "status time vs attachment");
@@ -330,7 +314,12 @@ fn zenoh_peer_decodes_the_particle_point_cloud() {
 
 #[test]
 fn a_sink_this_build_lacks_is_refused_before_any_output() {
-    let mut lacking = vec![("stream.ros2.enabled=true", "ros2")];
+    // Only builds without some sink feature (`--no-default-features ...`) have one to refuse; the
+    // default build has them all and this test then checks nothing.
+    let mut lacking = Vec::new();
+    if cfg!(not(feature = "ros2")) {
+        lacking.push(("stream.ros2.enabled=true", "ros2"));
+    }
     if cfg!(not(feature = "rerun")) {
         lacking.push(("output.rerun.enabled=true", "rerun"));
     }

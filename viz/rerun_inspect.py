@@ -14,11 +14,14 @@ Prints one JSON object:
                                positions, radii and colours (packed RGBA u32)
   meshes                       per entity with a Mesh3D: vertices, triangles, albedo_factor
   events                       sim_time_ns, step, level, text of each TextLog row
+  images                       per entity with an EncodedImage: sim_time_ns, step, media_type and
+                               the SHA-256 of each blob
 A chunk store may hold an entity in several chunks: rows are gathered over all of them, in
 (step, sim_time) order.
 """
 
 import argparse
+import hashlib
 import json
 import sys
 
@@ -61,6 +64,7 @@ def summarise(path):
         "carriers": None,
         "meshes": {},
         "events": [],
+        "images": {},
     }
     if reader.blueprints():
         out["blueprint_entities"] = sorted({str(c.entity_path) for c in store_chunks(reader, reader.blueprints()[0])})
@@ -114,6 +118,13 @@ def summarise(path):
                     "radii": last.get("Points3D:radii"),
                     "colors": last.get("Points3D:colors"),
                 },
+            }
+        if "EncodedImage:blob" in first:
+            out["images"][entity] = {
+                "sim_time_ns": [r["sim_time_ns"] for r in rs],
+                "step": [r.get("step") for r in rs],
+                "media_type": [(r.get("EncodedImage:media_type") or [None])[0] for r in rs],
+                "sha256": [hashlib.sha256(bytes(r["EncodedImage:blob"][0])).hexdigest() for r in rs],
             }
         if "TextLog:text" in first:
             for r in rs:

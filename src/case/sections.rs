@@ -79,6 +79,14 @@ pub struct FluidConfig {
     pub inlet_turbulence_intensity: f64,
     /// Turbulence length scale at the inlets, mm. Default 0.1 (~7% of the 1.5 mm inlet width).
     pub inlet_length_scale_mm: f64,
+    /// Steady mode: converged when the relative rate of change of the velocity field,
+    /// max|du/dt| / max|u|, falls below this, 1/s; `case.end_time_s` is then the pseudo-time
+    /// limit. Default 1 (the fastest-changing face moves by 1e-3 of the peak speed per ms).
+    pub steady_tolerance_per_s: f64,
+    /// Steady mode: relative residual of the pressure solve in each pseudo-time step. Default
+    /// 1e-3 (looser than `pressure_tolerance`: the projection errors of the pseudo-time path
+    /// do not survive in the converged state; measured in VALIDATION.md).
+    pub steady_pressure_tolerance: f64,
 }
 
 impl Default for FluidConfig {
@@ -95,6 +103,8 @@ impl Default for FluidConfig {
             pressure_tolerance: 1e-6,
             inlet_turbulence_intensity: 0.05,
             inlet_length_scale_mm: 0.1,
+            steady_tolerance_per_s: 1.0,
+            steady_pressure_tolerance: 1e-3,
         }
     }
 }
@@ -109,6 +119,8 @@ impl FluidConfig {
         p.in_range(at, "pressure_tolerance", self.pressure_tolerance, 1e-14, 1e-2);
         p.in_range(at, "inlet_turbulence_intensity", self.inlet_turbulence_intensity, 0.0, 1.0);
         p.positive(at, "inlet_length_scale_mm", self.inlet_length_scale_mm);
+        p.positive(at, "steady_tolerance_per_s", self.steady_tolerance_per_s);
+        p.in_range(at, "steady_pressure_tolerance", self.steady_pressure_tolerance, 1e-14, 0.1);
     }
 }
 
@@ -271,12 +283,22 @@ pub struct OutputConfig {
     pub section_interval_s: f64,
     /// `[output.rerun]`: the rerun recording `run.rrd` (off by default).
     pub rerun: super::rerun::RerunConfig,
+    pub mcap: McapConfig,
 }
 
 impl Default for OutputConfig {
     fn default() -> Self {
-        Self { dir: String::new(), interval_s: 1e-3, section_interval_s: 5e-3, rerun: Default::default() }
+        Self { dir: String::new(), interval_s: 1e-3, section_interval_s: 5e-3, rerun: Default::default(), mcap: McapConfig::default() }
     }
+}
+
+/// `[output.mcap]`: the MCAP recording `run.mcap` of the ROS 2 topics (rosbag2 storage profile;
+/// every frame, particle clouds at most `stream.particle_rate_hz`; `dpisim replay` reads it).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct McapConfig {
+    /// Record `run.mcap` in the output folder. Default false.
+    pub enabled: bool,
 }
 
 impl OutputConfig {
@@ -310,21 +332,28 @@ impl Default for ZenohConfig {
     }
 }
 
-/// `[stream.ros2]`: publication on ROS 2 over DDS.
+/// `[stream.ros2]`: publication on ROS 2 over DDS (node `/dpisim/sim`, topics `/dpisim/...`;
+/// io::sinks::ros2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct Ros2Config {
     /// Publish on ROS 2 (DDS). Default false.
     pub enabled: bool,
-    /// DDS domain id. Default 0.
+    /// DDS domain id (ROS_DOMAIN_ID). Default 0.
     pub domain_id: u16,
-    /// Restrict the participant to 127.0.0.1. Default true.
+    /// Restrict the participant to 127.0.0.1 (no multicast, discovery on the loopback
+    /// interface only). Default true: set false to reach ROS 2 nodes on other machines.
     pub loopback_only: bool,
+    /// Rate of `/dpisim/particles` clouds, Hz of simulated time. Default: `stream.particle_rate_hz`.
+    pub particle_rate_hz: Option<f64>,
+    /// Before the first frame, wait up to this long for a subscriber on every dpisim topic, s
+    /// (the run then starts at once). Default 0: do not wait.
+    pub wait_for_subscribers_s: f64,
 }
 
 impl Default for Ros2Config {
     fn default() -> Self {
-        Self { enabled: false, domain_id: 0, loopback_only: true }
+        Self { enabled: false, domain_id: 0, loopback_only: true, particle_rate_hz: None, wait_for_subscribers_s: 0.0 }
     }
 }
 
@@ -336,13 +365,22 @@ pub struct StreamConfig {
     pub run_name: String,
     /// Rate of particle-state frames, Hz of simulated time. Default 1000.
     pub particle_rate_hz: f64,
+    /// With `zenoh.enabled`: also publish the ROS 2 topics on the rmw_zenoh key layout
+    /// (`<stream.ros2.domain_id>/dpisim/...`, io::sinks::rmw_zenoh). Default true.
+    pub rmw_zenoh: bool,
     pub zenoh: ZenohConfig,
     pub ros2: Ros2Config,
 }
 
 impl Default for StreamConfig {
     fn default() -> Self {
-        Self { run_name: String::new(), particle_rate_hz: 1000.0, zenoh: ZenohConfig::default(), ros2: Ros2Config::default() }
+        Self {
+            run_name: String::new(),
+            particle_rate_hz: 1000.0,
+            rmw_zenoh: true,
+            zenoh: ZenohConfig::default(),
+            ros2: Ros2Config::default(),
+        }
     }
 }
 
@@ -352,5 +390,9 @@ impl StreamConfig {
         if self.ros2.domain_id > 232 {
             p.push(join(at, "ros2.domain_id"), "a DDS domain id in [0, 232]", self.ros2.domain_id);
         }
+        if let Some(rate) = self.ros2.particle_rate_hz {
+            p.positive(at, "ros2.particle_rate_hz", rate);
+        }
+        p.non_negative(at, "ros2.wait_for_subscribers_s", self.ros2.wait_for_subscribers_s);
     }
 }

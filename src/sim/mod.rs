@@ -7,12 +7,15 @@
 
 pub mod dem_scene;
 pub mod dem_walls;
+pub mod fluid_scene;
+pub(crate) mod fluid_sections;
 
 use std::fmt;
 
 use crate::case::{Case, CouplingMode};
 pub use dem_scene::{DemInterval, DemScene, DemSetup};
 pub use dem_walls::DeviceWalls;
+pub use fluid_scene::{FluidObservation, FluidScene};
 
 /// The stages of one step, in order.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -53,11 +56,10 @@ impl Stage {
     /// them.
     pub fn availability(self) -> Availability {
         match self {
-            // Dem runs in DEM-only scenes (a coupled scene also needs Fluid and the couplings,
-            // which are refused by name); Publish: the sinks a build lacks (ROS 2) are
-            // refused by `SinkSet::from_case`.
-            Stage::Drive | Stage::Observe | Stage::Dem | Stage::Publish => Availability::Implemented,
-            Stage::Fluid => Availability::Missing("the fluid solver (RANS k-omega SST) is not implemented yet"),
+            // Dem runs in DEM-only scenes, Fluid in fluid-only scenes (a coupled scene also needs
+            // the couplings, which are refused by name); Publish: the sinks a build lacks (ROS 2,
+            // rerun) are refused by `SinkSet::from_case`.
+            Stage::Drive | Stage::Observe | Stage::Dem | Stage::Fluid | Stage::Publish => Availability::Implemented,
             Stage::CouplingToParticles | Stage::CouplingToFluid => {
                 Availability::Missing("fluid-particle coupling is not implemented yet")
             }
@@ -88,7 +90,7 @@ impl Schedule {
     pub fn for_case(case: &Case) -> Self {
         let fluid = case.fluid.enabled;
         let carriers = case.carriers.enabled;
-        let streaming = case.stream.zenoh.enabled || case.stream.ros2.enabled || case.output.rerun.enabled;
+        let streaming = case.stream.zenoh.enabled || case.stream.ros2.enabled || case.output.rerun.enabled || case.output.mcap.enabled;
         let mut stages = vec![Stage::Drive];
         if fluid {
             stages.push(Stage::Fluid);
@@ -164,6 +166,17 @@ pub enum SimError {
     /// force, absurd speed: the message names the particle, its position and the time).
     #[error("DEM: {0}")]
     Dem(String),
+    /// A fluid failure: set-up (grid, patches, fidelity) or a step (a non-finite field: the
+    /// message names the field, the cell and its position, and the time; a steady run that did
+    /// not converge).
+    #[error("fluid: {0}")]
+    Fluid(String),
+    #[error(transparent)]
+    Live(#[from] crate::io::live::LiveError),
+    /// The run ended before its end time, cleanly (`reason`: input_timeout, control_stop); `run`
+    /// turns it into `status = "stopped"` with every output written.
+    #[error("the run stopped before its end time: {0}")]
+    Stopped(&'static str),
 }
 
 /// What the drive and observe stages know at the current time.
@@ -189,8 +202,9 @@ pub struct Observed {
 ///
 /// Only the stages that exist in this build can be scheduled: [`Simulation::new`] refuses a case
 /// whose [`Schedule`] holds a missing one. Today that leaves the drive-only scene (fluid,
-/// carriers and fines off; the device is the lumped model dp = (R Q)^2 (+ I dQ/dt)) and the
-/// DEM-only scene (fluid and fines off, carriers on: [`DemScene`]).
+/// carriers and fines off; the device is the lumped model dp = (R Q)^2 (+ I dQ/dt)), the
+/// DEM-only scene (fluid and fines off, carriers on: [`DemScene`]) and the fluid-only scene
+/// (carriers and fines off: [`FluidScene`]).
 pub struct Simulation {
     case: Case,
     base_dir: std::path::PathBuf,
@@ -198,10 +212,20 @@ pub struct Simulation {
     drive: crate::profile::Drive,
     /// The carriers, once [`Simulation::run`] has built their bed.
     pub dem: Option<DemScene>,
+    /// The air flow of a fluid-only scene, built by [`Simulation::new`].
+    pub fluid: Option<FluidScene>,
     pub clock: Clock,
     pub state: DriveState,
     pub observed: Observed,
     pub timers: StageTimers,
+    /// The live input of a `kind = "live"` drive, while `run` goes (`io::live`).
+    live: Option<crate::io::live::LiveInput>,
+    /// Pause/resume/stop/status (a zenoh queryable when the run has a session).
+    control: crate::io::live::Control,
+    /// Events of the drive (live input) not yet handed to the sinks.
+    pending_events: Vec<crate::io::sinks::Event>,
+    /// Why the run ended early, if it did.
+    stopped: Option<&'static str>,
 }
 
 impl Simulation {
@@ -213,18 +237,25 @@ impl Simulation {
         }
         let mut drive = crate::profile::build(&case.drive, base_dir)?;
         drive.extend_horizon(case.case.end_time_s);
+        let fluid = if schedule.stages.contains(&Stage::Fluid) { Some(FluidScene::new(case, base_dir)?) } else { None };
         let mut sim = Self {
             case: case.clone(),
             base_dir: base_dir.to_path_buf(),
             schedule,
             drive,
             dem: None,
+            fluid,
             clock: Clock::default(),
             state: DriveState::default(),
             observed: Observed::default(),
             timers: StageTimers::default(),
+            live: None,
+            control: crate::io::live::Control::none(),
+            pending_events: Vec::new(),
+            stopped: None,
         };
         sim.drive_stage();
+        sim.measure_fluid();
         sim.observe_stage(0.0, DriveState::default());
         Ok(sim)
     }
@@ -236,6 +267,7 @@ impl Simulation {
     /// Advances the clock by `dt_s`, running the scheduled stages in order, each timed. The DEM
     /// stage sub-cycles: as many DEM steps as bring its clock to the new time.
     pub fn step(&mut self, dt_s: f64) -> Result<(), SimError> {
+        self.cover_input(self.clock.time_s + dt_s)?;
         let before = self.state;
         self.clock.time_s += dt_s;
         self.clock.step += 1;
@@ -246,6 +278,11 @@ impl Simulation {
                     self.drive_stage();
                     Ok(())
                 }
+                Stage::Fluid => match self.fluid.as_mut() {
+                    Some(fluid) => fluid.advance_to(self.clock.time_s),
+                    None => Err(SimError::Fluid("the fluid stage ran without a fluid scene".into())),
+                }
+                .map(|()| self.measure_fluid()),
                 Stage::Dem => match self.dem.as_mut() {
                     Some(dem) => dem.advance_to(self.clock.time_s),
                     None => Err(SimError::Dem("the DEM stage ran before its bed was built".into())),
@@ -266,6 +303,33 @@ impl Simulation {
         Ok(())
     }
 
+    /// A live drive: waits (live pacing) until the input covers `t_s`, taking what arrived
+    /// (`io::live`); `Stopped` when the source timed out with `on_timeout = "stop"` or a control
+    /// stop came while waiting. Booked under the drive stage. Nothing for other drives.
+    fn cover_input(&mut self, t_s: f64) -> Result<(), SimError> {
+        let (Some(live), Some(trace)) = (self.live.as_mut(), self.drive.live_trace_mut()) else { return Ok(()) };
+        let started = std::time::Instant::now();
+        let control = &self.control;
+        let coverage = live.cover(t_s, trace, &|| control.stop_requested());
+        self.pending_events.extend(live.take_events());
+        self.timers.add(Stage::Drive, started.elapsed().as_secs_f64());
+        match coverage {
+            crate::io::live::Coverage::Ready => Ok(()),
+            crate::io::live::Coverage::Stop => Err(SimError::Stopped("input_timeout")),
+            crate::io::live::Coverage::Interrupted => Err(SimError::Stopped("control_stop")),
+        }
+    }
+
+    /// The numbers a control status reply carries.
+    fn status_snapshot(&self) -> crate::io::live::StatusSnapshot {
+        crate::io::live::StatusSnapshot {
+            sim_time_s: self.clock.time_s,
+            step: self.clock.step,
+            end_time_s: self.case.case.end_time_s,
+            input: self.live.as_ref().map(|l| (l.lag().lag_s, l.lag().wall_lag_s, l.stats().accepted, l.stats().rejected_total())),
+        }
+    }
+
     /// Stage 1: the boundary value at t and the dose-protector state. The opening instant is
     /// found exactly (bisection on the profile), not at step resolution.
     fn drive_stage(&mut self) {
@@ -279,6 +343,16 @@ impl Simulation {
             } else if self.state.pressure_drop_pa >= protector.trigger_pressure_drop_pa {
                 self.state.dose_protector_opened_s = self.drive.trigger_time_s(protector.trigger_pressure_drop_pa, t);
             }
+        }
+    }
+
+    /// With a fluid, the pressure drop and flow rate are the fluid's measured values (the paper's
+    /// measurement: area-averaged inlet minus outlet pressure, outlet flux), not the lumped model's.
+    fn measure_fluid(&mut self) {
+        if let Some(fluid) = self.fluid.as_mut() {
+            let o = fluid.observe();
+            self.state.pressure_drop_pa = o.pressure_drop_pa;
+            self.state.flow_rate_m3_s = o.flow_rate_m3_s;
         }
     }
 
@@ -314,6 +388,9 @@ impl Simulation {
         if self.schedule.stages.contains(&Stage::Dem) {
             c.extend(Self::DEM_SERIES_COLUMNS);
         }
+        if self.schedule.stages.contains(&Stage::Fluid) {
+            c.extend(FluidScene::SERIES_COLUMNS);
+        }
         c
     }
 
@@ -339,6 +416,9 @@ impl Simulation {
                 0.5 * dem.last_step.max_overlap_ratio,
             ]);
         }
+        if let Some(fluid) = &self.fluid {
+            row.extend(fluid.series_row());
+        }
         row
     }
 
@@ -348,15 +428,30 @@ impl Simulation {
     /// is written with `status = "failed"` and the error, before the error is returned.
     pub fn run(&mut self, out: &crate::io::OutputDir) -> Result<crate::io::Summary, SimError> {
         let wall = std::time::Instant::now();
-        // Sinks first: one this build lacks is refused before anything is written.
-        let mut sinks = crate::io::sinks::SinkSet::from_case(&self.case, &self.base_dir, &out.path)?;
-        let stepped = self.run_steps(out, wall, &mut sinks);
+        // Sinks and links first: one this build lacks is refused before anything is written.
+        // One zenoh session serves the sink, the live input and the control queryable.
+        let mut link = crate::io::live::RunLink::open(&self.case)?;
+        let mut sinks = crate::io::sinks::SinkSet::from_case(&self.case, &self.base_dir, out, &link)?;
+        self.control = link.control()?;
+        self.live = link.live_input(&self.case)?;
+        let mut stepped = self.run_steps(out, wall, &mut sinks);
+        if let Err(SimError::Stopped(reason)) = stepped {
+            self.stopped = Some(reason);
+            self.publish_stop(&mut sinks, wall, reason);
+            stepped = self.write_end_state(out);
+        }
+        self.control.finish(self.status_snapshot());
         // Finished also on error: the workers flush and join, and what was sent stays sent.
         let stream_stats = sinks.finish();
+        link.close();
         let mut summary = crate::io::Summary::new(&self.case.case.name);
-        match &stepped {
-            Ok(()) => summary.set("status", "completed"),
-            Err(e) => {
+        match (&stepped, self.stopped) {
+            (Ok(()), None) => summary.set("status", "completed"),
+            (Ok(()), Some(reason)) => {
+                summary.set("status", "stopped");
+                summary.set("stop_reason", reason);
+            }
+            (Err(e), _) => {
                 summary.set("status", "failed");
                 summary.set("error", e.to_string());
             }
@@ -390,10 +485,17 @@ impl Simulation {
                 summary.set(&format!("stream_{}_first_error", s.name), e.as_str());
             }
         }
+        if let Some(live) = &self.live {
+            live.summarise(summary);
+        }
         let mut steps = vec![("drive", self.clock.step)];
         if let Some(dem) = &self.dem {
             dem_summary(dem, summary);
             steps.push(("dem", dem.run_steps));
+        }
+        if let Some(fluid) = &self.fluid {
+            fluid.fill_summary(summary);
+            steps.push(("fluid", fluid.steps));
         }
         summary.finish(self.clock.time_s, wall.elapsed().as_secs_f64(), &steps);
     }
@@ -416,28 +518,78 @@ impl Simulation {
         }
         let columns = self.series_columns();
         let mut series = crate::io::SeriesWriter::create(&out.file("series.csv"), &columns)?;
+        // A live drive needs its input at t = 0 before the first row.
+        if self.live.is_some() {
+            self.cover_input(0.0)?;
+            self.drive_stage();
+            self.observe_stage(0.0, self.state);
+        }
+        if let Some(fluid) = &self.fluid {
+            fluid.check_finite()?;
+        }
         let first = self.series_row();
         series.write_row(&first)?;
         let mut protector_announced = false;
-        self.publish(sinks, wall, &mut protector_announced, false);
+        self.publish(sinks, wall, &mut protector_announced, false, Vec::new());
         let interval = self.case.output.interval_s;
         let n = (self.case.case.end_time_s / interval).round().max(1.0) as u64;
         for k in 1..=n {
+            if self.control.between_steps(self.status_snapshot()) == crate::io::live::Flow::Stop {
+                return Err(SimError::Stopped("control_stop"));
+            }
             let t_next = (k as f64 * interval).min(self.case.case.end_time_s);
             self.step(t_next - self.clock.time_s)?;
             let row = self.series_row();
             series.write_row(&row)?;
-            self.publish(sinks, wall, &mut protector_announced, k == n);
+            // A steady fluid stops at convergence (its last row is the converged state).
+            let last = k == n || self.fluid.as_ref().is_some_and(FluidScene::converged);
+            let sections = match self.fluid.as_mut() {
+                Some(fluid) => fluid.write_sections_if_due(&out.path, last)?,
+                None => Vec::new(),
+            };
+            self.publish(sinks, wall, &mut protector_announced, last, sections);
+            if last {
+                break;
+            }
         }
+        if let Some(fluid) = &self.fluid {
+            fluid.check_steady()?;
+        }
+        self.write_end_state(out)
+    }
+
+    /// The outputs of the end state: a DEM scene's `particles.csv`.
+    fn write_end_state(&self, out: &crate::io::OutputDir) -> Result<(), SimError> {
         if let Some(dem) = &self.dem {
             crate::io::bed::write_bed_csv(&out.file("particles.csv"), &dem.bed()).map_err(|e| SimError::Dem(e.to_string()))?;
         }
         Ok(())
     }
 
+    /// A run that stopped early: the pending events, `run_stopped` and `run_finished`, in a last
+    /// frame of the last time computed (no scalars: those went out with its row).
+    fn publish_stop(&mut self, sinks: &mut crate::io::sinks::SinkSet, wall: std::time::Instant, reason: &'static str) {
+        use crate::io::sinks::{Event, Frame};
+        let mut frame = Frame::new(self.clock.time_s, self.clock.step, wall.elapsed().as_secs_f64());
+        frame.events = std::mem::take(&mut self.pending_events);
+        frame.events.push(Event::RunStopped { time_s: self.clock.time_s, step: self.clock.step, reason });
+        frame.events.push(Event::RunFinished { time_s: self.clock.time_s, step: self.clock.step });
+        if !sinks.is_empty() {
+            sinks.offer(frame);
+        }
+    }
+
     /// Stage 8: the frame of the current state handed to the sinks (never waits on a network).
-    fn publish(&mut self, sinks: &mut crate::io::sinks::SinkSet, wall: std::time::Instant, protector_announced: &mut bool, last: bool) {
-        use crate::io::sinks::{Event, Frame, Quantity};
+    fn publish(
+        &mut self,
+        sinks: &mut crate::io::sinks::SinkSet,
+        wall: std::time::Instant,
+        protector_announced: &mut bool,
+        last: bool,
+        section_images: Vec<std::path::PathBuf>,
+    ) {
+        use crate::io::sinks::{Event, Frame, InputLag, Quantity};
+        let drive_events = std::mem::take(&mut self.pending_events);
         if sinks.is_empty() {
             return;
         }
@@ -455,6 +607,9 @@ impl Simulation {
             frame.events.push(Event::DoseProtectorOpened { time_s });
             *protector_announced = true;
         }
+        frame.events.extend(drive_events);
+        frame.input = self.live.as_ref().map(|l| InputLag { lag_s: l.lag().lag_s, wall_lag_s: l.lag().wall_lag_s });
+        frame.section_images = section_images;
         if last {
             frame.events.push(Event::RunFinished { time_s: self.clock.time_s, step: self.clock.step });
         }

@@ -21,8 +21,14 @@
 //! per-sink [`SinkStats`] (frames sent, frames dropped), which the run writes into summary.json.
 
 pub mod cdr;
+pub mod mcap;
+#[cfg(feature = "zenoh")]
+pub mod rmw_zenoh;
+pub mod ros_types;
 #[cfg(feature = "rerun")]
 pub mod rerun;
+#[cfg(feature = "ros2")]
+pub mod ros2;
 #[cfg(feature = "zenoh")]
 pub mod zenoh;
 
@@ -33,6 +39,7 @@ use std::thread::JoinHandle;
 use crate::Vec3;
 use crate::case::Case;
 use crate::dem::ParticleSet;
+use crate::io::live::RunLink;
 
 /// Frames a sink's channel holds before a stream sink drops (or a recording sink waits).
 pub const CHANNEL_CAPACITY: usize = 64;
@@ -120,6 +127,15 @@ pub enum Event {
     DoseProtectorOpened { time_s: f64 },
     /// The run reached its end time; the last frame of the run carries it.
     RunFinished { time_s: f64, step: u64 },
+    /// A live-input sample was rejected (`reason`: `io::live::RejectReason::name`); `time_s` is
+    /// the simulated time being computed when it arrived; NaN sample fields (a malformed
+    /// payload) are written as null.
+    InputRejected { time_s: f64, reason: &'static str, sample_time_s: f64, value: f64 },
+    /// The live source was silent for its timeout; `policy`: stop, hold or ramp_to_zero.
+    InputTimedOut { time_s: f64, last_sample_s: f64, policy: &'static str },
+    /// The run ended before its end time (`reason`: input_timeout, control_stop), at the last
+    /// time computed; `run_finished` follows.
+    RunStopped { time_s: f64, step: u64, reason: &'static str },
 }
 
 impl Event {
@@ -127,6 +143,9 @@ impl Event {
         match self {
             Event::DoseProtectorOpened { .. } => "dose_protector_opened",
             Event::RunFinished { .. } => "run_finished",
+            Event::InputRejected { .. } => "input_rejected",
+            Event::InputTimedOut { .. } => "input_timed_out",
+            Event::RunStopped { .. } => "run_stopped",
         }
     }
 
@@ -136,6 +155,16 @@ impl Event {
             Event::DoseProtectorOpened { time_s } => serde_json::json!({ "event": self.name(), "time_s": time_s }),
             Event::RunFinished { time_s, step } => {
                 serde_json::json!({ "event": self.name(), "time_s": time_s, "step": step })
+            }
+            // serde_json writes a non-finite f64 as null.
+            Event::InputRejected { time_s, reason, sample_time_s, value } => serde_json::json!({
+                "event": self.name(), "time_s": time_s, "reason": reason, "sample_time_s": sample_time_s, "value": value
+            }),
+            Event::InputTimedOut { time_s, last_sample_s, policy } => serde_json::json!({
+                "event": self.name(), "time_s": time_s, "last_sample_s": last_sample_s, "policy": policy
+            }),
+            Event::RunStopped { time_s, step, reason } => {
+                serde_json::json!({ "event": self.name(), "time_s": time_s, "step": step, "reason": reason })
             }
         };
         value.to_string()
@@ -155,11 +184,25 @@ pub struct Frame {
     pub particles: Option<Arc<ParticleStates>>,
     /// Events since the previous frame.
     pub events: Vec<Event>,
+    /// Lag behind a live input (published in `status`); None when the drive is not live.
+    pub input: Option<InputLag>,
+    /// The section PNGs written at this frame's time (fluid scenes: `sections/t<ms>ms_<field>.png`,
+    /// already on disk); the rerun recording logs them as images.
+    pub section_images: Vec<std::path::PathBuf>,
+}
+
+/// The lag of the run behind its live input at the frame's time (`io::live`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct InputLag {
+    /// Newest accepted sample's time minus the frame's time, s.
+    pub lag_s: f64,
+    /// Wall seconds from the arrival of the sample covering the frame's time to its computation.
+    pub wall_lag_s: f64,
 }
 
 impl Frame {
     pub fn new(time_s: f64, step: u64, wall_time_s: f64) -> Self {
-        Self { time_s, step, wall_time_s, scalars: Vec::new(), particles: None, events: Vec::new() }
+        Self { time_s, step, wall_time_s, scalars: Vec::new(), particles: None, events: Vec::new(), input: None, section_images: Vec::new() }
     }
 
     pub fn with_scalar(mut self, quantity: Quantity, value: f64) -> Self {
@@ -194,6 +237,10 @@ pub enum SinkError {
     BadRunName { run_name: String, why: String },
     #[error("zenoh: {what}: {why}")]
     Zenoh { what: String, why: String },
+    #[error("MCAP recording {path}: {what}: {why}")]
+    Mcap { path: String, what: String, why: String },
+    #[error("ROS 2 (DDS): {what}: {why}")]
+    Ros2 { what: String, why: String },
     #[error("rerun recording: {what}: {why}")]
     Rerun { what: String, why: String },
     #[error("stream sink '{sink}' worker thread could not be started: {source}")]
@@ -288,6 +335,8 @@ impl Channel {
             scalars: frame.scalars.clone(),
             particles: if with_particles { frame.particles.clone() } else { None },
             events,
+            input: frame.input,
+            section_images: frame.section_images.clone(),
         };
         let sent = match self.delivery {
             Delivery::Lossless => tx.send(own).map_err(|e| e.0),
@@ -314,7 +363,7 @@ impl Channel {
         // The flush may wait: the run is over, and the events must go out.
         if let (Some(tx), Some(last), false) = (&self.tx, last, self.pending_events.is_empty()) {
             let events = std::mem::take(&mut self.pending_events);
-            let _ = tx.send(Frame { scalars: Vec::new(), particles: None, events, ..last.clone() });
+            let _ = tx.send(Frame { scalars: Vec::new(), particles: None, events, section_images: Vec::new(), ..last.clone() });
         }
         drop(self.tx.take());
         let worker = match self.thread.take().map(JoinHandle::join) {
@@ -334,12 +383,27 @@ impl Channel {
 }
 
 #[cfg(feature = "zenoh")]
-fn open_zenoh(cfg: &crate::case::ZenohConfig, run_name: &str) -> Result<Box<dyn Sink>, SinkError> {
+fn open_zenoh(stream: &crate::case::StreamConfig, run_name: &str, link: &RunLink) -> Result<Box<dyn Sink>, SinkError> {
+    let sink = match link.session() {
+        Some(session) => zenoh::ZenohSink::on_session(session.clone(), run_name)?,
+        None => zenoh::ZenohSink::open(&stream.zenoh, run_name)?,
+    };
+    if stream.rmw_zenoh { Ok(Box::new(sink.with_rmw_zenoh(stream.ros2.domain_id)?)) } else { Ok(Box::new(sink)) }
+}
+
+#[cfg(not(feature = "zenoh"))]
+fn open_zenoh(_stream: &crate::case::StreamConfig, _run_name: &str, _link: &RunLink) -> Result<Box<dyn Sink>, SinkError> {
+    Err(SinkError::Unavailable { sink: "zenoh", why: "dpisim was built without the `zenoh` cargo feature" })
+}
+
+/// A zenoh sink on a session of its own (`dpisim replay`: no run link, no ROS 2 layout).
+#[cfg(feature = "zenoh")]
+pub(crate) fn open_zenoh_plain(cfg: &crate::case::ZenohConfig, run_name: &str) -> Result<Box<dyn Sink>, SinkError> {
     Ok(Box::new(zenoh::ZenohSink::open(cfg, run_name)?))
 }
 
 #[cfg(not(feature = "zenoh"))]
-fn open_zenoh(_cfg: &crate::case::ZenohConfig, _run_name: &str) -> Result<Box<dyn Sink>, SinkError> {
+pub(crate) fn open_zenoh_plain(_cfg: &crate::case::ZenohConfig, _run_name: &str) -> Result<Box<dyn Sink>, SinkError> {
     Err(SinkError::Unavailable { sink: "zenoh", why: "dpisim was built without the `zenoh` cargo feature" })
 }
 
@@ -353,6 +417,16 @@ fn open_rerun(_case: &Case, _base_dir: &std::path::Path, _out_dir: &std::path::P
     Err(SinkError::Unavailable { sink: "rerun", why: "dpisim was built without the `rerun` cargo feature" })
 }
 
+#[cfg(feature = "ros2")]
+fn open_ros2(cfg: &crate::case::Ros2Config) -> Result<Box<dyn Sink>, SinkError> {
+    Ok(Box::new(ros2::Ros2Sink::open(cfg)?))
+}
+
+#[cfg(not(feature = "ros2"))]
+fn open_ros2(_cfg: &crate::case::Ros2Config) -> Result<Box<dyn Sink>, SinkError> {
+    Err(SinkError::Unavailable { sink: "ros2", why: "dpisim was built without the `ros2` cargo feature" })
+}
+
 /// The enabled sinks of a run, one worker thread each.
 #[derive(Default)]
 pub struct SinkSet {
@@ -362,23 +436,29 @@ pub struct SinkSet {
 }
 
 impl SinkSet {
-    /// The sinks the case enables (`[stream.zenoh]`, `[output.rerun]`); none when nothing is
-    /// enabled. A sink this build lacks (ROS 2, or zenoh / rerun built without their cargo
-    /// feature) is refused here, before anything is computed. `base_dir` is the case file's
-    /// folder, `out_dir` the run's output folder (recordings are written there).
-    pub fn from_case(case: &Case, base_dir: &std::path::Path, out_dir: &std::path::Path) -> Result<Self, SinkError> {
+    /// The sinks the case enables (`[stream.zenoh]`, `[stream.ros2]`, `[output.mcap]` and
+    /// `[output.rerun]`, recorded into `out`); none when nothing is enabled. A sink this build
+    /// lacks (zenoh, ROS 2 or rerun built without their cargo feature) is refused here, before
+    /// anything is computed. `base_dir` is the case file's folder (the rerun sink builds the
+    /// device mesh from the geometry); the zenoh sink publishes on the run's session when `link`
+    /// has one (the session the live input and the control queryable share).
+    pub fn from_case(case: &Case, base_dir: &std::path::Path, out: &crate::io::OutputDir, link: &RunLink) -> Result<Self, SinkError> {
         let stream = &case.stream;
-        if stream.ros2.enabled {
-            return Err(SinkError::Unavailable { sink: "ros2", why: "the ROS 2 (DDS) sink is not implemented yet" });
-        }
         let particle_interval_s = 1.0 / stream.particle_rate_hz;
         let mut set = Self::default();
         if stream.zenoh.enabled {
-            let run_name = if stream.run_name.is_empty() { &case.case.name } else { &stream.run_name };
-            set.add(open_zenoh(&stream.zenoh, run_name)?, particle_interval_s)?;
+            set.add(open_zenoh(stream, crate::io::live::link::run_name(case), link)?, particle_interval_s)?;
+        }
+        if case.output.mcap.enabled {
+            let names = mcap::RunNames { run_name: crate::io::live::link::run_name(case), case_name: &case.case.name };
+            set.add(Box::new(mcap::McapSink::create(&out.file(mcap::FILE_NAME), &names)?), particle_interval_s)?;
+        }
+        if stream.ros2.enabled {
+            let rate_hz = stream.ros2.particle_rate_hz.unwrap_or(stream.particle_rate_hz);
+            set.add(open_ros2(&stream.ros2)?, 1.0 / rate_hz)?;
         }
         if case.output.rerun.enabled {
-            for sink in open_rerun(case, base_dir, out_dir)? {
+            for sink in open_rerun(case, base_dir, &out.path)? {
                 set.add(sink, case.output.rerun.particle_interval_s)?;
             }
         }

@@ -22,6 +22,7 @@
 //! | `device/mesh/<patch>` | `Mesh3D`, metres, vertex normals; walls translucent grey, inlets green, outlets red | static |
 //! | `device/carriers` | `Points3D`: centres (m), true radii (m), colour by speed (below) | at most every `particle_interval_s` |
 //! | `series/<quantity>` | `Scalars`, one per frame: `pressure_drop_pa` (Pa), `flow_rate_m3_s` (m^3/s), `inhaled_volume_m3` (m^3), and whatever [`Quantity`] the frame carries | every frame (`output.interval_s`) |
+//! | `fluid/sections/<field>` | `EncodedImage`: the section PNG of `speed`, `axial`, `tangential`, `radial`, `pressure` (three mid-planes each, as `sections/*.png`) | fluid scenes, every `output.section_interval_s` |
 //! | `events` | `TextLog`, level INFO, the event's JSON (`{"event": ..., "time_s": ...}`) | when it happens |
 //!
 //! The mesh is the fluid surface of [`crate::geometry::Device::surface_mesh`] (marching
@@ -33,23 +34,21 @@
 //! faster carriers are clamped to yellow.
 //!
 //! The blueprint, stored first in the file: the 3D view of `device` on the left (2/3 of the
-//! width), on the right one time-series plot per quantity and the event log.
+//! width; in fluid scenes with sections above a tab per section field), on the right one
+//! time-series plot per quantity and the event log.
 //!
 //! ## Not recorded yet (hooks)
 //!
 //! - Fines: the tracers stage does not exist yet, and [`Frame`] carries no tracer states. When it
 //!   does, they go to [`ENTITY_FINES`] as `Points3D` beside the carriers.
-//! - Fluid sections: the fluid stage is not wired into `run`, and [`Frame`] carries no fields.
-//!   The mid-plane sections go to [`ENTITY_FLUID_SECTIONS`]`/<plane>` (an `Image` or a coloured
-//!   `Mesh3D` of the plane) at `output.section_interval_s`, once the frame carries them.
 
 use std::path::Path;
 use std::sync::Arc;
 
-use re_sdk::blueprint::{Blueprint, ContainerLike, Horizontal, Spatial3DView, TextLogView, TimeSeriesView, Vertical};
+use re_sdk::blueprint::{Blueprint, ContainerLike, Horizontal, Spatial2DView, Spatial3DView, Tabs, TextLogView, TimeSeriesView, Vertical};
 use re_sdk::{EntityPath, EntityPathPart, RecordingStream, RecordingStreamBuilder, RecordingStreamError};
-use re_sdk_types::archetypes::{Mesh3D, Points3D, Scalars, TextLog, ViewCoordinates};
-use re_sdk_types::components::{Color, TextLogLevel};
+use re_sdk_types::archetypes::{EncodedImage, Mesh3D, Points3D, Scalars, TextLog, ViewCoordinates};
+use re_sdk_types::components::{Color, MediaType, TextLogLevel};
 
 use super::{Delivery, Frame, ParticleStates, Quantity, Sink, SinkError};
 use crate::case::{Case, RerunConfig};
@@ -67,8 +66,9 @@ pub const ENTITY_MESH: &str = "device/mesh";
 pub const ENTITY_CARRIERS: &str = "device/carriers";
 /// Reserved for the fine tracers (not recorded yet: see the module doc).
 pub const ENTITY_FINES: &str = "device/fines";
-/// Reserved for the fluid sections (not recorded yet: see the module doc).
+/// The fluid sections, `fluid/sections/<field>` (fluid scenes).
 pub const ENTITY_FLUID_SECTIONS: &str = "fluid/sections";
+use crate::sim::fluid_sections::FIELD_NAMES as SECTION_FIELDS;
 pub const ENTITY_SERIES: &str = "series";
 pub const ENTITY_EVENTS: &str = "events";
 
@@ -152,8 +152,16 @@ pub fn split_by_patch(mesh: &Mesh, kinds: &[PatchKind]) -> Vec<PatchMesh> {
     out
 }
 
-/// The layout the recording opens with.
-pub fn blueprint() -> Blueprint {
+/// `fluid/sections/<field>` of a section PNG named `..._<field>.png`; None for another name.
+pub fn section_entity(png: &Path) -> Option<String> {
+    let stem = png.file_stem()?.to_str()?;
+    let field = stem.rsplit_once('_')?.1;
+    SECTION_FIELDS.contains(&field).then(|| format!("{ENTITY_FLUID_SECTIONS}/{field}"))
+}
+
+/// The layout the recording opens with; with `sections`, one tab per fluid section field under
+/// the 3D view.
+pub fn blueprint(sections: bool) -> Blueprint {
     let plots: Vec<ContainerLike> = Quantity::ALL
         .iter()
         .map(|&q| {
@@ -162,8 +170,14 @@ pub fn blueprint() -> Blueprint {
         })
         .chain([TextLogView::new("events").with_origin(ENTITY_EVENTS).into()])
         .collect();
-    let device = Spatial3DView::new("device").with_origin(ENTITY_DEVICE);
-    Blueprint::new(Horizontal::new([device.into(), Vertical::new(plots).into()]).with_column_shares([2.0, 1.0]))
+    let device: ContainerLike = Spatial3DView::new("device").with_origin(ENTITY_DEVICE).into();
+    let left = if sections {
+        let tabs = SECTION_FIELDS.iter().map(|f| Spatial2DView::new(format!("section: {f}")).with_origin(format!("{ENTITY_FLUID_SECTIONS}/{f}")).into());
+        Vertical::new([device, Tabs::new(tabs).into()]).into()
+    } else {
+        device
+    };
+    Blueprint::new(Horizontal::new([left, Vertical::new(plots).into()]).with_column_shares([2.0, 1.0]))
 }
 
 /// What is logged once, static, with the first frame.
@@ -220,7 +234,7 @@ pub fn open(case: &Case, base_dir: &Path, out_dir: &Path) -> Result<Vec<Box<dyn 
         RecordingStreamBuilder::new(APPLICATION_ID)
             .recording_id(id.clone())
             .recording_name(case.case.name.clone())
-            .with_blueprint(blueprint())
+            .with_blueprint(blueprint(case.fluid.enabled && case.output.section_interval_s > 0.0))
     };
     let path = out_dir.join(RECORDING_FILE);
     let rec = builder().save(&path).map_err(rerr(format!("creating {}", path.display())))?;
@@ -308,6 +322,11 @@ impl Sink for RerunSink {
         }
         if let Some(p) = &frame.particles {
             rec.log(ENTITY_CARRIERS, &self.carriers(p)).map_err(rerr("logging the carriers"))?;
+        }
+        for png in &frame.section_images {
+            let Some(entity) = section_entity(png) else { continue };
+            let bytes = std::fs::read(png).map_err(|e| SinkError::Rerun { what: format!("reading the section {}", png.display()), why: e.to_string() })?;
+            rec.log(entity, &EncodedImage::new(bytes).with_media_type(MediaType::png())).map_err(rerr(format!("logging the section {}", png.display())))?;
         }
         for e in &frame.events {
             let log = TextLog::new(e.to_json()).with_level(TextLogLevel::INFO);
