@@ -410,3 +410,119 @@ fn dem_scene_results_do_not_depend_on_thread_count() {
     }
     assert!(finals[0] == finals[1], "the end state differs between 1 and 2 threads");
 }
+
+/// A numeric-or-text CSV by column name (crossings.csv has the patch name).
+fn csv_columns(path: &Path) -> std::collections::BTreeMap<String, Vec<String>> {
+    let mut r = csv::Reader::from_path(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    let h: Vec<String> = r.headers().unwrap().iter().map(String::from).collect();
+    let mut cols: std::collections::BTreeMap<String, Vec<String>> = h.iter().map(|c| (c.clone(), Vec::new())).collect();
+    for rec in r.records() {
+        for (c, v) in h.iter().zip(rec.unwrap().iter()) {
+            cols.get_mut(c).unwrap().push(v.to_string());
+        }
+    }
+    cols
+}
+
+fn floats(col: &[String]) -> Vec<f64> {
+    col.iter().map(|v| v.parse().expect("a number")).collect()
+}
+
+/// Law (outlet, `observe::OutletMonitor`): carriers launched along the pipe at v = 2 m/s with
+/// gravity off fly straight and all leave through the rig's +y face, the `outlet` patch at
+/// y = 70 mm. Asserted:
+/// - mass conservation, exact in counts: emitted + lost + remaining = inserted (20 + 0 + 0);
+///   the emitted mass is the bed's mass to 1e-12 relative (the same particle masses summed in
+///   another order);
+/// - every crossing time t_i lies in the DEM step that carried the centre past 70 mm:
+///   0 <= t_i - (70 mm - y0_i) / v < dt (1e-12 s slack for the clock's round-off), y0_i from
+///   bed.csv; the first emission time of summary.json is the smallest t_i;
+/// - the outlet mass flow series integrates (row value × its interval) to the emitted mass to
+///   1e-12 relative (each row is the interval's emitted mass over the interval's length), and
+///   the emitted-mass column is non-decreasing and ends at summary.json's value.
+/// Fails if a carrier escapes unnoticed (the DEM's "escaped the domain" error), is counted twice
+/// or not at all, if the crossing is detected late, or if the mass flow is not per interval.
+#[test]
+fn launched_carriers_all_leave_through_the_outlet_and_the_mass_flow_integrates_to_the_emitted_mass() {
+    let out = scratch("outlet_launch");
+    let o = dpisim(&["run", &case("dem_outlet_launch.toml"), "--out", out.to_str().unwrap()]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = summary(&out);
+    let n = |k: &str| s[k].as_u64().unwrap_or_else(|| panic!("summary.json {k}: {}", s[k]));
+    let f = |k: &str| s[k].as_f64().unwrap_or_else(|| panic!("summary.json {k}: {}", s[k]));
+    assert_eq!(n("dem_inserted_particles"), 20);
+    assert_eq!((n("emitted_particles"), n("lost_particles"), n("final_particles")), (20, 0, 0));
+    assert_eq!(n("emitted_particles") + n("lost_particles") + n("final_particles"), n("dem_inserted_particles"));
+    let dose = f("bed_mass_mg") * 1e-6;
+    let emitted = f("emitted_mass_kg");
+    assert!((emitted - dose).abs() <= 1e-12 * dose, "emitted {emitted} kg vs bed {dose} kg");
+    assert!((f("emitted_fraction") - 1.0).abs() <= 1e-12, "{}", s["emitted_fraction"]);
+    assert_eq!(f("lost_mass_kg"), 0.0);
+
+    let (v, y_out, dt) = (2.0, 70e-3, f("dem_dt_s"));
+    let bed = csv_columns(&out.join("bed.csv"));
+    let y0: std::collections::BTreeMap<String, f64> = bed["id"].iter().cloned().zip(floats(&bed["y_m"])).collect();
+    let crossings = csv_columns(&out.join("crossings.csv"));
+    assert_eq!(crossings["id"].len(), 20, "one crossing per carrier");
+    let times = floats(&crossings["time_s"]);
+    for (k, id) in crossings["id"].iter().enumerate() {
+        assert_eq!(crossings["patch"][k], "outlet");
+        assert_eq!(crossings["emitted"][k], "1");
+        let flight = (y_out - y0[id]) / v;
+        let late = times[k] - flight;
+        assert!((-1e-12..dt).contains(&late), "carrier {id}: crossed at {} s, flight time {flight} s, dt {dt} s", times[k]);
+    }
+    let first = times.iter().copied().fold(f64::INFINITY, f64::min);
+    assert_eq!(f("first_emission_time_s"), first);
+    eprintln!("first emission at {first} s; flight time of the highest carrier {} s; dt {dt} s",
+        (y_out - y0.values().copied().fold(f64::NEG_INFINITY, f64::max)) / v);
+
+    let series = dpisim_columns(&out.join("series.csv"));
+    let (t, mdot, m) = (&series["time_s"], &series["outlet_mass_flow_kg_s"], &series["emitted_mass_kg"]);
+    let integral: f64 = (1..t.len()).map(|k| mdot[k] * (t[k] - t[k - 1])).sum();
+    assert!((integral - emitted).abs() <= 1e-12 * emitted, "∫ mass flow dt = {integral} kg vs emitted {emitted} kg");
+    assert!(m.windows(2).all(|w| w[0] <= w[1]), "emitted mass never decreases");
+    assert_eq!(*m.last().unwrap(), emitted);
+    assert!(series["lost_mass_kg"].iter().all(|l| *l == 0.0));
+}
+
+/// Law: a carrier leaving through any boundary but the outlet is lost, not emitted: three
+/// carriers launched along -x down the inlet_1 channel leave through the domain's -x face
+/// (`inlet_1`). Counts exact: lost 3, emitted 0, remaining 0; the lost mass is the bed's
+/// (1e-12 relative); summary.json names the patch.
+#[test]
+fn carriers_leaving_through_an_inlet_are_lost_not_emitted() {
+    let out = scratch("outlet_lost");
+    let o = dpisim(&[
+        "run",
+        &case("dem_outlet_launch.toml"),
+        "--out",
+        out.to_str().unwrap(),
+        "--set",
+        "carriers.insertion.count=3",
+        "--set",
+        "carriers.insertion.box_min_mm=[-6.0, 1.5, 5.95]",
+        "--set",
+        "carriers.insertion.box_max_mm=[-4.0, 2.5, 6.55]",
+        "--set",
+        "carriers.initial_velocity_m_s=[-2.0, 0.0, 0.0]",
+        "--set",
+        "case.end_time_s=0.008",
+    ]);
+    assert!(o.status.success(), "{}", stderr(&o));
+    let s = summary(&out);
+    let n = |k: &str| s[k].as_u64().unwrap_or_else(|| panic!("summary.json {k}: {}", s[k]));
+    assert_eq!((n("emitted_particles"), n("lost_particles"), n("final_particles")), (0, 3, 0));
+    assert_eq!(s["lost_particles_by_patch"], serde_json::json!({ "inlet_1": 3 }));
+    let dose = s["bed_mass_mg"].as_f64().unwrap() * 1e-6;
+    let lost = s["lost_mass_kg"].as_f64().unwrap();
+    assert!((lost - dose).abs() <= 1e-12 * dose, "lost {lost} vs bed {dose}");
+    assert_eq!(s["emitted_mass_kg"].as_f64(), Some(0.0));
+    assert!(s["first_emission_time_s"].is_null());
+    let crossings = csv_columns(&out.join("crossings.csv"));
+    assert!(crossings["patch"].iter().all(|p| p == "inlet_1") && crossings["emitted"].iter().all(|e| e == "0"));
+}
+
+fn dpisim_columns(path: &Path) -> std::collections::BTreeMap<String, Vec<f64>> {
+    csv_columns(path).into_iter().map(|(k, v)| (k, floats(&v))).collect()
+}

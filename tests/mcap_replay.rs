@@ -106,13 +106,16 @@ fn assert_relative(found: f64, expected: f64, rel: f64, what: &str) {
 }
 
 const SCALARS: [&str; 3] = ["/dpisim/pressure_drop", "/dpisim/flow_rate", "/dpisim/inhaled_volume"];
+/// The scalars a scene with particles adds.
+const OUTLET_SCALARS: [&str; 2] = ["/dpisim/outlet_mass_flow", "/dpisim/emitted_mass"];
 
-/// Topics, types, encodings and counts of a recording of `run` with `clouds` particle frames.
+/// Topics, types, encodings and counts of a recording of `run` with `clouds` particle frames
+/// (a scene with particles when `clouds > 0`: the outlet scalars too, one per row).
 fn assert_layout(d: &Value, run: &Run, clouds: u64) {
     assert_eq!(d["profile"], "ros2");
     let channels = d["channels"].as_object().expect("channels");
     let types: BTreeMap<&str, &str> = channels.iter().map(|(t, c)| (t.as_str(), c["schema"].as_str().unwrap())).collect();
-    let expected = BTreeMap::from([
+    let mut expected = BTreeMap::from([
         ("/dpisim/status", "dpisim_msgs/msg/Status"),
         ("/dpisim/pressure_drop", "std_msgs/msg/Float64"),
         ("/dpisim/flow_rate", "std_msgs/msg/Float64"),
@@ -120,6 +123,8 @@ fn assert_layout(d: &Value, run: &Run, clouds: u64) {
         ("/dpisim/particles", "sensor_msgs/msg/PointCloud2"),
         ("/dpisim/events", "std_msgs/msg/String"),
     ]);
+    let outlet: &[&str] = if clouds > 0 { &OUTLET_SCALARS } else { &[] };
+    expected.extend(outlet.iter().map(|t| (*t, "std_msgs/msg/Float64")));
     assert_eq!(types, expected);
     for (topic, c) in channels {
         assert_eq!(c["message_encoding"], "cdr", "{topic}");
@@ -133,7 +138,7 @@ fn assert_layout(d: &Value, run: &Run, clouds: u64) {
     let rows = run.column("time_s").len() as u64;
     assert_eq!(run.u64("stream_mcap_frames_sent"), rows, "the recording sink got every frame");
     assert_eq!((run.u64("stream_mcap_frames_dropped"), run.u64("stream_mcap_write_errors")), (0, 0));
-    for topic in ["/dpisim/status"].iter().chain(&SCALARS) {
+    for topic in ["/dpisim/status"].iter().chain(&SCALARS).chain(outlet) {
         assert_eq!(channels[*topic]["count"].as_u64(), Some(rows), "{topic}: one message per series.csv row");
     }
     assert_eq!(channels["/dpisim/particles"]["count"].as_u64(), Some(clouds));
@@ -215,14 +220,23 @@ fn mcap_recording_of_a_dem_scene_holds_the_particle_clouds_and_replays_them() {
     let at_20ms = &clouds[10]["value"]["points"][0];
     assert_relative(at_20ms["speed"].as_f64().unwrap(), 9.81 * 0.02, 1e-3, "free-fall speed at 20 ms");
 
+    // The outlet scalars, one per row, are the series' columns (exact: shortest round-trip).
+    assert_eq!(values(&d, "/dpisim/emitted_mass"), run.column("emitted_mass_kg"), "emitted mass vs series.csv");
+    assert_eq!(values(&d, "/dpisim/outlet_mass_flow"), run.column("outlet_mass_flow_kg_s"), "outlet mass flow vs series.csv");
+
     // Replayed as fast as possible (21 frames fit the stream channel: none dropped), the peer
-    // receives the recorded clouds.
+    // receives the recorded clouds and the outlet scalars.
     let peer = Peer::listen("dem_restitution_drop");
     let replay = replay(run.dir.path(), &["--as-fast-as-possible"], &peer);
     assert!(replay.status.success(), "replay failed: {}", String::from_utf8_lossy(&replay.stderr));
     let received = peer.received();
     let got: Vec<&Value> = received.iter().filter(|s| s["key"] == "dpisim/dem_restitution_drop/state/particles").collect();
     assert_eq!(got.len(), clouds.len(), "every recorded cloud replayed");
+    let emitted: Vec<&Value> = received.iter().filter(|s| s["key"] == "dpisim/dem_restitution_drop/outlet/emitted_mass").collect();
+    assert_eq!(emitted.len(), run.column("time_s").len(), "the zenoh peer received outlet/emitted_mass, one per recorded frame");
+    for (s, m) in emitted.iter().zip(run.column("emitted_mass_kg")) {
+        assert_eq!(s["value"].as_f64(), Some(*m), "replayed emitted mass vs series.csv");
+    }
     for (r, c) in got.iter().zip(clouds) {
         assert_eq!(r["time_s"].as_f64().map(time_ns), c["log_time"].as_u64(), "attachment time vs recorded log_time");
         let (rp, cp) = (&r["value"]["points"][0], &c["value"]["points"][0]);

@@ -20,6 +20,13 @@
 //!   value]`) arrive through `spawn_input_source` as the same f64 values, in order, none lost
 //!   or added; a malformed sample (three values) arrives as an `Err` naming the topic, in its
 //!   place;
+//! - the control services `/dpisim/pause`, `/dpisim/status`, `/dpisim/stop`, `/dpisim/resume`
+//!   (`std_srvs/srv/Trigger`, rmw_cyclonedds request/reply mapping) called by the Python peer on
+//!   a running DEM run: `resume` of a running run is refused (success false, naming the command
+//!   and the state), `pause` is accepted, two `status` calls 0.5 s apart report the same paused
+//!   step and time (a paused run computes nothing), `stop` ends the run with
+//!   `status = "stopped"`, `stop_reason = "control_stop"` and every output written, its last
+//!   series.csv row at the paused time;
 //! - a run whose drive comes live over DDS (`drive.profile.source = "ros2"`, the peer publishing
 //!   eq. (A2) sampled every 5 ms) computes the same pressure-drop and flow-rate columns as the
 //!   same samples given as a CSV profile, to 1e-9 relative: both interpolate linearly between the
@@ -52,10 +59,11 @@ fn case(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("cases").join(name)
 }
 
-/// A DDS domain for one test: 100..=229 (the highest usable id is 232), from the process id, `k`
-/// in 0..5 per test.
+/// A DDS domain for one test: 100..=231 (the highest usable id is 232), from the process id, `k`
+/// in 0..6 per test.
 fn domain(k: u32) -> u16 {
-    (100 + (std::process::id() % 26) * 5 + k) as u16
+    assert!(k < 6, "domain slot {k}: 0..6 per process");
+    (100 + (std::process::id() % 22) * 6 + k) as u16
 }
 
 /// One DDS test at a time: a run, its Python peer and their discovery threads on two shared
@@ -219,7 +227,9 @@ fn ros2_peer_receives_the_pressure_drop_series_of_the_run() {
 fn ros2_peer_decodes_the_particle_cloud_of_a_dem_run() {
     let _dds = one_at_a_time();
     let d = domain(1);
-    let args = listen_args(d);
+    let mut args = listen_args(d);
+    // A scene with particles also publishes the outlet scalars (and waits for their readers).
+    args.extend(["--scalars".into(), "pressure_drop,flow_rate,inhaled_volume,outlet_mass_flow,emitted_mass".into()]);
     let peer = Peer::start(&args.iter().map(String::as_str).collect::<Vec<_>>());
     let mut sets = ros2_sets(d);
     sets.extend(["case.end_time_s=0.02".to_string(), "stream.ros2.particle_rate_hz=1000".into()]);
@@ -248,6 +258,13 @@ fn ros2_peer_decodes_the_particle_cloud_of_a_dem_run() {
         let got = p["speed"].as_f64().unwrap();
         assert!((got - speed).abs() <= 1e-6 * speed + 1e-12, "cloud {k} (t = {stamp}): speed {got} vs sqrt(2 KE / m) = {speed}");
     }
+    // The outlet scalars of the same frames: the drop stays in the cup, nothing is emitted; each
+    // sample is a series.csv row's value, in order.
+    let emitted: Vec<f64> = on(&received, "/dpisim/emitted_mass").iter().map(|v| v.as_f64().unwrap()).collect();
+    let flow: Vec<f64> = on(&received, "/dpisim/outlet_mass_flow").iter().map(|v| v.as_f64().unwrap()).collect();
+    assert!(!emitted.is_empty() && emitted.len() == flow.len(), "outlet samples: {} emitted, {} flow", emitted.len(), flow.len());
+    rows_of(&emitted, &run.series["emitted_mass_kg"], "/dpisim/emitted_mass");
+    rows_of(&flow, &run.series["outlet_mass_flow_kg_s"], "/dpisim/outlet_mass_flow");
     // The last cloud is the end state, written to particles.csv.
     let end = read_columns(&run.dir.path().join("particles.csv"));
     let last = &clouds.last().unwrap()["points"][0];
@@ -387,5 +404,49 @@ fn ros2_peer_drives_a_live_run_like_the_same_csv_profile() {
         for (i, (a, b)) in live.series[name].iter().zip(&reference.series[name]).enumerate() {
             assert!((a - b).abs() <= 1e-9 * b.abs().max(1.0), "{name} at row {i}: live {a} vs csv {b}");
         }
+    }
+}
+
+#[test]
+fn ros2_control_services_pause_report_and_stop_a_running_run_with_outputs_written() {
+    let _dds = one_at_a_time();
+    let d = domain(5);
+    let domain_arg = d.to_string();
+    let peer = Peer::start(&["call", "--domain", &domain_arg, "--timeout", "120", "--commands", "resume,pause,status,status,stop", "--gap", "0.5"]);
+    // A single carrier bouncing in the cup for up to 60 s of simulated time: far longer than
+    // discovery and the calls take, so the run is still going when they come.
+    let mut sets = ros2_sets(d);
+    sets.retain(|s| !s.starts_with("stream.ros2.wait_for_subscribers_s"));
+    sets.push("case.end_time_s=60".into());
+    let run = std::thread::spawn(move || dpisim_run(&case("dem_restitution_drop.toml"), &sets));
+    let replies = peer.finish();
+    let run = run.join().expect("the run thread");
+
+    let services: Vec<&str> = replies.iter().map(|r| r["service"].as_str().unwrap()).collect();
+    assert_eq!(services, ["/dpisim/resume", "/dpisim/pause", "/dpisim/status", "/dpisim/status", "/dpisim/stop"], "{replies:?}");
+    let (resume, pause, status, later, stop) = (&replies[0], &replies[1], &replies[2]["status"], &replies[3]["status"], &replies[4]);
+    assert_eq!(resume["success"], false, "resume of a running run is refused: {resume}");
+    let why = resume["message"].as_str().unwrap();
+    assert!(why.contains("'resume'") && why.contains("running"), "the refusal names the command and the state: {why}");
+    assert_eq!(pause["success"], true, "{pause}");
+    assert_eq!((pause["status"]["command"].as_str(), pause["status"]["state"].as_str()), (Some("pause"), Some("paused")));
+    for s in [status, later] {
+        assert_eq!((s["command"].as_str(), s["state"].as_str()), (Some("status"), Some("paused")), "{s}");
+        assert_eq!(s["end_time_s"].as_f64(), Some(60.0));
+        assert!(s["input"].is_null(), "no live input: {s}");
+    }
+    assert_eq!((later["step"].as_u64(), later["sim_time_s"].as_f64()), (status["step"].as_u64(), status["sim_time_s"].as_f64()), "the paused clock does not move");
+    assert!(later["wall_time_s"].as_f64() > status["wall_time_s"].as_f64(), "wall time goes on while paused");
+    assert_eq!((stop["success"].as_bool(), stop["status"]["state"].as_str()), (Some(true), Some("stopping")), "{stop}");
+
+    assert_eq!(run.summary["status"], "stopped", "{}", run.summary);
+    assert_eq!(run.summary["stop_reason"], "control_stop");
+    let t = &run.series["time_s"];
+    let paused_at = status["sim_time_s"].as_f64().unwrap();
+    assert!(paused_at < 60.0, "stopped before the end time");
+    assert_eq!(t.last().copied(), Some(paused_at), "the last series.csv row is the paused time");
+    assert_eq!(u64_of(&run.summary, "drive_steps"), status["step"].as_u64().unwrap());
+    for file in ["particles.csv", "crossings.csv", "bed.csv", "bed.png"] {
+        assert!(run.dir.path().join(file).exists(), "{file} written");
     }
 }

@@ -19,7 +19,8 @@
 //! on the network: a run with nobody on its listen endpoint, or with a connect endpoint where
 //! nothing answers, still finishes and accounts for every frame. The particle layout
 //! (PointCloud2) is checked through the library, since `dpisim run` has no particle scene yet:
-//! the peer decodes each cloud from its own field table, and every value must be the f32 of ours.
+//! the peer decodes each cloud from its own field table, and every value must be the f32 of ours;
+//! the same frames' `outlet/emitted_mass` arrives on its key, exact (f64).
 //!
 //! These fail if a payload layout changes without the decoder, if frames are mislabelled,
 //! reordered or lost between sink and peer, if events are lost, or if the solver blocks on the
@@ -267,7 +268,9 @@ fn zenoh_peer_decodes_the_particle_point_cloud() {
     });
     let frames = 5u64;
     for step in 0..frames {
-        let mut f = Frame::new(step as f64 * 1e-3, step, 0.0).with_scalar(Quantity::PressureDrop, step as f64);
+        let mut f = Frame::new(step as f64 * 1e-3, step, 0.0)
+            .with_scalar(Quantity::PressureDrop, step as f64)
+            .with_scalar(Quantity::EmittedMass, 3.25e-8 * step as f64);
         assert!(set.wants_particles(f.time_s));
         f.particles = Some(states.clone());
         if step == frames - 1 {
@@ -280,6 +283,11 @@ fn zenoh_peer_decodes_the_particle_point_cloud() {
     let received = peer.received();
     let clouds = samples(&received, &format!("dpisim/{run}/state/particles"));
     assert_eq!(clouds.len() as u64, frames, "every cloud arrived");
+    // The outlet scalar of a scene with particles on its documented key, std_msgs/Float64 CDR.
+    let emitted = samples(&received, &format!("dpisim/{run}/outlet/emitted_mass"));
+    let got: Vec<(Option<u64>, Option<f64>)> = emitted.iter().map(|s| (s["step"].as_u64(), s["value"].as_f64())).collect();
+    let want: Vec<(Option<u64>, Option<f64>)> = (0..frames).map(|k| (Some(k), Some(3.25e-8 * k as f64))).collect();
+    assert_eq!(got, want, "outlet/emitted_mass: one exact sample per frame");
     for (k, c) in clouds.iter().enumerate() {
         let v = &c["value"];
         assert_eq!(c["step"].as_u64(), Some(k as u64));

@@ -13,6 +13,7 @@ src/io/sinks/zenoh.rs and src/io/sinks/cdr.rs decoded in plain Python.
 
 Keys (under dpisim/<run>/), every payload CDR little endian after the header 00 01 00 00:
   pressure_drop, flow_rate, inhaled_volume   std_msgs/Float64 (Pa, m^3/s, m^3)
+  outlet/mass_flow, outlet/emitted_mass      std_msgs/Float64 (kg/s, kg; scenes with particles)
   status                                     f64 sim_time_s, u64 step, f64 wall_time_s, f64 real_time_factor
                                              (+ f64 input_lag_s, f64 input_wall_lag_s with a live input)
   input/flow_rate, input/pressure_drop       a live-input sample: f64 time_s, f64 value (dpisim feed)
@@ -125,6 +126,8 @@ DECODERS = {
     "pressure_drop": float64,
     "flow_rate": float64,
     "inhaled_volume": float64,
+    "outlet/mass_flow": float64,
+    "outlet/emitted_mass": float64,
     "status": status,
     "events": lambda p: json.loads(string(p)),
     "state/particles": point_cloud2,

@@ -379,6 +379,10 @@ pub struct CarriersConfig {
     pub substeps: u32,
     /// Gravity, m/s^2. Default [0, 0, -9.81] (the paper: pipe horizontal, gravity along -z).
     pub gravity_m_s2: [f64; 3],
+    /// Velocity every carrier starts the run with at t = 0 (after the bed is built), m/s.
+    /// Default [0, 0, 0] (at rest). A bed launched this way is not the bed of `bed.csv` (which
+    /// holds no velocities): a run from that file starts at rest.
+    pub initial_velocity_m_s: [f64; 3],
     /// DEM time step, s. Default: not given, then `rayleigh_fraction × min(T_R, t_H)` without
     /// fluid and `fluid.dt_max_s / substeps` with it (module doc).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -419,6 +423,7 @@ impl Default for CarriersConfig {
             wall_poisson_ratio: 0.45,
             substeps: 10,
             gravity_m_s2: [0.0, 0.0, -9.81],
+            initial_velocity_m_s: [0.0; 3],
             dt_s: None,
             rayleigh_fraction: 0.2,
             max_impact_speed_m_s: 40.0,
@@ -475,6 +480,9 @@ impl CarriersConfig {
         }
         if self.gravity_m_s2.iter().any(|g| !g.is_finite()) {
             p.push(join(at, "gravity_m_s2"), "finite components", format!("{:?}", self.gravity_m_s2));
+        }
+        if self.initial_velocity_m_s.iter().any(|v| !v.is_finite()) {
+            p.push(join(at, "initial_velocity_m_s"), "finite components", format!("{:?}", self.initial_velocity_m_s));
         }
         if self.initial == InitialBed::Fill
             && self.settle.kinetic_energy_threshold_j.is_none()

@@ -67,6 +67,8 @@ pub struct DemInterval {
     pub particle_wall_started: u64,
     pub particle_particle_mean_speed_m_s: f64,
     pub particle_wall_mean_speed_m_s: f64,
+    /// Mass that left through the outlet in the interval, and over the interval's length.
+    pub outlet: crate::observe::OutletInterval,
 }
 
 /// The DEM part of a simulation.
@@ -78,6 +80,10 @@ pub struct DemScene {
     pub setup: DemSetup,
     frame: BedFrame,
     rig: Option<RigDimensions>,
+    /// The device (the fluid domain the carriers may leave, `observe::OutletMonitor`).
+    device: Arc<crate::geometry::Device>,
+    /// Carriers that left the domain: emitted through the outlet, or lost (`observe`).
+    pub outlet: crate::observe::OutletMonitor,
     pub last_step: StepInfo,
     /// Steps and wall time of the run (after the setup).
     pub run_steps: u64,
@@ -245,8 +251,11 @@ impl DemScene {
         let bed: Vec<BedParticle> = bed_of(&state.particles);
         crate::io::bed::write_bed_csv(bed_csv, &bed).map_err(dem_err)?;
         let report_state = state.clone();
-        let state = DemState::new(particles_from_bed(&bed, c.density_kg_m3));
+        let mut state = DemState::new(particles_from_bed(&bed, c.density_kg_m3));
+        let launch = Vec3::from(c.initial_velocity_m_s);
+        state.particles.velocity.iter_mut().for_each(|v| *v = launch);
         let pipeline = DemPipeline::new();
+        let outlet = crate::observe::OutletMonitor::new(&device);
 
         let mut scene = Self {
             state,
@@ -273,6 +282,8 @@ impl DemScene {
             },
             frame,
             rig,
+            device,
+            outlet,
             last_step: StepInfo::default(),
             run_steps: 0,
             run_particle_steps: 0,
@@ -320,13 +331,15 @@ impl DemScene {
     }
 
     /// Steps until the DEM clock reaches `t_s` (whole steps, the last ending within half a step
-    /// of `t_s`).
+    /// of `t_s`). After each step the carriers whose centre left the fluid domain are removed
+    /// and tallied, as emitted (outlet) or lost (`observe::OutletMonitor`).
     pub fn advance_to(&mut self, t_s: f64) -> Result<(), SimError> {
         let started = Instant::now();
         let dt = self.params.dt_s;
         let result = (|| {
             while self.state.time_s < t_s - 0.5 * dt {
                 self.last_step = self.pipeline.step(&mut self.state, &self.walls, &self.params)?;
+                self.outlet.remove_departed(&mut self.state.particles, self.state.time_s, &self.device);
                 self.run_steps += 1;
                 self.run_particle_steps += self.state.particles.len() as u64;
                 if self.run_steps == 1 {
@@ -339,10 +352,12 @@ impl DemScene {
         result.map_err(dem_err)
     }
 
-    /// Collisions of the interval that ends now (and a new interval begins).
-    pub fn take_interval(&mut self) -> DemInterval {
+    /// Collisions and outlet crossings of the interval that ends now, at the output time `t_s`
+    /// (and a new interval begins).
+    pub fn take_interval(&mut self, t_s: f64) -> DemInterval {
         let c = self.state.collisions.take_interval();
         DemInterval {
+            outlet: self.outlet.take_interval(t_s),
             particle_particle_started: c.particle_particle.started,
             particle_wall_started: c.particle_wall.started,
             particle_particle_mean_speed_m_s: c.particle_particle.mean_normal_speed_m_s().unwrap_or(0.0),

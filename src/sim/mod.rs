@@ -371,8 +371,10 @@ impl Simulation {
     /// The columns the DEM stage adds: particle count and kinetic energy (translational +
     /// rotational) at the row's time; collisions *started* in the interval that ends at the row's
     /// time and their mean impact normal speed, 0 when none started (paper Fig. 16); the largest
-    /// overlap / diameter of the last DEM step.
-    pub const DEM_SERIES_COLUMNS: [&'static str; 7] = [
+    /// overlap / diameter of the last DEM step; the carrier mass emitted through the outlet
+    /// since t = 0, its rate over the interval, and the mass lost through other boundaries
+    /// (`observe::OutletMonitor`).
+    pub const DEM_SERIES_COLUMNS: [&'static str; 10] = [
         "particles",
         "kinetic_energy_j",
         "particle_particle_collisions",
@@ -380,6 +382,9 @@ impl Simulation {
         "particle_particle_mean_impact_speed_m_s",
         "particle_wall_mean_impact_speed_m_s",
         "max_overlap_over_diameter",
+        "emitted_mass_kg",
+        "outlet_mass_flow_kg_s",
+        "lost_mass_kg",
     ];
 
     /// Every column this scene writes.
@@ -405,7 +410,7 @@ impl Simulation {
             if open { 1.0 } else { 0.0 },
         ];
         if let Some(dem) = self.dem.as_mut() {
-            let i = dem.take_interval();
+            let i = dem.take_interval(self.clock.time_s);
             row.extend([
                 dem.state.particles.len() as f64,
                 dem.state.particles.kinetic_energy(),
@@ -414,6 +419,9 @@ impl Simulation {
                 i.particle_particle_mean_speed_m_s,
                 i.particle_wall_mean_speed_m_s,
                 0.5 * dem.last_step.max_overlap_ratio,
+                dem.outlet.totals.emitted_mass_kg,
+                i.outlet.mass_flow_kg_s,
+                dem.outlet.totals.lost_mass_kg,
             ]);
         }
         if let Some(fluid) = &self.fluid {
@@ -557,10 +565,11 @@ impl Simulation {
         self.write_end_state(out)
     }
 
-    /// The outputs of the end state: a DEM scene's `particles.csv`.
+    /// The outputs of the end state: a DEM scene's `particles.csv` and `crossings.csv`.
     fn write_end_state(&self, out: &crate::io::OutputDir) -> Result<(), SimError> {
         if let Some(dem) = &self.dem {
             crate::io::bed::write_bed_csv(&out.file("particles.csv"), &dem.bed()).map_err(|e| SimError::Dem(e.to_string()))?;
+            crate::observe::write_crossings_csv(&out.file("crossings.csv"), &dem.outlet).map_err(SimError::Dem)?;
         }
         Ok(())
     }
@@ -591,6 +600,9 @@ impl Simulation {
             .with_scalar(Quantity::FlowRate, self.state.flow_rate_m3_s)
             .with_scalar(Quantity::InhaledVolume, self.observed.inhaled_volume_m3);
         if let Some(dem) = &self.dem {
+            frame = frame
+                .with_scalar(Quantity::OutletMassFlow, dem.outlet.last_interval.mass_flow_kg_s)
+                .with_scalar(Quantity::EmittedMass, dem.outlet.totals.emitted_mass_kg);
             if sinks.wants_particles(self.clock.time_s) {
                 frame.particles = Some(std::sync::Arc::new(crate::io::sinks::ParticleStates::from_set(&dem.state.particles)));
             }
@@ -655,6 +667,7 @@ fn dem_summary(dem: &DemScene, s: &mut crate::io::Summary) {
     }
     s.set("final_kinetic_energy_j", dem.state.particles.kinetic_energy());
     s.set("final_particles", dem.state.particles.len() as u64);
+    crate::observe::summarise_outlet(&dem.outlet, b.mass_kg, s);
     s.set("dem_run_wall_time_s", dem.run_wall_time_s);
     let rate = if dem.run_wall_time_s > 0.0 { dem.run_particle_steps as f64 / dem.run_wall_time_s } else { 0.0 };
     s.set("dem_run_particle_steps_per_second", rate);

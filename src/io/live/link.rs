@@ -57,6 +57,12 @@ pub struct RunLink {
     /// The DDS subscriber of a `source = "ros2"` live input (stopped by `close`).
     #[cfg(feature = "ros2")]
     ros2_input: Option<crate::io::sinks::ros2::InputSource>,
+    /// `[stream.ros2]` when it is enabled: the control is also served as ROS 2 services.
+    #[cfg_attr(not(feature = "ros2"), allow(dead_code))]
+    ros2: Option<crate::case::Ros2Config>,
+    /// The ROS 2 control services (stopped by `close`).
+    #[cfg(feature = "ros2")]
+    ros2_control: Option<crate::io::sinks::ros2::ControlServices>,
 }
 
 impl RunLink {
@@ -68,6 +74,9 @@ impl RunLink {
             session: None,
             #[cfg(feature = "ros2")]
             ros2_input: None,
+            ros2: None,
+            #[cfg(feature = "ros2")]
+            ros2_control: None,
         }
     }
 
@@ -82,6 +91,7 @@ impl RunLink {
         let needed = live_zenoh || case.stream.zenoh.enabled;
         let mut link = Self::none();
         link.run_name = run_name(case).to_string();
+        link.ros2 = case.stream.ros2.enabled.then(|| case.stream.ros2.clone());
         if !needed {
             return Ok(link);
         }
@@ -108,13 +118,24 @@ impl RunLink {
     }
 
     /// The control queryable on `dpisim/<run>/control` when there is a session; else a control
-    /// that nobody can reach (its checks cost a lock each).
-    pub fn control(&self) -> Result<Control, LiveError> {
+    /// that nobody can reach (its checks cost a lock each). With `[stream.ros2]` enabled the
+    /// same control is also served as the ROS 2 services `/dpisim/pause`, `/dpisim/resume`,
+    /// `/dpisim/stop`, `/dpisim/status` (`io::sinks::ros2::serve_control`).
+    pub fn control(&mut self) -> Result<Control, LiveError> {
         #[cfg(feature = "zenoh")]
-        if let Some(session) = &self.session {
-            return Control::declare(session, &self.run_name);
+        let control = match &self.session {
+            Some(session) => Control::declare(session, &self.run_name)?,
+            None => Control::none(),
+        };
+        #[cfg(not(feature = "zenoh"))]
+        let control = Control::none();
+        #[cfg(feature = "ros2")]
+        if let Some(cfg) = &self.ros2 {
+            let served = control.clone();
+            let services = crate::io::sinks::ros2::serve_control(cfg, move |command| served.command(command).map(|r| r.to_string()))?;
+            self.ros2_control = Some(services);
         }
-        Ok(Control::none())
+        Ok(control)
     }
 
     /// The live input of a `kind = "live"` drive, subscribed to its zenoh key or ROS 2 topic
@@ -147,6 +168,10 @@ impl RunLink {
         #[cfg(feature = "ros2")]
         if let Some(source) = self.ros2_input {
             source.stop();
+        }
+        #[cfg(feature = "ros2")]
+        if let Some(services) = self.ros2_control {
+            services.stop();
         }
         #[cfg(feature = "zenoh")]
         if let Some(session) = self.session {

@@ -67,6 +67,8 @@ pub fn scalar_topic(quantity: Quantity) -> &'static str {
         Quantity::PressureDrop => "/dpisim/pressure_drop",
         Quantity::FlowRate => "/dpisim/flow_rate",
         Quantity::InhaledVolume => "/dpisim/inhaled_volume",
+        Quantity::OutletMassFlow => "/dpisim/outlet_mass_flow",
+        Quantity::EmittedMass => "/dpisim/emitted_mass",
     }
 }
 
@@ -164,6 +166,8 @@ pub struct McapSink {
 pub struct RunNames<'a> {
     pub run_name: &'a str,
     pub case_name: &'a str,
+    /// The scalars the run reports: one channel each ([`Quantity::reported`]).
+    pub quantities: &'a [Quantity],
 }
 
 impl McapSink {
@@ -188,8 +192,8 @@ impl McapSink {
             Ok(Channel { id, sequence: 0 })
         };
         let status = channel(STATUS_TOPIC, STATUS_TYPE)?;
-        let mut scalars = Vec::with_capacity(Quantity::ALL.len());
-        for q in Quantity::ALL {
+        let mut scalars = Vec::with_capacity(names.quantities.len());
+        for &q in names.quantities {
             scalars.push((q, channel(scalar_topic(q), FLOAT64_TYPE)?));
         }
         let particles = channel(PARTICLES_TOPIC, POINT_CLOUD2_TYPE)?;

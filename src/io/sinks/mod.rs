@@ -51,6 +51,11 @@ pub enum Quantity {
     FlowRate,
     /// Volume of air drawn through the device since t = 0, m^3.
     InhaledVolume,
+    /// Carrier mass emitted through the outlet in the last output interval over its length,
+    /// kg/s (scenes with particles, `observe`).
+    OutletMassFlow,
+    /// Carrier mass emitted through the outlet since t = 0, kg (scenes with particles).
+    EmittedMass,
 }
 
 impl Quantity {
@@ -60,6 +65,8 @@ impl Quantity {
             Quantity::PressureDrop => "pressure_drop_pa",
             Quantity::FlowRate => "flow_rate_m3_s",
             Quantity::InhaledVolume => "inhaled_volume_m3",
+            Quantity::OutletMassFlow => "outlet_mass_flow_kg_s",
+            Quantity::EmittedMass => "emitted_mass_kg",
         }
     }
 
@@ -68,6 +75,8 @@ impl Quantity {
             Quantity::PressureDrop => "Pa",
             Quantity::FlowRate => "m^3/s",
             Quantity::InhaledVolume => "m^3",
+            Quantity::OutletMassFlow => "kg/s",
+            Quantity::EmittedMass => "kg",
         }
     }
 
@@ -77,10 +86,20 @@ impl Quantity {
             Quantity::PressureDrop => "pressure_drop",
             Quantity::FlowRate => "flow_rate",
             Quantity::InhaledVolume => "inhaled_volume",
+            Quantity::OutletMassFlow => "outlet/mass_flow",
+            Quantity::EmittedMass => "outlet/emitted_mass",
         }
     }
 
-    pub const ALL: [Quantity; 3] = [Quantity::PressureDrop, Quantity::FlowRate, Quantity::InhaledVolume];
+    pub const ALL: [Quantity; 5] =
+        [Quantity::PressureDrop, Quantity::FlowRate, Quantity::InhaledVolume, Quantity::OutletMassFlow, Quantity::EmittedMass];
+
+    /// The scalars a case's frames carry (the sinks declare only these): the drive's, and the
+    /// outlet's in a scene with particles.
+    pub fn reported(case: &Case) -> Vec<Quantity> {
+        let particles = case.carriers.enabled;
+        Self::ALL.into_iter().filter(|q| particles || !matches!(q, Quantity::OutletMassFlow | Quantity::EmittedMass)).collect()
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -375,16 +394,17 @@ impl Channel {
 }
 
 #[cfg(feature = "zenoh")]
-fn open_zenoh(stream: &crate::case::StreamConfig, run_name: &str, link: &RunLink) -> Result<Box<dyn Sink>, SinkError> {
+fn open_zenoh(stream: &crate::case::StreamConfig, run_name: &str, link: &RunLink, quantities: &[Quantity]) -> Result<Box<dyn Sink>, SinkError> {
     let sink = match link.session() {
         Some(session) => zenoh::ZenohSink::on_session(session.clone(), run_name)?,
         None => zenoh::ZenohSink::open(&stream.zenoh, run_name)?,
-    };
+    }
+    .only(quantities);
     if stream.rmw_zenoh { Ok(Box::new(sink.with_rmw_zenoh(stream.ros2.domain_id)?)) } else { Ok(Box::new(sink)) }
 }
 
 #[cfg(not(feature = "zenoh"))]
-fn open_zenoh(_stream: &crate::case::StreamConfig, _run_name: &str, _link: &RunLink) -> Result<Box<dyn Sink>, SinkError> {
+fn open_zenoh(_stream: &crate::case::StreamConfig, _run_name: &str, _link: &RunLink, _quantities: &[Quantity]) -> Result<Box<dyn Sink>, SinkError> {
     Err(SinkError::Unavailable { sink: "zenoh", why: "dpisim was built without the `zenoh` cargo feature" })
 }
 
@@ -400,12 +420,12 @@ pub(crate) fn open_zenoh_plain(_cfg: &crate::case::ZenohConfig, _run_name: &str)
 }
 
 #[cfg(feature = "ros2")]
-fn open_ros2(cfg: &crate::case::Ros2Config) -> Result<Box<dyn Sink>, SinkError> {
-    Ok(Box::new(ros2::Ros2Sink::open(cfg)?))
+fn open_ros2(cfg: &crate::case::Ros2Config, quantities: &[Quantity]) -> Result<Box<dyn Sink>, SinkError> {
+    Ok(Box::new(ros2::Ros2Sink::open(cfg, quantities)?))
 }
 
 #[cfg(not(feature = "ros2"))]
-fn open_ros2(_cfg: &crate::case::Ros2Config) -> Result<Box<dyn Sink>, SinkError> {
+fn open_ros2(_cfg: &crate::case::Ros2Config, _quantities: &[Quantity]) -> Result<Box<dyn Sink>, SinkError> {
     Err(SinkError::Unavailable { sink: "ros2", why: "dpisim was built without the `ros2` cargo feature" })
 }
 
@@ -435,16 +455,17 @@ impl SinkSet {
         }
         let particle_interval_s = 1.0 / stream.particle_rate_hz;
         let mut set = Self::default();
+        let quantities = Quantity::reported(case);
         if stream.zenoh.enabled {
-            set.add(open_zenoh(stream, crate::io::live::link::run_name(case), link)?, particle_interval_s)?;
+            set.add(open_zenoh(stream, crate::io::live::link::run_name(case), link, &quantities)?, particle_interval_s)?;
         }
         if case.output.mcap.enabled {
-            let names = mcap::RunNames { run_name: crate::io::live::link::run_name(case), case_name: &case.case.name };
+            let names = mcap::RunNames { run_name: crate::io::live::link::run_name(case), case_name: &case.case.name, quantities: &quantities };
             set.add(Box::new(mcap::McapSink::create(&out.file(mcap::FILE_NAME), &names)?), particle_interval_s)?;
         }
         if stream.ros2.enabled {
             let rate_hz = stream.ros2.particle_rate_hz.unwrap_or(stream.particle_rate_hz);
-            set.add(open_ros2(&stream.ros2)?, 1.0 / rate_hz)?;
+            set.add(open_ros2(&stream.ros2, &quantities)?, 1.0 / rate_hz)?;
         }
         Ok(set)
     }

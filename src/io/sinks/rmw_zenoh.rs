@@ -90,7 +90,9 @@ pub struct RmwZenoh {
 }
 
 impl RmwZenoh {
-    pub fn declare(session: &zenoh::Session, domain_id: u16) -> Result<Self, SinkError> {
+    /// The publishers (and liveliness tokens) of the topics: `quantities`' scalars on their
+    /// ROS 2 names (as the DDS sink: `/dpisim/outlet_mass_flow`, ...), particles and events.
+    pub fn declare(session: &zenoh::Session, domain_id: u16, quantities: &[Quantity]) -> Result<Self, SinkError> {
         let zerr = |what: String| move |e: zenoh::Error| SinkError::Zenoh { what, why: e.to_string() };
         let zid = session.zid();
         let zid_bytes = zid.to_le_bytes();
@@ -115,9 +117,9 @@ impl RmwZenoh {
             }
             Ok::<_, SinkError>(RmwPublisher { publisher, sequence_number: 0, gid })
         };
-        let mut scalars = Vec::with_capacity(Quantity::ALL.len());
-        for q in Quantity::ALL {
-            scalars.push((q, declare(format!("{NODE_NAMESPACE}/{}", q.topic()), &FLOAT64, CongestionControl::Drop)?));
+        let mut scalars = Vec::with_capacity(quantities.len());
+        for &q in quantities {
+            scalars.push((q, declare(super::mcap::scalar_topic(q).to_string(), &FLOAT64, CongestionControl::Drop)?));
         }
         let particles = declare(format!("{NODE_NAMESPACE}/particles"), &POINT_CLOUD2, CongestionControl::Drop)?;
         let events = declare(format!("{NODE_NAMESPACE}/events"), &STRING_MSG, CongestionControl::Block)?;

@@ -9,12 +9,14 @@
 //! | `/dpisim/pressure_drop` | `std_msgs/Float64`, Pa | data | every frame (output interval) |
 //! | `/dpisim/flow_rate` | `std_msgs/Float64`, m^3/s | data | every frame |
 //! | `/dpisim/inhaled_volume` | `std_msgs/Float64`, m^3 | data | every frame |
+//! | `/dpisim/outlet_mass_flow` | `std_msgs/Float64`, kg/s: carrier mass through the outlet in the output interval over its length | data | every frame of a scene with particles |
+//! | `/dpisim/emitted_mass` | `std_msgs/Float64`, kg: carrier mass through the outlet since t = 0 | data | every frame of a scene with particles |
 //! | `/dpisim/particles` | `sensor_msgs/PointCloud2`: the cloud of [`cdr::point_cloud2`] (x y z vx vy vz diameter speed as FLOAT32, id as UINT32, frame `device`, stamp = simulated time) | particles | at most `stream.ros2.particle_rate_hz` |
 //! | `/dpisim/events` | `std_msgs/String` holding one JSON object `{"event": ..., "time_s": ...}` | events | when something happens |
 //!
-//! Every scalar the frame carries gets its topic, `/dpisim/<Quantity::topic()>` with `/` made
-//! `_`: when the solver reports the outlet mass flow and the emitted mass (`outlet/mass_flow`,
-//! `outlet/emitted_mass`), they appear as `/dpisim/outlet_mass_flow` and `/dpisim/emitted_mass`.
+//! Every scalar the run reports ([`Quantity::reported`]) gets its topic (the zenoh keys
+//! `outlet/mass_flow`, `outlet/emitted_mass` are `/dpisim/outlet_mass_flow`,
+//! `/dpisim/emitted_mass` here); a scene without particles has no outlet topics.
 //!
 //! QoS, chosen so that any ROS 2 subscriber matches (a reliable writer serves reliable and
 //! best-effort readers alike; volatile serves volatile readers):
@@ -162,6 +164,21 @@ pub mod msg {
         pub layout: MultiArrayLayout,
         pub data: Vec<f64>,
     }
+
+    /// `std_srvs/srv/Trigger` request: no fields (the IDL's placeholder byte).
+    #[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+    pub struct TriggerRequest {
+        pub structure_needs_at_least_one_member: u8,
+    }
+    impl ros2_client::Message for TriggerRequest {}
+
+    /// `std_srvs/srv/Trigger` response.
+    #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+    pub struct TriggerResponse {
+        pub success: bool,
+        pub message: String,
+    }
+    impl ros2_client::Message for TriggerResponse {}
 }
 
 fn rerr(what: impl Into<String>) -> impl FnOnce(String) -> SinkError {
@@ -203,9 +220,10 @@ fn publisher<M: serde::Serialize>(node: &mut Node, name: &str, package: &str, ty
     node.create_publisher(&topic, Some(qos.clone())).map_err(|e| e.to_string()).map_err(rerr(format!("creating the publisher on {name}")))
 }
 
-/// The ROS 2 topic of a scalar: `/dpisim/` and its zenoh key with `/` made `_`.
+/// The ROS 2 topic of a scalar (DESIGN.md §7; one table for DDS, rmw_zenoh and MCAP:
+/// [`super::mcap::scalar_topic`]).
 pub fn scalar_topic(quantity: Quantity) -> String {
-    format!("{NAMESPACE}/{}", quantity.topic().replace('/', "_"))
+    super::mcap::scalar_topic(quantity).to_string()
 }
 
 /// The `sensor_msgs/PointCloud2` of a frame's particles: the CDR of [`cdr::point_cloud2`] read
@@ -232,13 +250,14 @@ const PARTICLES_TOPIC: &str = "/dpisim/particles";
 const EVENTS_TOPIC: &str = "/dpisim/events";
 
 impl Ros2Sink {
-    /// Creates the node `/dpisim/sim` and its publishers; with `cfg.wait_for_subscribers_s > 0`
-    /// waits (at most that long) until every topic has a subscriber.
-    pub fn open(cfg: &Ros2Config) -> Result<Self, SinkError> {
+    /// Creates the node `/dpisim/sim` and its publishers (one per scalar of `quantities`, the
+    /// run's [`Quantity::reported`]); with `cfg.wait_for_subscribers_s > 0` waits (at most that
+    /// long) until every topic has a subscriber.
+    pub fn open(cfg: &Ros2Config, quantities: &[Quantity]) -> Result<Self, SinkError> {
         let context = context(cfg)?;
         let mut node = node(&context, NAMESPACE, NODE_NAME)?;
-        let mut scalars = Vec::with_capacity(Quantity::ALL.len());
-        for q in Quantity::ALL {
+        let mut scalars = Vec::with_capacity(quantities.len());
+        for &q in quantities {
             let name = scalar_topic(q);
             let p = publisher(&mut node, &name, "std_msgs", "Float64", &SCALAR_QOS)?;
             scalars.push((q, name, p));
@@ -464,6 +483,106 @@ impl InputPublisher {
             std::thread::sleep(FINISH_LINGER);
         }
     }
+}
+
+/// The control services, `std_srvs/srv/Trigger` each: `/dpisim/<command>` for these commands.
+pub const CONTROL_COMMANDS: [&str; 4] = ["pause", "resume", "stop", "status"];
+
+/// QoS of the control services: the ROS 2 services default (reliable, volatile, keep last 10).
+pub const SERVICE_QOS: QosProfile = QosProfile::publisher_default()
+    .reliability_reliable(WhenFull::Wait(Duration::from_millis(100)))
+    .durability(Durability::Volatile)
+    .history(History::KeepLast { depth: 10 });
+
+/// The service mapping of rmw_cyclonedds (the ROS 2 default RMW since Galactic, and the one a
+/// plain Cyclone DDS peer can speak): request and reply carry a 16-byte header before the
+/// message, the client's 8-byte id and an i64 sequence number, echoed in the reply.
+pub const CONTROL_SERVICE_MAPPING: ros2_client::dds::ServiceMapping = ros2_client::dds::ServiceMapping::Cyclone;
+
+/// The running control services (see [`serve_control`]); stopped on [`ControlServices::stop`]
+/// or drop.
+pub struct ControlServices {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl ControlServices {
+    pub fn stop(mut self) {
+        self.halt();
+    }
+
+    fn halt(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for ControlServices {
+    fn drop(&mut self) {
+        self.halt();
+    }
+}
+
+/// Serves `/dpisim/pause`, `/dpisim/resume`, `/dpisim/stop` and `/dpisim/status`
+/// (`std_srvs/srv/Trigger`, [`CONTROL_SERVICE_MAPPING`], QoS [`SERVICE_QOS`]) as the node
+/// `/dpisim/control` on `cfg.domain_id` (loopback only with `cfg.loopback_only`), on a thread of
+/// its own. Each request calls `handle(command)`: `Ok(json)` is answered `success = true`,
+/// `message = json`; `Err(why)` is `success = false`, `message = why`.
+pub fn serve_control(
+    cfg: &Ros2Config,
+    handle: impl Fn(&str) -> Result<String, String> + Send + 'static,
+) -> Result<ControlServices, SinkError> {
+    let context = context(cfg)?;
+    let mut node = node(&context, NAMESPACE, "control")?;
+    let mut poll = mio1::Poll::new().map_err(|e| e.to_string()).map_err(rerr("creating the poll"))?;
+    let mut servers = Vec::with_capacity(CONTROL_COMMANDS.len());
+    for (k, command) in CONTROL_COMMANDS.iter().enumerate() {
+        let name = format!("{NAMESPACE}/{command}");
+        let ros_name = Name::parse(&name).map_err(|e| format!("{e:?}")).map_err(rerr(format!("service name '{name}'")))?;
+        let mut server = node
+            .create_server::<msg::TriggerRequest, msg::TriggerResponse>(
+                CONTROL_SERVICE_MAPPING,
+                &ros_name,
+                &ros2_client::ServiceTypeName::new("std_srvs", "Trigger"),
+                SERVICE_QOS,
+                SERVICE_QOS,
+            )
+            .map_err(|e| format!("{e:?}"))
+            .map_err(rerr(format!("creating the service {name} (std_srvs/srv/Trigger)")))?;
+        poll.registry()
+            .register(&mut server, mio1::Token(k), mio1::Interest::READABLE)
+            .map_err(|e| e.to_string())
+            .map_err(rerr(format!("registering the service {name}")))?;
+        servers.push((*command, server));
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let stopped = stop.clone();
+    let thread = std::thread::Builder::new()
+        .name("ros2-control".into())
+        .spawn(move || {
+            let _keep = (&context, &node);
+            let mut events = mio1::Events::with_capacity(8);
+            while !stopped.load(Ordering::Relaxed) {
+                if poll.poll(&mut events, Some(Duration::from_millis(50))).is_err() {
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                // Edge-triggered: answer everything that has arrived, on every service.
+                for (command, server) in &servers {
+                    while let Ok(Some((id, _request))) = server.receive_request() {
+                        let response = match handle(command) {
+                            Ok(message) => msg::TriggerResponse { success: true, message },
+                            Err(message) => msg::TriggerResponse { success: false, message },
+                        };
+                        // A reply that cannot be sent (the client left) has nobody to tell.
+                        let _ = server.send_response(id, response);
+                    }
+                }
+            }
+        })
+        .map_err(|source| SinkError::Spawn { sink: "ros2-control", source })?;
+    Ok(ControlServices { stop, thread: Some(thread) })
 }
 
 #[cfg(test)]

@@ -123,10 +123,18 @@ impl ZenohSink {
         Ok(Self { session, owns_session: false, prefix, scalars, particles, events, status, rmw: None })
     }
 
+    /// Keeps the publishers of `quantities` only (the scalars the run reports,
+    /// [`Quantity::reported`]); the others are undeclared.
+    pub fn only(mut self, quantities: &[Quantity]) -> Self {
+        self.scalars.retain(|(q, _)| quantities.contains(q));
+        self
+    }
+
     /// Also publishes on the rmw_zenoh key layout of ROS domain `domain_id`
-    /// ([`super::rmw_zenoh`]).
+    /// ([`super::rmw_zenoh`]), the same scalars as this sink.
     pub fn with_rmw_zenoh(mut self, domain_id: u16) -> Result<Self, SinkError> {
-        self.rmw = Some(super::rmw_zenoh::RmwZenoh::declare(&self.session, domain_id)?);
+        let quantities: Vec<Quantity> = self.scalars.iter().map(|(q, _)| *q).collect();
+        self.rmw = Some(super::rmw_zenoh::RmwZenoh::declare(&self.session, domain_id, &quantities)?);
         Ok(self)
     }
 
