@@ -9,11 +9,14 @@
 //! topic has as many clouds as summary.json says were sent; values are equal to series.csv, bit
 //! for bit for the pressure drop (both print the shortest round-trip decimal of the same f64),
 //! within 1e-12 relative for the flow rate and the inhaled volume (one unit conversion: L/min,
-//! L in the CSV; m^3/s, m^3 on the topic); log_time is the simulated time in ns.
+//! L in the CSV; m^3/s, m^3 on the topic); log_time is the simulated time in ns. A DEM scene
+//! also records `/dpisim/outlet_mass_flow` and `/dpisim/emitted_mass`, one per row, equal to
+//! series.csv bit for bit (a drive-only recording has no such channels).
 //!
 //! Contract of the replay: the peer receives the pressure drop of every frame, equal bit for bit
 //! to series.csv, with the step and time attachments of the live run; replayed status and
-//! particle clouds equal the recorded ones (a cloud's `speed` within 1 f32 ulp: replay recomputes
+//! particle clouds equal the recorded ones, and a replayed DEM run's `outlet/emitted_mass` reaches
+//! the peer once per frame, equal to series.csv (a cloud's `speed` within 1 f32 ulp: replay recomputes
 //! it from the f32 velocity); at `--speed 0.5` the 0.3 s recording spans 0.6 s of wall time at
 //! the peer, within -0.05 s (network delay of the first sample larger than of the last) and
 //! +0.2 s (sleep overshoot and scheduling on a loaded, shared 2-core machine; deadlines are

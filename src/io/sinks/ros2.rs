@@ -629,5 +629,8 @@ mod tests {
     fn scalar_topics_are_under_the_namespace() {
         assert_eq!(scalar_topic(Quantity::PressureDrop), "/dpisim/pressure_drop");
         assert_eq!(scalar_topic(Quantity::InhaledVolume), "/dpisim/inhaled_volume");
+        // DESIGN.md §7 names these two (not the zenoh key with '/' made '_').
+        assert_eq!(scalar_topic(Quantity::OutletMassFlow), "/dpisim/outlet_mass_flow");
+        assert_eq!(scalar_topic(Quantity::EmittedMass), "/dpisim/emitted_mass");
     }
 }
