@@ -148,7 +148,13 @@ fn assert_recording_of_the_drop(rec: &Value, series: &BTreeMap<String, Vec<f64>>
     let entities = &rec["entities"];
 
     // Scalars: one row per frame, values from series.csv.
-    let conversions = [("pressure_drop_pa", "pressure_drop_pa", 1.0), ("flow_rate_m3_s", "flow_rate_lpm", 1.0 / 60_000.0), ("inhaled_volume_m3", "inhaled_volume_l", 1e-3)];
+    let conversions = [
+        ("pressure_drop_pa", "pressure_drop_pa", 1.0),
+        ("flow_rate_m3_s", "flow_rate_lpm", 1.0 / 60_000.0),
+        ("inhaled_volume_m3", "inhaled_volume_l", 1e-3),
+        ("emitted_mass_kg", "emitted_mass_kg", 1.0),
+        ("outlet_mass_flow_kg_s", "outlet_mass_flow_kg_s", 1.0),
+    ];
     for (name, column, factor) in conversions {
         let entity = format!("/series/{name}");
         let e = &entities[&entity];

@@ -371,7 +371,9 @@ pub fn replay(frames: &[Frame], sinks: &mut SinkSet, pace: Pace) -> ReplayReport
                 std::thread::sleep(wait);
             }
         }
-        sinks.offer(frame.clone());
+        // No solver to protect: wait for the sink rather than drop (a replay loses nothing in
+        // the channel; zenoh itself may still drop for a slow subscriber).
+        sinks.offer_waiting(frame.clone());
     }
     ReplayReport {
         frames: frames.len() as u64,

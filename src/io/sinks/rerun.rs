@@ -159,10 +159,10 @@ pub fn section_entity(png: &Path) -> Option<String> {
     SECTION_FIELDS.contains(&field).then(|| format!("{ENTITY_FLUID_SECTIONS}/{field}"))
 }
 
-/// The layout the recording opens with; with `sections`, one tab per fluid section field under
-/// the 3D view.
-pub fn blueprint(sections: bool) -> Blueprint {
-    let plots: Vec<ContainerLike> = Quantity::ALL
+/// The layout the recording opens with: a plot per quantity of `quantities`; with `sections`,
+/// one tab per fluid section field under the 3D view.
+pub fn blueprint(quantities: &[Quantity], sections: bool) -> Blueprint {
+    let plots: Vec<ContainerLike> = quantities
         .iter()
         .map(|&q| {
             let entity = series_entity(q);
@@ -234,7 +234,7 @@ pub fn open(case: &Case, base_dir: &Path, out_dir: &Path) -> Result<Vec<Box<dyn 
         RecordingStreamBuilder::new(APPLICATION_ID)
             .recording_id(id.clone())
             .recording_name(case.case.name.clone())
-            .with_blueprint(blueprint(case.fluid.enabled && case.output.section_interval_s > 0.0))
+            .with_blueprint(blueprint(&Quantity::reported(case), case.fluid.enabled && case.output.section_interval_s > 0.0))
     };
     let path = out_dir.join(RECORDING_FILE);
     let rec = builder().save(&path).map_err(rerr(format!("creating {}", path.display())))?;
