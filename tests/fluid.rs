@@ -1510,3 +1510,101 @@ fn sst_turbulent_pipe_study() {
         println!("SST pipe Re_tau {re_tau}, {n} cells across: Re {re:.0}, f / Blasius - 1 = {e:+.3e}");
     }
 }
+
+// ----- pisoFoam peer (bench/openfoam) ----------------------------------------------------------
+// `#[ignore]`d: run by bench/openfoam/run.sh beside OpenFOAM's pisoFoam on the same cavity.
+// Lid-driven cavity [0,1]^3 (or [0,1]^2 with CAVITY_NZ=1, one periodic cell in z), lid u = 1 at
+// y = 1, nu = 1/Re, from rest, a FIXED time step for a fixed number of steps. Environment:
+//   CAVITY_N (64), CAVITY_NZ (= N; 1 = 2D), CAVITY_RE (400), CAVITY_DT (0.005), CAVITY_STEPS
+//   (100), CAVITY_TOL (1e-6: each pressure solve stops at ||r||_2 <= tol ||b||_2),
+//   CAVITY_OUT (a directory: writes dpisim_u.csv (y, u on x = z = 1/2) and dpisim_v.csv
+//   (x, v on y = z = 1/2)).
+// The step's own dt limits (Courant 0.5, half the explicit viscous limit) must allow CAVITY_DT:
+// the test fails, naming the limit, if any step took a smaller dt. Prints one `DPISIM ...` line:
+// the wall and CPU seconds (user + sys of the process, all threads, /proc/self/stat) of the
+// step loop, warm-up excluded (the first step), and cell-steps per second of both.
+// ---------------------------------------------------------------------------------------------
+
+/// User + system CPU seconds of this process (all threads), from /proc/self/stat.
+fn cavity_process_cpu_s() -> f64 {
+    let stat = std::fs::read_to_string("/proc/self/stat").unwrap_or_default();
+    let after = stat.rsplit(')').next().unwrap_or("");
+    let f: Vec<&str> = after.split_whitespace().collect();
+    let ticks = |k: usize| f.get(k).and_then(|s| s.parse::<f64>().ok()).unwrap_or(0.0);
+    (ticks(11) + ticks(12)) / 100.0
+}
+
+#[test]
+#[ignore]
+fn bench_pisofoam_peer_cavity() {
+    let var = |name: &str, default: &str| std::env::var(name).unwrap_or_else(|_| default.to_string());
+    let n: usize = var("CAVITY_N", "64").parse().expect("CAVITY_N");
+    let nz: usize = var("CAVITY_NZ", &n.to_string()).parse().expect("CAVITY_NZ");
+    let re: f64 = var("CAVITY_RE", "400").parse().expect("CAVITY_RE");
+    let dt: f64 = var("CAVITY_DT", "0.005").parse().expect("CAVITY_DT");
+    let steps: usize = var("CAVITY_STEPS", "100").parse().expect("CAVITY_STEPS");
+    let tol: f64 = var("CAVITY_TOL", "1e-6").parse().expect("CAVITY_TOL");
+    assert!(steps >= 2, "CAVITY_STEPS must be at least 2 (the first step is the warm-up)");
+    let h = 1.0 / n as f64;
+    let mut d = FluidDomain::new_box([n, n, nz], h, Vec3::zeros());
+    if nz == 1 {
+        d.periodic = [false, false, true];
+    }
+    let lid = d.add_patch(PatchBc::Velocity { velocity_m_s: Vec3::new(1.0, 0.0, 0.0) });
+    d.set_side(Side::YMax, lid);
+    let params = FluidParams {
+        dt_max_s: dt,
+        pressure: PoissonParams { relative_tolerance: tol, max_iterations: 1000, ..Default::default() },
+        ..params_nu(1.0 / re)
+    };
+    let mut solver = FluidSolver::new(&d).unwrap();
+    let mut state = FluidState::at_rest(&d);
+    let check = |info: &StepInfo, k: usize| {
+        assert!((info.dt_s - dt).abs() <= 1e-12 * dt, "step {k}: dt {:.6e} < CAVITY_DT {dt:.6e} (limited by {:?})", info.dt_s, info.dt_limit);
+    };
+    check(&solver.step(&mut state, &params).unwrap(), 0);
+    let (clock, cpu0) = (std::time::Instant::now(), cavity_process_cpu_s());
+    let mut iterations = 0;
+    let mut worst_residual = 0.0f64;
+    let mut max_courant = 0.0f64;
+    for k in 1..steps {
+        let info = solver.step(&mut state, &params).unwrap();
+        check(&info, k);
+        iterations += info.pressure_iterations;
+        worst_residual = worst_residual.max(info.pressure_residual);
+        max_courant = max_courant.max(info.courant);
+    }
+    let (wall, cpu) = (clock.elapsed().as_secs_f64(), cavity_process_cpu_s() - cpu0);
+    let cells = (n * n * nz) as f64;
+    let timed = (steps - 1) as f64;
+    println!(
+        "DPISIM cavity {n}x{n}x{nz} Re {re} dt {dt} steps {steps} t_end {:.6} threads {} timed_steps {} wall_s {wall:.3} cpu_s {cpu:.3} \
+         cell_steps_per_s_wall {:.4e} cell_steps_per_s_cpu {:.4e} pressure_its_per_step {:.2} worst_rel_residual {worst_residual:.2e} max_courant {max_courant:.3}",
+        state.time_s,
+        rayon::current_num_threads(),
+        steps - 1,
+        cells * timed / wall,
+        cells * timed / cpu.max(1e-9),
+        iterations as f64 / timed
+    );
+    if let Ok(dir) = std::env::var("CAVITY_OUT") {
+        let dir = std::path::Path::new(&dir);
+        std::fs::create_dir_all(dir).unwrap();
+        // x = 1/2 is the x-face i = n/2; z = 1/2 is a cell face for even nz (mean of the two
+        // cell layers beside it), the cell layer k = nz/2 for odd nz (nz = 1: the 2D cavity).
+        let ks: Vec<usize> = if nz % 2 == 0 { vec![nz / 2 - 1, nz / 2] } else { vec![nz / 2] };
+        let mean = |f: &dyn Fn(usize) -> f64| ks.iter().map(|k| f(*k)).sum::<f64>() / ks.len() as f64;
+        let mut u_csv = String::from("y,u\n");
+        for j in 0..n {
+            let u = mean(&|k| state.u_face_x[n / 2 + (n + 1) * (j + n * k)]);
+            u_csv += &format!("{},{}\n", (j as f64 + 0.5) * h, u);
+        }
+        let mut v_csv = String::from("x,v\n");
+        for i in 0..n {
+            let v = mean(&|k| state.v_face_y[i + n * (n / 2 + (n + 1) * k)]);
+            v_csv += &format!("{},{}\n", (i as f64 + 0.5) * h, v);
+        }
+        std::fs::write(dir.join("dpisim_u.csv"), u_csv).unwrap();
+        std::fs::write(dir.join("dpisim_v.csv"), v_csv).unwrap();
+    }
+}
