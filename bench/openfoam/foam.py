@@ -7,7 +7,8 @@ Subcommands (all paths explicit, nothing global):
                                     write the test-rig case (blockMesh + snappyHexMesh dicts, kOmegaSST)
   rate LOG CELLS                    cell-steps/s of a pisoFoam log (steps 2..N-1 timed)
   profiles DIR N NZ TIME OUTDIR     centreline u(y), v(x) of a cavity result -> OUTDIR/openfoam_{u,v}.csv
-  compare OUTDIR REF_DIR RE         profiles of both codes vs each other and (RE 100/400, 2D) vs Ghia
+  compare OUTDIR REF_DIR RE [ghia|noghia]
+                                    profiles of both codes vs each other and (RE 100/400, ghia) vs Ghia
   meshcells DIR                     number of cells of a polyMesh (constant/polyMesh/owner header)
 """
 import json
@@ -443,7 +444,7 @@ def interp(line, x):
     raise ValueError(x)
 
 
-def compare(outdir, ref_dir, re_):
+def compare(outdir, ref_dir, re_, ghia="ghia"):
     """Max and RMS deviation of each code's centreline profiles from Ghia (when RE is 100 or 400)
     and from each other (on the common cell-centre rows). The profiles get their wall values
     (u = 0 at y = 0, 1 at the lid; v = 0 at both walls) for interpolation."""
@@ -460,7 +461,7 @@ def compare(outdir, ref_dir, re_):
         "v": stats([p[1] - q[1] for p, q in zip(a[1][1:-1], b[1][1:-1])]),
     }
     re_ = str(int(float(re_)))
-    if re_ in ("100", "400"):
+    if ghia == "ghia" and re_ in ("100", "400"):
         ghia = {}
         for comp, fname in (("u", "ghia1982_u_vertical_centreline.csv"), ("v", "ghia1982_v_horizontal_centreline.csv")):
             text = open(f"{ref_dir}/{fname}").read().splitlines()

@@ -31,10 +31,10 @@ mkdir -p "$OUT"
 OUT=$(cd "$OUT" && pwd)
 TABLE=$OUT/table.txt
 load() { cut -d' ' -f1 /proc/loadavg; }
-echo "# $(date -u '+%F %T') UTC, $(nproc) cores, dpisim $(git -C "$ROOT" rev-parse --short HEAD), $(pisoFoam -help 2>/dev/null | grep -m1 -o 'v[0-9]*' || echo OpenFOAM)" > "$TABLE"
+echo "# $(date -u '+%F %T') UTC, $(nproc) cores, dpisim $(git -C "$ROOT" rev-parse --short HEAD), OpenFOAM $(dpkg-query -W -f='${Version}' openfoam 2>/dev/null || echo '(version unknown)')" > "$TABLE"
 
-cavity() { # name n nz re dt steps tol
-  local name=$1 n=$2 nz=$3 re=$4 dt=$5 steps=$6 tol=$7 d=$OUT/$1
+cavity() { # name n nz re dt steps tol ghia|noghia
+  local name=$1 n=$2 nz=$3 re=$4 dt=$5 steps=$6 tol=$7 ghia=$8 d=$OUT/$1
   rm -rf "$d" && mkdir -p "$d"
   $PY cavity "$d/foam" "$n" "$nz" "$re" "$dt" "$steps" "$tol"
   (cd "$d/foam" && blockMesh > log.blockMesh 2>&1)
@@ -52,13 +52,15 @@ cavity() { # name n nz re dt steps tol
   echo "$name ${n}x${n}x${nz} Re $re dt $dt steps $steps t_end $tend tol $tol" | tee -a "$TABLE"
   echo "  $foam load $l0/$l1" | tee -a "$TABLE"
   echo "  $dp load $l1/$l2" | tee -a "$TABLE"
-  $PY compare "$d" "$ROOT/tests/data" "$re" | sed 's/^/  /' | tee -a "$TABLE"
+  $PY compare "$d" "$ROOT/tests/data" "$re" "$ghia" | sed 's/^/  /' | tee -a "$TABLE"
 }
 
 rig() {
   local d=$OUT/rig dt=${RIG_DT:-2e-6} steps=${RIG_STEPS:-100} tol=${RIG_TOL:-1e-6} case=${RIG_CASE:-$ROOT/cases/rig_steady_60lpm.toml}
   rm -rf "$d" && mkdir -p "$d"
-  local tend; tend=$(python3 -c "print(repr($dt * $steps))")
+  # the end time a hair short of steps * dt, so that dpisim's "steps evened out to land on the
+  # output time" (ceil(remaining / dt)) gives exactly `steps` steps, not one more from round-off
+  local tend; tend=$(python3 -c "print(repr($dt * $steps * (1 - 1e-9)))")
   # dpisim: the same case transient from rest, dt fixed by dt_max_s (below the Courant limit),
   # one output row at the end (sections only there).
   local l0; l0=$(load)
@@ -79,11 +81,22 @@ print(sum(p['area_mm2'] for p in s['fluid_inlets']) * 1e-6, sum(p['area_mm2'] fo
   (cd "$d/foam" && blockMesh > log.blockMesh 2>&1 && snappyHexMesh -overwrite > log.snappyHexMesh 2>&1 && checkMesh > log.checkMesh 2>&1) \
     || { echo "meshing failed, see $d/foam/log.*"; exit 1; }
   local fcells; fcells=$($PY meshcells "$d/foam")
+  # 60 L/min through the snapped outlet's own area (it differs from dpisim's open area by ~1 %)
+  (cd "$d/foam" && postProcess -time 0 -func 'patchAverage(name=outlet,p)' > log.outletArea 2>&1)
+  local a_mesh; a_mesh=$(grep -m1 'total area' "$d/foam/log.outletArea" | awk '{print $NF}')
+  local u_mesh; u_mesh=$(python3 -c "import json; u = json.load(open('$d/foam/setup.json'))['u_outlet_m_s']; \
+    k = max(range(3), key=lambda i: abs(u[i])); u[k] = (1 if u[k] > 0 else -1) * 60 / 60000 / $a_mesh; print(' '.join(repr(x) for x in u))")
+  foamDictionary -case "$d/foam" -entry boundaryField/outlet/value -set "uniform ($u_mesh)" "$d/foam/0/U" > /dev/null
+  echo "  OpenFOAM outlet area $a_mesh m^2 (dpisim $a_out), outlet velocity ($u_mesh) m/s" | tee -a "$TABLE"
   local l2; l2=$(load)
   (cd "$d/foam" && /usr/bin/time -f 'TIME wall %e user %U sys %S' pisoFoam > log.pisoFoam 2>&1) || { tail -20 "$d/foam/log.pisoFoam"; exit 1; }
   local l3; l3=$(load)
   local foam; foam=$($PY rate "$d/foam/log.pisoFoam" "$fcells")
+  (cd "$d/foam" && postProcess -latestTime -func 'patchAverage(name=outlet,p)' > log.patchAverage 2>&1) || true
+  local pout; pout=$(grep -m1 -o 'areaAverage(outlet) of p = [-0-9.e+]*' "$d/foam/log.patchAverage" | awk '{print $NF}')
+  local ddp; ddp=$(python3 -c "import json; print(json.load(open('$d/dpisim/summary.json'))['final_pressure_drop_pa'])")
   echo "rig k-omega SST 60 L/min flow-driven, dt $dt, $steps steps, pressure relTol $tol" | tee -a "$TABLE"
+  echo "  pressure drop at the end (inlets minus outlet, area-averaged): dpisim $ddp Pa, OpenFOAM $(python3 -c "print(-1.16 * float('${pout:-nan}'))") Pa" | tee -a "$TABLE"
   echo "  OPENFOAM mesh cells $fcells (snappyHexMesh level 0, cell $cell mm); $foam load $l2/$l3; $(grep '^TIME' "$d/foam/log.pisoFoam")" | tee -a "$TABLE"
   python3 -c "
 s, w, c, f = $dsteps, $dwall, $cells, $fluid_cells
@@ -93,8 +106,8 @@ print(f'  DPISIM grid cells {c} (fluid-centred {f}), {s} steps, step wall {w:.2f
 
 for part in $PARTS; do
   case $part in
-    cavity3d) n=${CAVITY_N:-64}; cavity cavity3d "$n" "$n" "${CAVITY_RE:-400}" "${CAVITY_DT:-0.005}" "${CAVITY_STEPS:-100}" "${CAVITY_TOL:-1e-6}" ;;
-    cavity2d) cavity cavity2d "${CAV2D_N:-64}" 1 "${CAV2D_RE:-400}" "${CAV2D_DT:-0.005}" "${CAV2D_STEPS:-8000}" "${CAVITY_TOL:-1e-6}" ;;
+    cavity3d) n=${CAVITY_N:-64}; cavity cavity3d "$n" "$n" "${CAVITY_RE:-400}" "${CAVITY_DT:-0.005}" "${CAVITY_STEPS:-100}" "${CAVITY_TOL:-1e-6}" noghia ;;
+    cavity2d) cavity cavity2d "${CAV2D_N:-64}" 1 "${CAV2D_RE:-400}" "${CAV2D_DT:-0.005}" "${CAV2D_STEPS:-8000}" "${CAVITY_TOL:-1e-6}" ghia ;;
     rig) rig ;;
     *) echo "unknown part $part"; exit 2 ;;
   esac
