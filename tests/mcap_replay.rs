@@ -35,9 +35,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::common::{python, repo, wait_until_ready};
-
-
+use crate::common::{free_port, python, repo, wait_until_ready};
 
 fn dpisim() -> Command {
     Command::new(env!("CARGO_BIN_EXE_dpisim"))
@@ -383,4 +381,87 @@ fn replay_refuses_a_truncated_or_corrupt_recording_naming_the_file() {
 fn an_unknown_key_in_output_mcap_is_refused_by_name() {
     let o = dpisim().arg("check").arg(repo("cases/lumped_60lpm_0.3s.toml")).args(["--set", "output.mcap.enable=true"]).output().expect("dpisim runs");
     assert_refused(&o, "enable", "");
+}
+
+/// Messages per topic of a recording, counted by the Python mcap reader over every message (no
+/// decoding: a plain iteration, so a dropped or duplicated frame shows).
+fn message_counts(mcap: &Path) -> BTreeMap<String, u64> {
+    let script = "import sys, json, collections\nfrom mcap.reader import make_reader\nc = collections.Counter()\n\
+                  with open(sys.argv[1], 'rb') as f:\n    for _, ch, _ in make_reader(f).iter_messages():\n        c[ch.topic] += 1\n\
+                  print(json.dumps(c))";
+    let o = Command::new(python()).args(["-c", script]).arg(mcap).output().expect("python3 runs");
+    assert!(o.status.success(), "the mcap reader failed on {}: {}", mcap.display(), String::from_utf8_lossy(&o.stderr));
+    serde_json::from_slice(&o.stdout).expect("counts as JSON")
+}
+
+/// Fault cases of DESIGN.md §7 in one run, beside the lossless MCAP recording: a zenoh
+/// subscriber that attaches mid-run, and stream channels that overflow (a drive-only run offers
+/// a frame per drive step, 140,001 of them, faster than a network takes them). The stream may lose
+/// what was published before the subscriber came and what its channel dropped (counted: sent +
+/// dropped = frames); what arrives is an in-order subset of series.csv, bit for bit; the recording
+/// loses nothing: one message per frame on every scalar topic and on the status.
+#[test]
+fn a_late_subscriber_and_an_overflowing_stream_leave_the_recording_whole() {
+    let port = free_port();
+    let dir = tempfile::tempdir().expect("temp dir");
+    let listen = format!("stream.zenoh.listen=[\"tcp/127.0.0.1:{port}\"]");
+    let mut run = dpisim()
+        .arg("run")
+        .arg(repo("cases/lumped_60lpm_0.3s.toml"))
+        .arg("--out")
+        .arg(dir.path())
+        .args(["--set", "output.mcap.enabled=true", "--set", "output.interval_s=1e-5", "--set", "stream.zenoh.enabled=true", "--set", &listen])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("dpisim runs");
+    // The run publishes from its first step; the subscriber starts once the run's session listens.
+    let started = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(run.try_wait().expect("wait").is_none(), "the run ended before its zenoh session listened");
+        assert!(started.elapsed() < Duration::from_secs(30), "the run's zenoh session did not listen on {port} within 30 s");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let sub_dir = tempfile::tempdir().expect("temp dir");
+    let out = sub_dir.path().join("received.jsonl");
+    let mut sub = Command::new(python())
+        .arg(repo("viz/zenoh_subscriber.py"))
+        .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--run", "lumped_60lpm_0.3s", "--until-finished", "--timeout", "60", "--quiet"])
+        .arg("--out")
+        .arg(&out)
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("python3 runs");
+    let o = run.wait_with_output().expect("dpisim ran");
+    assert!(o.status.success(), "dpisim run failed: {}", String::from_utf8_lossy(&o.stderr));
+    assert!(sub.wait().expect("the peer ran").success(), "the Python zenoh peer failed (eclipse-zenoh==1.10.2 installed?)");
+
+    let summary: Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).expect("summary.json")).expect("json");
+    let series = crate::common::read_columns(&dir.path().join("series.csv"));
+    let rows = series["time_s"].len() as u64;
+    let count = |key: &str| summary[key].as_u64().unwrap_or_else(|| panic!("no {key} in {summary}"));
+    let (sent, dropped) = (count("stream_zenoh_frames_sent"), count("stream_zenoh_frames_dropped"));
+    assert_eq!(sent + dropped, rows, "every frame sent or counted as dropped");
+    assert_eq!((count("stream_mcap_frames_sent"), count("stream_mcap_frames_dropped")), (rows, 0), "the recording takes every frame");
+    let counts = message_counts(&dir.path().join("run.mcap"));
+    for topic in SCALARS.iter().copied().chain(["/dpisim/status"]) {
+        assert_eq!(counts.get(topic).copied(), Some(rows), "{topic}: one message per frame in the file: {counts:?}");
+    }
+
+    let received: Vec<Value> = std::fs::read_to_string(&out).expect("the peer wrote its samples").lines().map(|l| serde_json::from_str(l).expect("JSON")).collect();
+    let pressure: Vec<&Value> = received.iter().filter(|s| s["key"] == "dpisim/lumped_60lpm_0.3s/pressure_drop").collect();
+    assert!(!pressure.is_empty(), "the late subscriber got samples");
+    let mut last_step = None;
+    for s in &pressure {
+        let step = s["step"].as_u64().expect("step");
+        assert!(last_step.is_none_or(|l| step > l), "in order, no duplicate: step {step} after {last_step:?}");
+        last_step = Some(step);
+        assert_eq!(s["value"].as_f64(), Some(series["pressure_drop_pa"][step as usize]), "step {step}: the row's value, bit for bit");
+    }
+    let first = pressure[0]["step"].as_u64().unwrap();
+    assert!(first > 0, "the subscriber attached after the run had published (first step received {first})");
+    let events: Vec<&str> = received.iter().filter(|s| s["key"] == "dpisim/lumped_60lpm_0.3s/events").map(|s| s["value"]["event"].as_str().unwrap()).collect();
+    assert_eq!(events.last(), Some(&"run_finished"), "events are never dropped: {events:?}");
+    eprintln!("{rows} frames: zenoh sent {sent}, dropped {dropped}; the late subscriber got {} from step {first}", pressure.len());
 }

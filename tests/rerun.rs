@@ -33,13 +33,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-fn python() -> String {
-    std::env::var("DPISIM_PYTHON").unwrap_or_else(|_| "python3".into())
-}
-
-fn manifest(rel: &str) -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
-}
+use crate::common::{python, read_columns as read_series, repo as manifest};
 
 /// The `rerun` binary inside the rerun-sdk wheel of `python()`.
 fn rerun_cli() -> PathBuf {
@@ -74,19 +68,6 @@ fn drop_run(out: &Path, extra: &[String]) -> Output {
     sets.extend_from_slice(extra);
     let case = manifest("cases/dem_restitution_drop.toml");
     dpisim(&["run", case.to_str().expect("utf-8 path"), "--out", out.to_str().expect("utf-8 path")], &sets)
-}
-
-fn read_series(path: &Path) -> BTreeMap<String, Vec<f64>> {
-    let mut reader = csv::Reader::from_path(path).expect("series.csv");
-    let headers: Vec<String> = reader.headers().expect("header").iter().map(String::from).collect();
-    let mut series: BTreeMap<String, Vec<f64>> = headers.iter().map(|h| (h.clone(), Vec::new())).collect();
-    for row in reader.records() {
-        let row = row.expect("row");
-        for (h, v) in headers.iter().zip(row.iter()) {
-            series.get_mut(h).expect("column").push(v.parse().expect("a number"));
-        }
-    }
-    series
 }
 
 fn read_json(path: &Path) -> Value {
