@@ -1,6 +1,6 @@
 //! The fluid-only scene through `dpisim run` (issue 3: the verified solver wired into the run),
 //! on a shortened test rig (`cases`-style TOML written here: 8 mm pipe, 12 x 12 x 4 mm plenum,
-//! 0.5 mm cells, 43,008 cells of which 15,536 fluid), laminar, a few dozen steps each.
+//! 0.5 mm cells, 43,008 cells), laminar, a few dozen steps each; and one 8 kPa step with SST at 1 mm.
 //!
 //! Laws and contracts, each with its tolerance and how it fails:
 //! - flow-rate driving imposes Q on the outlet faces: the measured outlet flux equals Q to 1e-9
@@ -141,12 +141,14 @@ fn flow_driven_run_imposes_the_flow_rate_and_writes_the_contract_outputs() {
     assert_eq!(rows.len(), 5, "rows at 0, 0.25, 0.5, 0.75, 1 ms");
     assert!(rows.iter().flatten().all(|v| v.is_finite()), "a non-finite value in series.csv");
     let (dp, q, q_in) = (column(&header, "pressure_drop_pa"), column(&header, "flow_rate_lpm"), column(&header, "inlet_flow_rate_lpm"));
+    let rig = dpisim::geometry::TestRigConfig::default();
+    let a_in_m2 = 2.0 * rig.inlet_width_mm * rig.inlet_height_mm * 1e-6;
     for row in &rows[1..] {
         assert!((row[q] - 2.0).abs() <= 1e-9 * 2.0, "outlet flow {} L/min, imposed 2", row[q]);
         assert!((row[q_in] - row[q]).abs() <= 1e-6 * 2.0, "inflow {} vs outflow {} L/min", row[q_in], row[q]);
         assert!(row[dp] > 0.0, "pressure drop {} Pa at t = {}", row[dp], row[0]);
         assert!(row[column(&header, "fluid_steps")] > 0.0);
-        assert!(row[column(&header, "max_velocity_m_s")] > 2.0 / 6e4 / 12e-6 * 0.5, "max speed below half the mean inlet speed");
+        assert!(row[column(&header, "max_velocity_m_s")] > 2.0 / 6e4 / a_in_m2 * 0.5, "max speed below half the mean inlet speed");
     }
     let s = summary(&out);
     assert_eq!(s["status"], "completed");
@@ -246,10 +248,11 @@ fn non_finite_field_stops_the_run_naming_field_cell_and_time() {
 /// Law: steady mode is the transient step as pseudo-time, with a looser pressure solve
 /// (`fluid.steady_pressure_tolerance` = 1e-3 against 1e-10 here) and a stop on the residual; its
 /// converged state must be the transient run's long-time limit. On a viscous short rig (air
-/// viscosity x 100, 1 mm cells, 2 mm inlets, 2 L/min: inlet Reynolds number ~0.2, a flow that
-/// settles in a few ms) the steady pressure drop at a residual of 0.01 /s matches the transient
-/// one at 20 ms (whose last 2 ms change it by 2.4e-10) to 1e-6 (measured 2.2e-8; at the default
-/// residual of 1 /s, 6.8e-6). Fails if the loose pressure solve biased the converged state (an
+/// viscosity x 100, 1 mm cells, 2 mm wide inlets, 2 L/min: inlet Reynolds number ~0.2, a flow
+/// that settles in a few ms) the steady pressure drop at a residual of 0.01 /s matches the
+/// transient one at 20 ms (whose last 2 ms change it by 2.4e-10) to 1e-6 (measured 1.7e-8 with
+/// the default 6 mm inlet height, 2.2e-8 with the former 4 mm; at the default residual of 1 /s,
+/// 6.8e-6 with 4 mm). Fails if the loose pressure solve biased the converged state (an
 /// unprojected remnant accumulating in p), if the held drive differed from the transient's, or
 /// if the criterion stopped before the flow settled. A steady run that cannot converge by
 /// `case.end_time_s` fails naming its residual, its rows kept.
@@ -282,4 +285,55 @@ fn steady_mode_converges_to_the_transient_limit() {
     let (_, rows) = series(&failed);
     assert_eq!(rows.len(), 3, "the rows at 0, 0.5 and 1 ms are kept");
     assert_eq!(summary(&failed)["status"], "failed");
+}
+
+/// Law (stability, issue 3): a sudden pressure drop of 8 kPa (a step from rest at t = 0, the
+/// pressure-driven mode) on the short rig with k-omega SST, 1 mm cells (the default 3 mm
+/// inlets, 3 cells across), stays finite and physical for 2 ms (about 600 adaptive steps):
+/// the run succeeds (a non-finite field would stop it), every series value is finite, the
+/// measured drop is the imposed one to 1e-9, inflow equals outflow to 1e-6 of the Bernoulli
+/// flow rate below (the Poisson tolerance, 1e-6, is relative to the flux scale, not to Q, which
+/// passes through zero here; measured 2.5e-8 L/min at Q = -3.8), the flow rate never exceeds
+/// the Bernoulli bound `A_in sqrt(2 dp / rho)` in magnitude (all of the drop turned into inlet
+/// speed; `A_in` from the rig's default dimensions), and the peak speed stays below
+/// 3 sqrt(2 dp / rho) = 351 m/s (the start-up bound of the other tests). On this short rig
+/// (14 mm pipe, 4 mm plenum) the swirl throttles the flow in a bounded relaxation oscillation
+/// (measured: Q 195 L/min at 0.3 ms, -30 at 1.2 ms, 161 at 1.7 ms; bound 254; peak speed
+/// 154 m/s): the core of the spun-up vortex falls below the outlet pressure and draws air back
+/// until the swirl decays, so Q is not asserted positive; on the full rig the same step settles
+/// (VALIDATION.md).
+/// Fails if the step from rest blows up (the first-step cap or the limiter failing) or the
+/// turbulence model produces a non-finite or runaway eddy viscosity.
+#[test]
+fn sudden_8_kpa_step_with_sst_stays_finite_and_below_the_bernoulli_bounds() {
+    let (dp_pa, rho) = (8000.0, 1.16f64);
+    let (out, o) = run_short(
+        "step_8kpa",
+        &[
+            "--set", "drive.mode=pressure", "--set", "drive.profile.kind=constant",
+            "--set", "drive.profile.quantity=pressure_drop", "--set", "drive.profile.value_kpa=8.0",
+            "--set", "geometry.cell_size_mm=1.0", "--set", "fluid.turbulence=k_omega_sst",
+            "--set", "case.end_time_s=0.002", "--set", "output.interval_s=0.0001", "--set", "output.section_interval_s=0",
+        ],
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (header, rows) = series(&out);
+    assert!(rows.iter().flatten().all(|v| v.is_finite()), "a non-finite value in series.csv");
+    let (dp, q, q_in, vmax) =
+        (column(&header, "pressure_drop_pa"), column(&header, "flow_rate_lpm"), column(&header, "inlet_flow_rate_lpm"), column(&header, "max_velocity_m_s"));
+    let rig = dpisim::geometry::TestRigConfig::default();
+    let a_in = 2.0 * rig.inlet_width_mm * rig.inlet_height_mm * 1e-6;
+    let u_bernoulli = (2.0 * dp_pa / rho).sqrt();
+    let q_bound_lpm = a_in * u_bernoulli * 6e4;
+    for row in &rows[1..] {
+        assert!((row[dp] - dp_pa).abs() <= 1e-9 * dp_pa, "measured dp {} Pa, imposed {dp_pa}", row[dp]);
+        assert!(row[q].abs() < q_bound_lpm, "flow rate {} L/min beyond the Bernoulli bound {q_bound_lpm}", row[q]);
+        assert!((row[q_in] - row[q]).abs() <= 1e-6 * q_bound_lpm, "inflow {} vs outflow {} L/min", row[q_in], row[q]);
+        assert!(row[vmax] < 3.0 * u_bernoulli, "max speed {} m/s above 3 sqrt(2 dp / rho) = {}", row[vmax], 3.0 * u_bernoulli);
+    }
+    let s = summary(&out);
+    assert_eq!(s["status"], "completed", "{s}");
+    let last = rows.last().unwrap();
+    println!("8 kPa step, short rig, SST, 1 mm: Q {:.2} L/min at 2 ms (bound {q_bound_lpm:.1}), peak speed {:.1} m/s, {} steps",
+        last[q], s["peak_max_velocity_m_s"], s["fluid_steps"]);
 }

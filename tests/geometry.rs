@@ -158,11 +158,13 @@ fn voxel_fluid_volume_converges_to_analytic_at_second_order() {
 }
 
 /// Law: the apertures of the open domain-boundary faces of each inlet sum to the channel's
-/// cross-section w × h_i = 1.5 × 4 mm², and those of the outlet to the plenum's 24 × 24 mm².
-/// With h = 0.25 mm every edge of these rectangles lies on cell faces: exact to rounding
-/// (1e-9 relative). With h = 0.3 mm the edges cut faces; the line-cut aperture is exact for a
-/// straight edge, so only faces holding a rectangle corner can err, each by at most its area:
-/// tolerance 4 h². A wrong patch tag, a missing boundary face or a wrong line-cut formula fails.
+/// cross-section w × h_i (from the default `TestRigConfig`), and those of the outlet to the
+/// plenum's W × D. With h = 0.25 mm, where the rig's dimensions are multiples of h (checked
+/// here from the config), every edge of these rectangles lies on cell faces: exact to rounding
+/// (1e-9 relative). Otherwise (and at h = 0.3 mm) the edges cut faces; the line-cut aperture is
+/// exact for a straight edge, so only faces holding a rectangle corner can err, each by at most
+/// its area: tolerance 4 h². A wrong patch tag, a missing boundary face or a wrong line-cut
+/// formula fails.
 /// Also the interior y-faces across the tapered pipe at y ≈ 30 mm sum to the disc π r(y)²: each
 /// face cut by the circle is approximated by its tangent line, an O(κ h³) error per face, O(h²)
 /// in all (an overestimate, the disc being convex); measured +3.4e-4 at h = 0.25 mm and +5.3e-4
@@ -170,7 +172,13 @@ fn voxel_fluid_volume_converges_to_analytic_at_second_order() {
 #[test]
 fn inlet_and_outlet_apertures_sum_to_their_areas() {
     let dev = rig();
-    for (h, tol_rel, tol_abs) in [(0.25e-3, 1e-9, 0.0), (0.3e-3, 0.0, 4.0 * 0.3e-3 * 0.3e-3)] {
+    let c = dpisim::geometry::TestRigConfig::default();
+    // Edges of the patch rectangles relative to the box origin (mm): on 0.25 mm faces?
+    let edges_mm = [c.inlet_height_mm, c.inlet_width_mm, c.chamber_diameter_mm / 2.0, c.cup_depth_mm + c.margin_mm,
+        c.plenum_width_mm / 2.0, c.plenum_depth_mm / 2.0, c.margin_mm];
+    let on_quarter_mm = edges_mm.iter().all(|e| ((e / 0.25) - (e / 0.25).round()).abs() < 1e-9);
+    let fine = if on_quarter_mm { (0.25e-3, 1e-9, 0.0) } else { (0.25e-3, 0.0, 4.0 * 0.25e-3 * 0.25e-3) };
+    for (h, tol_rel, tol_abs) in [fine, (0.3e-3, 0.0, 4.0 * 0.3e-3 * 0.3e-3)] {
         let v = dev.voxelise(h).expect("voxelise");
         let report = v.report();
         eprintln!("{report}");
@@ -191,7 +199,9 @@ fn inlet_and_outlet_apertures_sum_to_their_areas() {
         let j = ((30e-3 - v.origin_m.y) / h).round() as usize;
         let y = v.origin_m.y + j as f64 * h;
         let sum: f64 = (0..nz).flat_map(|k| (0..nx).map(move |i| (i, k))).map(|(i, k)| v.aperture_y[i + nx * (j + (ny + 1) * k)]).sum::<f64>() * h * h;
-        let radius = 3.5e-3 + 0.5e-3 * (y - 6e-3) / 44e-3;
+        let (r1, r2) = (0.5e-3 * c.pipe_diameter_mm, 0.5e-3 * c.pipe_outlet_diameter_mm);
+        let (y0, y1) = (1e-3 * c.chamber_height_mm, 1e-3 * c.pipe_outlet_y_mm);
+        let radius = r1 + (r2 - r1) * (y - y0) / (y1 - y0);
         let disc = std::f64::consts::PI * radius * radius;
         eprintln!("h = {} mm: pipe section at y = {:.3} mm: aperture sum {:.5} mm^2, disc {:.5} mm^2", h * 1e3, y * 1e3, sum * 1e6, disc * 1e6);
         assert!((sum - disc).abs() <= PIPE_SECTION_TOL * disc, "pipe section {} mm^2 vs {} mm^2", sum * 1e6, disc * 1e6);

@@ -87,6 +87,15 @@ pub struct FluidConfig {
     /// 1e-3 (looser than `pressure_tolerance`: the projection errors of the pseudo-time path
     /// do not survive in the converged state; measured in VALIDATION.md).
     pub steady_pressure_tolerance: f64,
+    /// Steady mode, a second stop criterion: converged also when the measured pressure drop
+    /// stays within `steady_pressure_drop_tolerance` (relative spread (max - min) / |mean|) over
+    /// the last `steady_pressure_drop_window_s` of pseudo-time (sampled at each output row);
+    /// the reported steady drop is then the window's mean. For flows with a slowly wandering
+    /// vortex whose max-norm residual stalls above `steady_tolerance_per_s` while the drop has
+    /// settled. Default 0 (off: the residual criterion alone).
+    pub steady_pressure_drop_window_s: f64,
+    /// Relative spread of the pressure drop over the window that counts as steady. Default 0.01.
+    pub steady_pressure_drop_tolerance: f64,
 }
 
 impl Default for FluidConfig {
@@ -105,6 +114,8 @@ impl Default for FluidConfig {
             inlet_length_scale_mm: 0.1,
             steady_tolerance_per_s: 1.0,
             steady_pressure_tolerance: 1e-3,
+            steady_pressure_drop_window_s: 0.0,
+            steady_pressure_drop_tolerance: 0.01,
         }
     }
 }
@@ -121,6 +132,8 @@ impl FluidConfig {
         p.positive(at, "inlet_length_scale_mm", self.inlet_length_scale_mm);
         p.positive(at, "steady_tolerance_per_s", self.steady_tolerance_per_s);
         p.in_range(at, "steady_pressure_tolerance", self.steady_pressure_tolerance, 1e-14, 0.1);
+        p.non_negative(at, "steady_pressure_drop_window_s", self.steady_pressure_drop_window_s);
+        p.in_range(at, "steady_pressure_drop_tolerance", self.steady_pressure_drop_tolerance, 1e-9, 0.5);
     }
 }
 

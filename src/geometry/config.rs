@@ -10,7 +10,7 @@
 //! cell_size_mm = 0.25
 //!
 //! [geometry.rig]
-//! inlet_height_mm = 4.0        # calibrated so that dp(60 L/min) = 4.53 kPa
+//! inlet_height_mm = 6.0        # calibrated with inlet_width_mm: dp(60 L/min) = 4.53 kPa
 //! pipe_outlet_diameter_mm = 8.0
 //!
 //! [geometry.stl]               # used with source = "stl"
@@ -45,8 +45,8 @@ pub enum GeometrySource {
 pub struct GeometryConfig {
     /// Which device: `test_rig` (default) or `stl`.
     pub source: GeometrySource,
-    /// Edge of the cubic voxels of the fluid grid, mm. Default 0.25 mm (6 cells across a
-    /// 1.5 mm inlet).
+    /// Edge of the cubic voxels of the fluid grid, mm. Default 0.25 mm (12 cells across the
+    /// default 3 mm inlet).
     pub cell_size_mm: f64,
     /// Dimensions of the parametric test rig (used when `source = "test_rig"`).
     pub rig: TestRigConfig,
@@ -74,10 +74,18 @@ pub struct TestRigConfig {
     /// Dose-cup depth below the chamber floor, mm. Default 2 (cup volume 25.1 mm^3; 10 mg of
     /// lactose is about 11 mm^3 of bulk powder).
     pub cup_depth_mm: f64,
-    /// Width of each tangential inlet channel (along z), mm. Default 1.5 (the paper's value).
+    /// Width of each tangential inlet channel (along z), mm. Default 3: the device-resistance
+    /// calibration (issue 3; VALIDATION.md "Device resistance of the test rig"), found with
+    /// `inlet_height_mm` by steady runs of `cases/rig_steady_60lpm.toml` (flow-driven
+    /// 60 L/min, k-omega SST, 1 mm grid: 3 cells across the inlet) so that the pressure drop
+    /// is the paper's 4.53 kPa; 40 and 80 L/min were then run without retuning. The paper's
+    /// inlet is 1.5 mm wide, but on this rig 1.5 mm inlets spin the chamber's vortex up too
+    /// hard (0.75 mm grid: 11 kPa at 60 L/min with 1.5 × 4 mm, 7.7 kPa with 1.5 × 6 mm; 1 mm
+    /// grid: ~6 kPa with 2.5 × 6 mm). Must stay below the chamber radius minus the pipe radius.
     pub inlet_width_mm: f64,
-    /// Height of each inlet channel along y, from the chamber floor, mm. Default 4. To be
-    /// calibrated by the fluid solver so that dp(60 L/min) = 4.53 kPa.
+    /// Height of each inlet channel along y, from the chamber floor, mm. Default 6 (the chamber
+    /// height, its bound; calibrated with `inlet_width_mm`, see there: the height alone cannot
+    /// reach 4.53 kPa at the paper's 1.5 mm width).
     pub inlet_height_mm: f64,
     /// Length of each inlet channel from the chamber's tangent point (x = 0) to the inlet
     /// boundary (the domain's ±x faces), mm. Must exceed the chamber radius and half the
@@ -107,8 +115,9 @@ impl Default for TestRigConfig {
             chamber_height_mm: 6.0,
             cup_diameter_mm: 4.0,
             cup_depth_mm: 2.0,
-            inlet_width_mm: 1.5,
-            inlet_height_mm: 4.0,
+            // Calibrated (issue 3): dp(60 L/min) = 4.53 kPa on the 1 mm grid, see the field docs.
+            inlet_width_mm: 3.0,
+            inlet_height_mm: 6.0,
             inlet_length_mm: 14.0,
             pipe_diameter_mm: 7.0,
             pipe_outlet_diameter_mm: 8.0,

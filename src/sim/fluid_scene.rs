@@ -30,7 +30,11 @@
 //!   at `fluid.steady_pressure_tolerance`, stopped when the residual
 //!   `max|u^{n+1} - u^n| / (dt max|u|)` (1/s) falls below `fluid.steady_tolerance_per_s`;
 //!   `case.end_time_s` is the pseudo-time limit, and a run that has not converged by then fails,
-//!   naming the residual. `quasi_steady` is refused (not built yet).
+//!   naming the residual. With `fluid.steady_pressure_drop_window_s` > 0 a second criterion
+//!   also stops it: the measured pressure drop (sampled at each output row) has stayed within
+//!   the relative spread `fluid.steady_pressure_drop_tolerance` over the last window of
+//!   pseudo-time; the steady drop reported is then the window's mean (summary.json names the
+//!   criterion that stopped the run). `quasi_steady` is refused (not built yet).
 //!
 //! ## Diagnostics (one series.csv row per output interval; see `SERIES_COLUMNS`)
 //! Pressure drop as the paper measures it: the area-averaged pressure on the inlet patches minus
@@ -119,6 +123,15 @@ pub struct FluidScene {
     /// Steady mode: the held drive value (Pa or m^3/s).
     held_value: Option<f64>,
     steady_tolerance_per_s: f64,
+    /// Steady mode: the pressure-drop window criterion (0 = off) and its relative spread.
+    steady_dp_window_s: f64,
+    steady_dp_tolerance: f64,
+    /// (pseudo-time, pressure drop) of the output rows within the window.
+    dp_history: std::collections::VecDeque<(f64, f64)>,
+    /// Which criterion stopped a steady run: "residual" or "pressure_drop_window".
+    pub converged_by: Option<&'static str>,
+    /// Mean, min and max of the pressure drop over the window when that criterion stopped the run.
+    pub dp_window_stats_pa: Option<(f64, f64, f64)>,
     inlets: Vec<OpenPatch>,
     outlets: Vec<OpenPatch>,
     sound_speed_m_s: f64,
@@ -316,6 +329,11 @@ impl FluidScene {
             fidelity: cfg.fidelity,
             held_value,
             steady_tolerance_per_s: cfg.steady_tolerance_per_s,
+            steady_dp_window_s: cfg.steady_pressure_drop_window_s,
+            steady_dp_tolerance: cfg.steady_pressure_drop_tolerance,
+            dp_history: std::collections::VecDeque::new(),
+            converged_by: None,
+            dp_window_stats_pa: None,
             inlets,
             outlets,
             sound_speed_m_s: cfg.sound_speed_m_s,
@@ -433,6 +451,7 @@ impl FluidScene {
                     self.last_residual_per_s = self.solver.change_rate_per_s(&self.state, info.dt_s);
                     if self.last_residual_per_s < self.steady_tolerance_per_s {
                         self.converged_at_s = Some(self.state.time_s);
+                        self.converged_by = Some("residual");
                         return Ok(());
                     }
                 }
@@ -448,8 +467,18 @@ impl FluidScene {
     pub fn check_steady(&self) -> Result<(), SimError> {
         if self.is_steady() && !self.converged() {
             return Err(SimError::Fluid(format!(
-                "no steady state by pseudo-time {:.6e} s (case.end_time_s): residual {:.3e} /s above fluid.steady_tolerance_per_s = {}",
-                self.state.time_s, self.last_residual_per_s, self.steady_tolerance_per_s
+                "no steady state by pseudo-time {:.6e} s (case.end_time_s): residual {:.3e} /s above fluid.steady_tolerance_per_s = {}{}",
+                self.state.time_s,
+                self.last_residual_per_s,
+                self.steady_tolerance_per_s,
+                if self.steady_dp_window_s > 0.0 {
+                    format!(
+                        ", and the pressure drop not within {} (relative) over {} s (fluid.steady_pressure_drop_window_s)",
+                        self.steady_dp_tolerance, self.steady_dp_window_s
+                    )
+                } else {
+                    String::new()
+                }
             )));
         }
         Ok(())
@@ -534,7 +563,35 @@ impl FluidScene {
             );
         }
         self.last = o;
+        self.check_pressure_drop_window(s.time_s, dp);
         o
+    }
+
+    /// Steady mode, the window criterion: records `(t, dp)` and marks the run converged when the
+    /// rows of the last `steady_pressure_drop_window_s` (spanning the whole window) all lie within
+    /// the relative spread `steady_pressure_drop_tolerance` of their mean.
+    fn check_pressure_drop_window(&mut self, t: f64, dp: f64) {
+        let window = self.steady_dp_window_s;
+        if !self.is_steady() || self.converged() || !(window > 0.0) || !dp.is_finite() || self.steps == 0 {
+            return;
+        }
+        self.dp_history.push_back((t, dp));
+        // Keep the newest row at or before t - window (so the kept rows span the whole window).
+        while self.dp_history.len() >= 2 && self.dp_history[1].0 <= t - window * (1.0 - 1e-9) {
+            self.dp_history.pop_front();
+        }
+        let span = t - self.dp_history[0].0;
+        if span < window * (1.0 - 1e-9) {
+            return;
+        }
+        let n = self.dp_history.len() as f64;
+        let mean = self.dp_history.iter().map(|r| r.1).sum::<f64>() / n;
+        let (lo, hi) = self.dp_history.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), r| (lo.min(r.1), hi.max(r.1)));
+        if mean.abs() > 0.0 && (hi - lo) <= self.steady_dp_tolerance * mean.abs() {
+            self.converged_at_s = Some(t);
+            self.converged_by = Some("pressure_drop_window");
+            self.dp_window_stats_pa = Some((mean, lo, hi));
+        }
     }
 
     /// The series.csv columns the fluid adds (after the drive's; `pressure_drop_pa` and
@@ -649,8 +706,16 @@ impl FluidScene {
             s.set("steady_tolerance_per_s", self.steady_tolerance_per_s);
             s.set("steady_residual_per_s", num(self.last_residual_per_s));
             s.set("steady_pseudo_time_s", num(self.converged_at_s.unwrap_or(self.state.time_s)));
+            s.set("steady_pressure_drop_window_s", self.steady_dp_window_s);
+            s.set("steady_pressure_drop_tolerance", self.steady_dp_tolerance);
+            s.set("steady_converged_by", self.converged_by.map_or(serde_json::Value::Null, serde_json::Value::from));
+            if let Some((_, lo, hi)) = self.dp_window_stats_pa {
+                s.set("steady_pressure_drop_window_min_pa", num(lo));
+                s.set("steady_pressure_drop_window_max_pa", num(hi));
+            }
             if self.converged() {
-                s.set("steady_pressure_drop_pa", num(o.pressure_drop_pa));
+                let dp = self.dp_window_stats_pa.map_or(o.pressure_drop_pa, |w| w.0);
+                s.set("steady_pressure_drop_pa", num(dp));
                 s.set("steady_flow_rate_lpm", num(crate::profile::m3_s_to_lpm(o.flow_rate_m3_s)));
                 s.set("steady_max_velocity_m_s", num(o.max_velocity_m_s));
             }
