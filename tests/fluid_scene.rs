@@ -278,6 +278,26 @@ fn steady_mode_converges_to_the_transient_limit() {
         s["fluid_steps"], s["steady_pseudo_time_s"], summary(&transient)["fluid_steps"]);
     assert!(rel <= 1e-6, "steady {dp_steady} vs transient {dp_transient} Pa: {rel:e}");
 
+    // The window criterion: with the residual out of reach (1e-12 /s), the run stops once the
+    // pressure drop has stayed within 1e-5 (relative spread) over 4 ms, and reports the window's
+    // mean; the drop of this flow settles monotonically, so the mean lies within 1e-5 of the
+    // transient limit (fails if the criterion fired before the window was full or on a
+    // still-moving drop, or if the reported value were not the window's).
+    let (window, o) = run_short("steady_window", &with(&["--set", "fluid.fidelity=steady", "--set", "fluid.steady_tolerance_per_s=1e-12",
+        "--set", "fluid.steady_pressure_drop_window_s=0.004", "--set", "fluid.steady_pressure_drop_tolerance=1e-5",
+        "--set", "case.end_time_s=0.2"]));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let w = summary(&window);
+    assert_eq!(w["steady_converged_by"], "pressure_drop_window", "{w}");
+    let (lo, hi) = (w["steady_pressure_drop_window_min_pa"].as_f64().unwrap(), w["steady_pressure_drop_window_max_pa"].as_f64().unwrap());
+    let dp_window = w["steady_pressure_drop_pa"].as_f64().unwrap();
+    assert!(hi - lo <= 1e-5 * dp_window && (lo..=hi).contains(&dp_window), "window [{lo}, {hi}], mean {dp_window}");
+    assert!(w["steady_pseudo_time_s"].as_f64().unwrap() >= 0.004, "stopped before the window was full");
+    let rel_w = (dp_window / dp_transient - 1.0).abs();
+    println!("window criterion: dp {dp_window:.9} Pa at pseudo-time {} s ({} steps): {rel_w:.2e} from the transient limit",
+        w["steady_pseudo_time_s"], w["fluid_steps"]);
+    assert!(rel_w <= 1e-5, "window mean {dp_window} vs transient {dp_transient} Pa: {rel_w:e}");
+
     let (failed, o) = run_short("not_steady", &with(&["--set", "fluid.fidelity=steady", "--set", "case.end_time_s=0.001",
         "--set", "output.interval_s=0.0005"]));
     let err = String::from_utf8_lossy(&o.stderr);
