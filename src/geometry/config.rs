@@ -79,8 +79,9 @@ pub struct TestRigConfig {
     /// `inlet_height_mm` by steady runs of `cases/rig_steady_60lpm.toml` (flow-driven
     /// 60 L/min, k-omega SST, 1 mm grid: 3 cells across the inlet) so that the pressure drop
     /// is the paper's 4.53 kPa (measured 4.46 kPa, -1.5 %, on the quasi-steady plateau before a
-    /// growing mode sets in); 40 and 80 L/min were then run without retuning (-3.8 %, -0.9 %;
-    /// peak speed at 80 L/min 94 m/s against the paper's 95). The paper's
+    /// growing mode sets in, after which the 80 L/min run moves to a state ~40 % more resistive:
+    /// see VALIDATION.md before relying on it); 40 and 80 L/min were then run without retuning
+    /// (-3.8 %, -0.9 %; peak speed at 80 L/min 94 m/s against the paper's 95). The paper's
     /// inlet is 1.5 mm wide, but on this rig 1.5 mm inlets spin the chamber's vortex up too
     /// hard (0.75 mm grid: 11 kPa at 60 L/min with 1.5 × 4 mm, 7.7 kPa with 1.5 × 6 mm; 1 mm
     /// grid: ~6 kPa with 2.5 × 6 mm). Must stay below the chamber radius minus the pipe radius.
