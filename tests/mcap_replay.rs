@@ -442,7 +442,8 @@ fn a_late_subscriber_and_an_overflowing_stream_leave_the_recording_whole() {
     let rows = series["time_s"].len() as u64;
     let count = |key: &str| summary[key].as_u64().unwrap_or_else(|| panic!("no {key} in {summary}"));
     let (sent, dropped) = (count("stream_zenoh_frames_sent"), count("stream_zenoh_frames_dropped"));
-    assert_eq!(sent + dropped, rows, "every frame sent or counted as dropped");
+    // (+1: when a dropped frame held events, they go out in one more, events-only frame at the end.)
+    assert!((rows..=rows + 1).contains(&(sent + dropped)), "every frame sent or counted as dropped: {sent} + {dropped} vs {rows}");
     assert_eq!((count("stream_mcap_frames_sent"), count("stream_mcap_frames_dropped")), (rows, 0), "the recording takes every frame");
     let counts = message_counts(&dir.path().join("run.mcap"));
     for topic in SCALARS.iter().copied().chain(["/dpisim/status"]) {
