@@ -35,7 +35,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::common::{free_port, python, repo, wait_until_ready};
+use crate::common::{python, repo, wait_until_ready};
 
 fn dpisim() -> Command {
     Command::new(env!("CARGO_BIN_EXE_dpisim"))
@@ -259,12 +259,17 @@ struct Peer {
 
 impl Peer {
     fn listen(run: &str) -> Peer {
+        Peer::listen_with(run, &[])
+    }
+
+    fn listen_with(run: &str, extra: &[&str]) -> Peer {
         let port = std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).expect("a free loopback port").port();
         let dir = tempfile::tempdir().expect("temp dir");
         let (out, ready) = (dir.path().join("received.jsonl"), dir.path().join("ready"));
         let mut child = Command::new(python())
             .arg(repo("viz/zenoh_subscriber.py"))
             .args(["--listen", &format!("tcp/127.0.0.1:{port}"), "--run", run, "--until-finished", "--timeout", "60", "--quiet"])
+            .args(extra)
             .arg("--out")
             .arg(&out)
             .arg("--ready")
@@ -402,40 +407,21 @@ fn message_counts(mcap: &Path) -> BTreeMap<String, u64> {
 /// loses nothing: one message per frame on every scalar topic and on the status.
 #[test]
 fn a_late_subscriber_and_an_overflowing_stream_leave_the_recording_whole() {
-    let port = free_port();
+    // The peer is on the run's network from the start but subscribes to the run's keys only once
+    // the status of step 1000 has arrived: it attaches mid-run whatever the machine's load.
+    let peer = Peer::listen_with("lumped_60lpm_0.3s", &["--late-step", "1000"]);
     let dir = tempfile::tempdir().expect("temp dir");
-    let listen = format!("stream.zenoh.listen=[\"tcp/127.0.0.1:{port}\"]");
-    let mut run = dpisim()
+    let connect = format!("stream.zenoh.connect=[\"tcp/127.0.0.1:{}\"]", peer.port);
+    let o = dpisim()
         .arg("run")
         .arg(repo("cases/lumped_60lpm_0.3s.toml"))
         .arg("--out")
         .arg(dir.path())
-        .args(["--set", "output.mcap.enabled=true", "--set", "output.interval_s=1e-5", "--set", "stream.zenoh.enabled=true", "--set", &listen])
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
+        .args(["--set", "output.mcap.enabled=true", "--set", "output.interval_s=1e-5", "--set", "stream.zenoh.enabled=true", "--set", &connect])
+        .output()
         .expect("dpisim runs");
-    // The run publishes from its first step; the subscriber starts once the run's session listens.
-    let started = Instant::now();
-    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
-        assert!(run.try_wait().expect("wait").is_none(), "the run ended before its zenoh session listened");
-        assert!(started.elapsed() < Duration::from_secs(30), "the run's zenoh session did not listen on {port} within 30 s");
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    let sub_dir = tempfile::tempdir().expect("temp dir");
-    let out = sub_dir.path().join("received.jsonl");
-    let mut sub = Command::new(python())
-        .arg(repo("viz/zenoh_subscriber.py"))
-        .args(["--connect", &format!("tcp/127.0.0.1:{port}"), "--run", "lumped_60lpm_0.3s", "--until-finished", "--timeout", "60", "--quiet"])
-        .arg("--out")
-        .arg(&out)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("python3 runs");
-    let o = run.wait_with_output().expect("dpisim ran");
     assert!(o.status.success(), "dpisim run failed: {}", String::from_utf8_lossy(&o.stderr));
-    assert!(sub.wait().expect("the peer ran").success(), "the Python zenoh peer failed (eclipse-zenoh==1.10.2 installed?)");
+    let received = peer.received();
 
     let summary: Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).expect("summary.json")).expect("json");
     let series = crate::common::read_columns(&dir.path().join("series.csv"));
@@ -450,7 +436,6 @@ fn a_late_subscriber_and_an_overflowing_stream_leave_the_recording_whole() {
         assert_eq!(counts.get(topic).copied(), Some(rows), "{topic}: one message per frame in the file: {counts:?}");
     }
 
-    let received: Vec<Value> = std::fs::read_to_string(&out).expect("the peer wrote its samples").lines().map(|l| serde_json::from_str(l).expect("JSON")).collect();
     let pressure: Vec<&Value> = received.iter().filter(|s| s["key"] == "dpisim/lumped_60lpm_0.3s/pressure_drop").collect();
     assert!(!pressure.is_empty(), "the late subscriber got samples");
     let mut last_step = None;
@@ -461,7 +446,7 @@ fn a_late_subscriber_and_an_overflowing_stream_leave_the_recording_whole() {
         assert_eq!(s["value"].as_f64(), Some(series["pressure_drop_pa"][step as usize]), "step {step}: the row's value, bit for bit");
     }
     let first = pressure[0]["step"].as_u64().unwrap();
-    assert!(first > 0, "the subscriber attached after the run had published (first step received {first})");
+    assert!(first >= 1000, "the subscriber attached after step 1000 (first step received {first})");
     let events: Vec<&str> = received.iter().filter(|s| s["key"] == "dpisim/lumped_60lpm_0.3s/events").map(|s| s["value"]["event"].as_str().unwrap()).collect();
     assert_eq!(events.last(), Some(&"run_finished"), "events are never dropped: {events:?}");
     eprintln!("{rows} frames: zenoh sent {sent}, dropped {dropped}; the late subscriber got {} from step {first}", pressure.len());

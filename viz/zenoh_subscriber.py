@@ -156,6 +156,8 @@ def main() -> int:
     ap.add_argument("--count", type=int, default=0, help="exit after this many samples (0: no limit)")
     ap.add_argument("--raw", action="store_true", help="decode only events; record other payloads by size (throughput runs)")
     ap.add_argument("--quiet", action="store_true", help="print nothing per sample")
+    ap.add_argument("--late-step", type=int, default=0,
+                    help="subscribe to the run's keys only once a status of this step has arrived (a subscriber attaching mid-run)")
     args = ap.parse_args()
 
     conf = zenoh.Config()
@@ -191,10 +193,21 @@ def main() -> int:
             finished.set()
 
     with zenoh.open(conf) as session:
-        sub = session.declare_subscriber(prefix + "**", on_sample)
-        if args.ready:
-            open(args.ready, "w").close()
         deadline = time.monotonic() + args.timeout if args.timeout > 0 else None
+        waiter = None
+        if args.late_step > 0:
+            due = threading.Event()
+            waiter = session.declare_subscriber(prefix + "status", lambda s: frame_of(s.attachment)[0] >= args.late_step and due.set())
+            if args.ready:
+                open(args.ready, "w").close()
+            while not due.wait(0.05):
+                if deadline is not None and time.monotonic() > deadline:
+                    return 4
+        sub = session.declare_subscriber(prefix + "**", on_sample)
+        if waiter is not None:
+            waiter.undeclare()
+        elif args.ready:
+            open(args.ready, "w").close()
         try:
             while not ((args.until_finished or args.count) and finished.is_set()):
                 if deadline is not None and time.monotonic() > deadline:
