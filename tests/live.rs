@@ -24,7 +24,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::common::{free_port, python, read_columns, repo, wait_until_ready};
+use crate::common::{free_port, json_lines, python, read_columns, repo, wait_for_success, wait_until_ready};
 
 /// Sample spacing of the profile CSV, s.
 const H_S: f64 = 0.005;
@@ -77,19 +77,9 @@ impl Bench {
     }
 
     /// Waits for the bench to exit (after run_finished); its records.
-    fn records(mut self) -> Vec<Value> {
-        let started = Instant::now();
-        while self.child.try_wait().expect("wait").is_none() {
-            if started.elapsed() > Duration::from_secs(45) {
-                let _ = self.child.kill();
-                panic!("the Python bench did not finish within 45 s");
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let o = self.child.wait_with_output().expect("output");
-        assert!(o.status.success(), "the Python bench failed ({}): {}", o.status, String::from_utf8_lossy(&o.stderr));
-        let text = std::fs::read_to_string(&self.out).expect("the bench wrote its records");
-        text.lines().map(|l| serde_json::from_str(l).expect("one JSON object per line")).collect()
+    fn records(self) -> Vec<Value> {
+        wait_for_success(self.child, "the Python bench", Duration::from_secs(45));
+        json_lines(&self.out)
     }
 }
 

@@ -31,11 +31,11 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use serde_json::Value;
 
-use crate::common::{python, repo, wait_until_ready};
+use crate::common::{json_lines, python, read_columns, repo, wait_for_success, wait_until_ready};
 
 fn dpisim() -> Command {
     Command::new(env!("CARGO_BIN_EXE_dpisim"))
@@ -68,14 +68,7 @@ fn run(case: &str, sets: &[&str]) -> Run {
     let o = cmd.output().expect("dpisim runs");
     assert!(o.status.success(), "dpisim run failed: {}", String::from_utf8_lossy(&o.stderr));
     let summary = serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).expect("summary.json")).expect("json");
-    let mut reader = csv::Reader::from_path(dir.path().join("series.csv")).expect("series.csv");
-    let headers: Vec<String> = reader.headers().expect("header").iter().map(String::from).collect();
-    let mut series: BTreeMap<String, Vec<f64>> = headers.iter().map(|h| (h.clone(), Vec::new())).collect();
-    for row in reader.records() {
-        for (h, v) in headers.iter().zip(row.expect("row").iter()) {
-            series.get_mut(h).expect("column").push(v.parse().expect("a number"));
-        }
-    }
+    let series = read_columns(&dir.path().join("series.csv"));
     Run { dir, summary, series }
 }
 
@@ -282,21 +275,9 @@ impl Peer {
         Peer { child, port, out, _dir: dir }
     }
 
-    fn received(mut self) -> Vec<Value> {
-        let started = Instant::now();
-        let status = loop {
-            if let Some(status) = self.child.try_wait().expect("wait") {
-                break status;
-            }
-            if started.elapsed() > Duration::from_secs(90) {
-                let _ = self.child.kill();
-                panic!("the Python peer did not receive run_finished within 90 s");
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        };
-        assert!(status.success(), "the Python peer failed ({status})");
-        let text = std::fs::read_to_string(&self.out).expect("the peer wrote its samples");
-        text.lines().map(|l| serde_json::from_str(l).expect("one JSON object per line")).collect()
+    fn received(self) -> Vec<Value> {
+        wait_for_success(self.child, "the Python zenoh peer (waiting for run_finished)", Duration::from_secs(90));
+        json_lines(&self.out)
     }
 }
 
@@ -424,7 +405,7 @@ fn a_late_subscriber_and_an_overflowing_stream_leave_the_recording_whole() {
     let received = peer.received();
 
     let summary: Value = serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).expect("summary.json")).expect("json");
-    let series = crate::common::read_columns(&dir.path().join("series.csv"));
+    let series = read_columns(&dir.path().join("series.csv"));
     let rows = series["time_s"].len() as u64;
     let count = |key: &str| summary[key].as_u64().unwrap_or_else(|| panic!("no {key} in {summary}"));
     let (sent, dropped) = (count("stream_zenoh_frames_sent"), count("stream_zenoh_frames_dropped"));

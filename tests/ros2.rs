@@ -48,7 +48,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::common::{python, read_columns, wait_until_ready};
+use crate::common::{json_lines, python, read_columns, wait_for_success, wait_until_ready};
 
 
 fn peer_script() -> PathBuf {
@@ -102,22 +102,10 @@ impl Peer {
     }
 
     /// Waits (at most 90 s) for the peer to exit successfully; what it wrote, one JSON per line.
-    fn finish(mut self) -> Vec<Value> {
-        let started = Instant::now();
-        let status = loop {
-            if let Some(status) = self.child.try_wait().expect("wait") {
-                break status;
-            }
-            if started.elapsed() > Duration::from_secs(90) {
-                let _ = self.child.kill();
-                panic!("the Python DDS peer did not finish within 90 s");
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        };
-        let o = self.child.wait_with_output().expect("output");
-        assert!(status.success(), "the Python DDS peer failed ({status}): {}", String::from_utf8_lossy(&o.stderr));
-        let text = std::fs::read_to_string(&self.out).unwrap_or_default();
-        text.lines().map(|l| serde_json::from_str(l).expect("one JSON object per line")).collect()
+    fn finish(self) -> Vec<Value> {
+        wait_for_success(self.child, "the Python DDS peer", Duration::from_secs(90));
+        // A publishing peer writes no records.
+        if self.out.exists() { json_lines(&self.out) } else { Vec::new() }
     }
 }
 

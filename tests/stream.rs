@@ -34,7 +34,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::common::{free_port, python, wait_until_ready};
+use crate::common::{free_port, json_lines, python, read_columns, wait_for_success, wait_until_ready};
 
 
 fn subscriber_script() -> PathBuf {
@@ -75,22 +75,9 @@ impl Peer {
     }
 
     /// Waits for the peer to exit (it does after `run_finished`); the samples it received.
-    fn received(mut self) -> Vec<Value> {
-        let started = Instant::now();
-        let status = loop {
-            if let Some(status) = self.child.try_wait().expect("wait") {
-                break status;
-            }
-            if started.elapsed() > Duration::from_secs(90) {
-                let _ = self.child.kill();
-                panic!("the Python peer did not receive run_finished within 90 s");
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        };
-        let o = self.child.wait_with_output().expect("output");
-        assert!(status.success(), "the Python peer failed ({status}): {}", String::from_utf8_lossy(&o.stderr));
-        let text = std::fs::read_to_string(&self.out).expect("the peer wrote its samples");
-        text.lines().map(|l| serde_json::from_str(l).expect("one JSON object per line")).collect()
+    fn received(self) -> Vec<Value> {
+        wait_for_success(self.child, "the Python zenoh peer (waiting for run_finished)", Duration::from_secs(90));
+        json_lines(&self.out)
     }
 }
 
@@ -114,15 +101,7 @@ fn dpisim_run(sets: &[String]) -> Run {
     assert!(o.status.success(), "dpisim run failed: {}", String::from_utf8_lossy(&o.stderr));
     let summary: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).expect("summary.json")).expect("json");
-    let mut reader = csv::Reader::from_path(dir.path().join("series.csv")).expect("series.csv");
-    let headers: Vec<String> = reader.headers().expect("header").iter().map(String::from).collect();
-    let mut series: BTreeMap<String, Vec<f64>> = headers.iter().map(|h| (h.clone(), Vec::new())).collect();
-    for row in reader.records() {
-        let row = row.expect("row");
-        for (h, v) in headers.iter().zip(row.iter()) {
-            series.get_mut(h).expect("column").push(v.parse().expect("a number"));
-        }
-    }
+    let series = read_columns(&dir.path().join("series.csv"));
     Run { summary, series, wall }
 }
 

@@ -23,25 +23,9 @@ where
     }
 }
 
-/// Calls `f(index, &mut element)` for every element of `out`.
-pub(crate) fn for_each<F>(out: &mut [f64], f: F)
-where
-    F: Fn(usize, &mut f64) + Sync + Send,
-{
-    if out.len() < PAR_MIN_LEN {
-        out.iter_mut().enumerate().for_each(|(i, o)| f(i, o));
-    } else {
-        out.par_chunks_mut(TASK_LEN).enumerate().for_each(|(b, o)| {
-            for (i, x) in o.iter_mut().enumerate() {
-                f(b * TASK_LEN + i, x);
-            }
-        });
-    }
-}
-
-/// Calls `f(index, &mut element)` for every element of `out`, any element type (a struct of a
-/// cell's outputs); serial below `PAR_MIN_LEN` elements.
-pub(crate) fn for_each_item<T, F>(out: &mut [T], f: F)
+/// Calls `f(index, &mut element)` for every element of `out`, any element type (a field value,
+/// or a struct of a cell's outputs); serial below `PAR_MIN_LEN` elements.
+pub(crate) fn for_each<T, F>(out: &mut [T], f: F)
 where
     T: Send,
     F: Fn(usize, &mut T) + Sync + Send,

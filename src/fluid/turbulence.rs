@@ -51,7 +51,7 @@ use serde::{Deserialize, Serialize};
 
 use super::FluidError;
 use super::domain::FluidDomain;
-use super::par::{for_each, for_each_item};
+use super::par::for_each;
 use super::solver::FluidState;
 
 /// Model constants (Menter 2003) and the law-of-the-wall constants.
@@ -290,7 +290,7 @@ struct WallValues {
 impl KOmegaSst {
     /// Advances k and omega by `dt` (s) in the velocity field of `fluid`, with molecular
     /// kinematic viscosity `nu` (m^2/s), and updates the eddy viscosity. Each pass writes one
-    /// result per cell from read-only inputs (rayon over cells, `par::for_each_item`), so the
+    /// result per cell from read-only inputs (rayon over cells, `par::for_each`), so the
     /// result does not depend on the thread count.
     pub fn update(&mut self, fluid: &FluidState, turb: &mut TurbulenceState, dt: f64, nu: f64) -> Result<(), FluidError> {
         let n = self.n;
@@ -313,7 +313,7 @@ impl KOmegaSst {
         let (kf, wf) = (&turb.k_cell_m2_s2, &turb.omega_cell_per_s);
         {
             let (u_cell, is_fluid, wall_distance) = (&self.u_cell, &self.fluid, &self.wall_distance_m);
-            for_each_item(&mut self.derived, |ci, out| {
+            for_each(&mut self.derived, |ci, out| {
                 let c = grid.coords(ci);
                 if !is_fluid[ci] {
                     *out = Derived { nu_t: 0.0, ..*out };
@@ -373,7 +373,7 @@ impl KOmegaSst {
         // omega = sqrt(omega_vis^2 + omega_log^2) and the wall-function nu_t = y u_tau^2/|u| - nu
         {
             let (u_cell, wall_cell, wall_distance) = (&self.u_cell, &self.wall_cell, &self.wall_distance_m);
-            for_each_item(&mut self.wall_values, |ci, out| {
+            for_each(&mut self.wall_values, |ci, out| {
                 if !wall_cell[ci] {
                     return;
                 }
@@ -399,7 +399,7 @@ impl KOmegaSst {
         {
             let (is_fluid, open, f1, nu_t, strain2, cross, wall_cell, wall_values) =
                 (&self.fluid, &self.open, &self.f1, &self.nu_t, &self.strain2, &self.cross, &self.wall_cell, &self.wall_values);
-            for_each_item(&mut self.kw_new, |ci, out| {
+            for_each(&mut self.kw_new, |ci, out| {
                 let c = grid.coords(ci);
                 if !is_fluid[ci] {
                     *out = [kf[ci], wf[ci]];

@@ -429,12 +429,12 @@ pub(crate) fn open_zenoh_plain(_cfg: &crate::case::ZenohConfig, _run_name: &str)
 }
 
 #[cfg(feature = "rerun")]
-fn open_rerun(case: &Case, base_dir: &std::path::Path, out_dir: &std::path::Path) -> Result<Vec<Box<dyn Sink>>, SinkError> {
-    self::rerun::open(case, base_dir, out_dir)
+fn open_rerun(case: &Case, base_dir: &std::path::Path, out_dir: &std::path::Path, quantities: &[Quantity]) -> Result<Vec<Box<dyn Sink>>, SinkError> {
+    self::rerun::open(case, base_dir, out_dir, quantities)
 }
 
 #[cfg(not(feature = "rerun"))]
-fn open_rerun(_case: &Case, _base_dir: &std::path::Path, _out_dir: &std::path::Path) -> Result<Vec<Box<dyn Sink>>, SinkError> {
+fn open_rerun(_case: &Case, _base_dir: &std::path::Path, _out_dir: &std::path::Path, _quantities: &[Quantity]) -> Result<Vec<Box<dyn Sink>>, SinkError> {
     Err(SinkError::Unavailable { sink: "rerun", why: "dpisim was built without the `rerun` cargo feature" })
 }
 
@@ -480,7 +480,7 @@ impl SinkSet {
             set.add(open_ros2(&stream.ros2, &quantities)?, 1.0 / rate_hz)?;
         }
         if case.output.rerun.enabled {
-            for sink in open_rerun(case, base_dir, &out.path)? {
+            for sink in open_rerun(case, base_dir, &out.path, &quantities)? {
                 set.add(sink, case.output.rerun.particle_interval_s)?;
             }
         }

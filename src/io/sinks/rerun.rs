@@ -215,10 +215,10 @@ fn up_axis(gravity_m_s2: [f64; 3]) -> ViewCoordinates {
 }
 
 /// The rerun sinks of `[output.rerun]`: the recording `<out_dir>/run.rrd` and, with `connect`, the
-/// live stream to a viewer. Builds the device and its surface mesh (`base_dir`: the case file's
+/// live stream to a viewer; a plot per quantity of `quantities` (the run's [`Quantity::reported`]). Builds the device and its surface mesh (`base_dir`: the case file's
 /// folder), creates the file and checks that a viewer answers at `connect`; any failure is an
 /// error here, before the run computes anything.
-pub fn open(case: &Case, base_dir: &Path, out_dir: &Path) -> Result<Vec<Box<dyn Sink>>, SinkError> {
+pub fn open(case: &Case, base_dir: &Path, out_dir: &Path, quantities: &[Quantity]) -> Result<Vec<Box<dyn Sink>>, SinkError> {
     let cfg = &case.output.rerun;
     let device = crate::geometry::build(&case.geometry, base_dir)
         .map_err(|e| SinkError::Rerun { what: "building the device for its surface mesh".into(), why: e.to_string() })?;
@@ -234,7 +234,7 @@ pub fn open(case: &Case, base_dir: &Path, out_dir: &Path) -> Result<Vec<Box<dyn 
         RecordingStreamBuilder::new(APPLICATION_ID)
             .recording_id(id.clone())
             .recording_name(case.case.name.clone())
-            .with_blueprint(blueprint(&Quantity::reported(case), case.fluid.enabled && case.output.section_interval_s > 0.0))
+            .with_blueprint(blueprint(quantities, case.fluid.enabled && case.output.section_interval_s > 0.0))
     };
     let path = out_dir.join(RECORDING_FILE);
     let rec = builder().save(&path).map_err(rerr(format!("creating {}", path.display())))?;
