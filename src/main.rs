@@ -172,7 +172,13 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             let loaded = load(&case)?;
             // Beyond the schema: the device must build (an STL must be readable, closed and
             // consistently oriented) and so must the drive (a CSV must parse).
-            dpisim::geometry::build(&loaded.case.geometry, &loaded.base_dir)?;
+            let device = dpisim::geometry::build(&loaded.case.geometry, &loaded.base_dir)?;
+            // The probe points must lie in the device's fluid.
+            let mut problems = case::Problems::default();
+            loaded.case.output.validate_probes("output", &device, &mut problems);
+            if !problems.is_empty() {
+                return Err(case::CaseError::Invalid { path: loaded.path.clone(), problems }.into());
+            }
             dpisim::profile::build(&loaded.case.drive, &loaded.base_dir)?;
             print!("{}", case::print::resolved_toml(&loaded));
             let schedule = Schedule::for_case(&loaded.case);

@@ -11,6 +11,8 @@ mod fluid_scene;
 mod mcap_replay;
 mod geometry;
 mod output;
+// Fluid probes (probes.csv, probe_spectra.csv) and the VTK sections.
+mod probes;
 mod profile;
 mod rig_flow;
 // Real peers (a Python eclipse-zenoh subscriber); needs the `zenoh` feature (on by default).

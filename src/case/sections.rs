@@ -294,6 +294,12 @@ pub struct OutputConfig {
     pub interval_s: f64,
     /// Interval of the mid-plane section PNG/VTK snapshots, s; 0 disables them. Default 5e-3.
     pub section_interval_s: f64,
+    /// Fluid probe points `[[x, y, z], ...]`, mm (device coordinates, as `dpisim geometry
+    /// --png` shows them): the velocity after every fluid step in `probes.csv` (columns
+    /// `probe<i>_u_x_m_s`, ..., `probe<i>_speed_m_s`, `i` the index here) and its spectrum in
+    /// `probe_spectra.csv` (sim::fluid_probes). Each must lie in the domain box and in the fluid,
+    /// not in a wall. Default [] (no probes, neither file written).
+    pub probes_mm: Vec<[f64; 3]>,
     /// `[output.rerun]`: the rerun recording `run.rrd` (off by default).
     pub rerun: super::rerun::RerunConfig,
     pub mcap: McapConfig,
@@ -301,7 +307,14 @@ pub struct OutputConfig {
 
 impl Default for OutputConfig {
     fn default() -> Self {
-        Self { dir: String::new(), interval_s: 1e-3, section_interval_s: 5e-3, rerun: Default::default(), mcap: McapConfig::default() }
+        Self {
+            dir: String::new(),
+            interval_s: 1e-3,
+            section_interval_s: 5e-3,
+            probes_mm: Vec::new(),
+            rerun: Default::default(),
+            mcap: McapConfig::default(),
+        }
     }
 }
 
@@ -321,7 +334,37 @@ impl OutputConfig {
             p.push(join(at, "interval_s"), format!("a value <= case.end_time_s = {end_time_s}"), self.interval_s);
         }
         p.non_negative(at, "section_interval_s", self.section_interval_s);
+        for (i, probe) in self.probes_mm.iter().enumerate() {
+            if probe.iter().any(|v| !v.is_finite()) {
+                p.push(format!("{}[{i}]", join(at, "probes_mm")), "a point [x, y, z] of finite values (mm)", format!("{probe:?}"));
+            }
+        }
         self.rerun.validate(&join(at, "rerun"), p);
+    }
+
+    /// The probes against the device (`dpisim check` and the fluid scene's set-up): each point
+    /// inside the domain box and not in a wall, else a problem naming `output.probes_mm[i]`.
+    pub fn validate_probes(&self, at: &str, device: &crate::geometry::Device, p: &mut Problems) {
+        let b = &device.domain;
+        let mm = |v: f64| v * 1e3;
+        for (i, probe) in self.probes_mm.iter().enumerate() {
+            if probe.iter().any(|v| !v.is_finite()) {
+                continue; // reported by `validate`
+            }
+            let x = crate::Vec3::new(probe[0], probe[1], probe[2]) * 1e-3;
+            let key = format!("{}[{i}]", join(at, "probes_mm"));
+            let inside = (0..3).all(|d| x[d] >= b.min[d] && x[d] <= b.max[d]);
+            if !inside {
+                let expected = format!(
+                    "a point inside the domain box [{:.3}, {:.3}] x [{:.3}, {:.3}] x [{:.3}, {:.3}] mm",
+                    mm(b.min.x), mm(b.max.x), mm(b.min.y), mm(b.max.y), mm(b.min.z), mm(b.max.z)
+                );
+                p.push(key, expected, format!("{probe:?} (outside)"));
+            } else if device.body.wall_distance(&x) <= 0.0 {
+                let depth = -device.body.wall_distance(&x) * 1e3;
+                p.push(key, "a point in the fluid", format!("{probe:?}, in a wall ({depth:.3} mm deep)"));
+            }
+        }
     }
 }
 

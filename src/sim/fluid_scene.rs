@@ -47,6 +47,11 @@
 //! cell-centre speed (the SST wall function's own estimate; the same formula for laminar runs).
 //! k: the fluid-volume average over the device (0 when laminar).
 //!
+//! Probes (`output.probes_mm`, `sim::fluid_probes`): the velocity at each point after every
+//! fluid step into `probes.csv` (flushed with each series.csv row), its amplitude spectra into
+//! `probe_spectra.csv` at the end of the run (also a stopped or failed one), the dominant
+//! frequency of the speed per probe in summary.json. Sections: PNG and VTK (`sim::fluid_sections`).
+//!
 //! NaN policy: every fluid step checks its fields; the first non-finite value stops the run
 //! with the field, the cell (index and x, y, z in mm) and the time. No row holding it is written.
 
@@ -63,6 +68,7 @@ use crate::profile::{Drive, DriveMode};
 use crate::Vec3;
 
 use super::SimError;
+use super::fluid_probes::ProbeSet;
 
 /// C_mu^(1/4) of the k-omega relation omega = sqrt(k) / (C_mu^(1/4) L).
 const CMU_QUARTER: f64 = 0.547_722_557_505_166; // 0.09^0.25
@@ -144,6 +150,10 @@ pub struct FluidScene {
     section_interval_s: f64,
     next_section_s: f64,
     pub sections_written: Vec<PathBuf>,
+    /// The VTK files of the sections (not handed to the sinks, which take the PNGs).
+    pub sections_vtk_written: Vec<PathBuf>,
+    /// The probe points and their samples (`output.probes_mm`).
+    pub probes: ProbeSet,
     pub steps: u64,
     pub pressure_iterations: u64,
     pub first_dt_s: Option<f64>,
@@ -234,6 +244,11 @@ impl FluidScene {
         }
         let geo = |e: crate::geometry::GeometryError| SimError::Fluid(format!("geometry: {e}"));
         let device = crate::geometry::build(&case.geometry, base_dir).map_err(geo)?;
+        let mut problems = crate::case::Problems::default();
+        case.output.validate_probes("output", &device, &mut problems);
+        if !problems.is_empty() {
+            return Err(SimError::Fluid(problems.to_string()));
+        }
         let h = case.geometry.cell_size_mm * 1e-3;
         let voxels = device.voxelise(h).map_err(geo)?;
         let mut drive = crate::profile::build(&case.drive, base_dir)?;
@@ -343,6 +358,8 @@ impl FluidScene {
             section_interval_s: interval,
             next_section_s: interval,
             sections_written: Vec::new(),
+            sections_vtk_written: Vec::new(),
+            probes: ProbeSet::new(&case.output.probes_mm),
             steps: 0,
             pressure_iterations: 0,
             first_dt_s: None,
@@ -444,6 +461,7 @@ impl FluidScene {
                     self.solver.set_eddy_viscosity(t.model.eddy_viscosity()).map_err(|e| fluid_error(e, self.steps + 1))?;
                 }
                 self.steps += 1;
+                self.probes.record(self.solver.domain(), &self.state);
                 self.pressure_iterations += info.pressure_iterations as u64;
                 self.first_dt_s.get_or_insert(info.dt_s);
                 self.last_step = Some(info);
@@ -629,8 +647,8 @@ impl FluidScene {
         ]
     }
 
-    /// Writes the mid-plane sections when their interval has come (and, with sections enabled,
-    /// at the final row); returns the PNGs written now (none when not due).
+    /// Writes the mid-plane sections (PNG and VTK) when their interval has come (and, with
+    /// sections enabled, at the final row); returns the PNGs written now (none when not due).
     pub fn write_sections_if_due(&mut self, dir: &Path, final_row: bool) -> Result<Vec<PathBuf>, SimError> {
         if self.section_interval_s <= 0.0 {
             return Ok(Vec::new());
@@ -647,6 +665,8 @@ impl FluidScene {
         std::fs::create_dir_all(&folder).map_err(|e| SimError::Fluid(format!("{}: {e}", folder.display())))?;
         let written = super::fluid_sections::write(self, &folder).map_err(|e| SimError::Fluid(e.to_string()))?;
         self.sections_written.extend(written.iter().cloned());
+        let vtk = super::fluid_sections::write_vtk(self, &folder).map_err(|e| SimError::Fluid(e.to_string()))?;
+        self.sections_vtk_written.extend(vtk);
         Ok(written)
     }
 
@@ -701,6 +721,8 @@ impl FluidScene {
         s.set("mach_warning", self.mach_warning_at_s.is_some());
         s.set("mach_warning_time_s", self.mach_warning_at_s.map_or(serde_json::Value::Null, num));
         s.set("sections_written", self.sections_written.len() as u64);
+        s.set("sections_vtk_written", self.sections_vtk_written.len() as u64);
+        self.probes.fill_summary(s);
         if self.is_steady() {
             s.set("steady_converged", self.converged());
             s.set("steady_tolerance_per_s", self.steady_tolerance_per_s);

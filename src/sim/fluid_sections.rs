@@ -13,12 +13,23 @@
 //! a blue-white-red scale symmetric about 0 with the largest |value| in the three planes; speed
 //! and pressure a dark-blue-to-yellow scale over their range. Cells whose centre is in a wall
 //! are grey. Files: `sections/t<time in ms>ms_<field>.png`.
+//!
+//! The same planes as VTK beside them, one legacy ASCII file per plane and time,
+//! `sections/t<time in ms>ms_plane_<x|y|z>.vtk` (`DATASET STRUCTURED_POINTS`, readable by
+//! ParaView, VisIt and the `vtk` Python module): the plane is a slab one cell thick, its cells
+//! the grid's own, with `ORIGIN` (the slab's low corner) and `SPACING` (the cell size) in metres,
+//! so it lies where it does in the device. `CELL_DATA` (x fastest, then y, then z): the five
+//! fields as `speed_m_s`, `axial_m_s`, `tangential_m_s`, `radial_m_s`, `pressure_pa`, the vector
+//! `velocity_m_s` (the cell-centre velocity), and `fluid` (1 where the cell centre is in the
+//! fluid, 0 in a wall, where every other field is written as 0). Values are written with Rust's
+//! shortest round-trip formatting, so they read back bit for bit.
 
 use std::path::{Path, PathBuf};
 
 use plotters::style::RGBColor;
 
 use super::fluid_scene::FluidScene;
+use crate::Vec3;
 use crate::geometry::GeometryError;
 use crate::geometry::sections::{Section, render_sections};
 
@@ -77,36 +88,92 @@ impl Field {
     }
 }
 
+/// The cell index of each section plane: the cells holding the planes' x, y and z.
+fn plane_cells(scene: &FluidScene) -> [usize; 3] {
+    let d = scene.solver.domain();
+    let planes = scene.section_planes_m();
+    let idx_of = |axis: usize| (((planes[axis] - d.origin_m[axis]) / d.cell_size_m).floor().max(0.0) as usize).min(d.n_cells[axis] - 1);
+    [idx_of(0), idx_of(1), idx_of(2)]
+}
+
+/// The value of `field` in cell `c`; `None` where the cell centre is in a wall.
+fn value(scene: &FluidScene, field: Field, c: [usize; 3]) -> Option<f64> {
+    let d = scene.solver.domain();
+    let ci = d.cell_index(c[0], c[1], c[2]);
+    if !scene.is_fluid_cell(ci) {
+        return None;
+    }
+    if let Field::Pressure = field {
+        return Some(scene.state.p_cell_pa[ci]);
+    }
+    let u = scene.cell_velocity(c);
+    let x = d.cell_centre_m(c[0], c[1], c[2]);
+    let axis = scene.section_planes_m();
+    let (xr, zr) = (x.x - axis.x, x.z - axis.z);
+    let r = (xr * xr + zr * zr).sqrt();
+    Some(match field {
+        Field::Speed => u.norm(),
+        Field::Axial => u.y,
+        Field::Tangential => if r > 0.0 { (zr * u.x - xr * u.z) / r } else { 0.0 },
+        Field::Radial => if r > 0.0 { (xr * u.x + zr * u.z) / r } else { 0.0 },
+        Field::Pressure => unreachable!("handled above"),
+    })
+}
+
+/// Writes the three planes of the current state as legacy VTK into `folder` (module doc);
+/// returns their paths.
+pub(crate) fn write_vtk(scene: &FluidScene, folder: &Path) -> std::io::Result<Vec<PathBuf>> {
+    use std::fmt::Write as _;
+    let d = scene.solver.domain();
+    let h = d.cell_size_m;
+    let cut = plane_cells(scene);
+    let mut written = Vec::new();
+    for (axis, name) in ["x", "y", "z"].iter().enumerate() {
+        // The slab: every cell across the plane, the one cell `cut[axis]` along its normal.
+        let (mut lo, mut n) = ([0usize; 3], d.n_cells);
+        lo[axis] = cut[axis];
+        n[axis] = 1;
+        let cells: Vec<[usize; 3]> =
+            (0..n[2]).flat_map(move |k| (0..n[1]).flat_map(move |j| (0..n[0]).map(move |i| [lo[0] + i, lo[1] + j, lo[2] + k]))).collect();
+        let corner = d.origin_m + Vec3::new(lo[0] as f64, lo[1] as f64, lo[2] as f64) * h;
+        let mut text = String::new();
+        let _ = writeln!(text, "# vtk DataFile Version 3.0");
+        let _ = writeln!(text, "dpisim fluid section {name} = {:e} m, t = {:e} s", d.cell_centre_m(cut[0], cut[1], cut[2])[axis], scene.state.time_s);
+        let _ = writeln!(text, "ASCII\nDATASET STRUCTURED_POINTS");
+        let _ = writeln!(text, "DIMENSIONS {} {} {}", n[0] + 1, n[1] + 1, n[2] + 1);
+        let _ = writeln!(text, "ORIGIN {:e} {:e} {:e}", corner.x, corner.y, corner.z);
+        let _ = writeln!(text, "SPACING {h:e} {h:e} {h:e}");
+        let _ = writeln!(text, "CELL_DATA {}", cells.len());
+        for (field, unit) in Field::ALL.into_iter().zip(["m_s", "m_s", "m_s", "m_s", "pa"]) {
+            let _ = writeln!(text, "SCALARS {}_{unit} double 1\nLOOKUP_TABLE default", field.name());
+            for c in &cells {
+                let _ = writeln!(text, "{:e}", value(scene, field, *c).unwrap_or(0.0));
+            }
+        }
+        let _ = writeln!(text, "VECTORS velocity_m_s double");
+        for c in &cells {
+            let fluid = scene.is_fluid_cell(d.cell_index(c[0], c[1], c[2]));
+            let u = if fluid { scene.cell_velocity(*c) } else { Vec3::zeros() };
+            let _ = writeln!(text, "{:e} {:e} {:e}", u.x, u.y, u.z);
+        }
+        let _ = writeln!(text, "SCALARS fluid int 1\nLOOKUP_TABLE default");
+        for c in &cells {
+            let _ = writeln!(text, "{}", u8::from(scene.is_fluid_cell(d.cell_index(c[0], c[1], c[2]))));
+        }
+        let path = folder.join(format!("t{:09.4}ms_plane_{name}.vtk", scene.state.time_s * 1e3));
+        std::fs::write(&path, text).map_err(|e| std::io::Error::new(e.kind(), format!("{}: {e}", path.display())))?;
+        written.push(path);
+    }
+    Ok(written)
+}
+
 /// Writes the five field PNGs of the current state into `folder`; returns their paths.
 pub(crate) fn write(scene: &FluidScene, folder: &Path) -> Result<Vec<PathBuf>, GeometryError> {
     let d = scene.solver.domain();
     let [nx, ny, nz] = d.n_cells;
     let h = d.cell_size_m;
     let o = d.origin_m;
-    let planes = scene.section_planes_m();
-    let idx_of = |x: f64, axis: usize, n: usize| (((x - o[axis]) / h).floor().max(0.0) as usize).min(n - 1);
-    let (i0, j0, k0) = (idx_of(planes.x, 0, nx), idx_of(planes.y, 1, ny), idx_of(planes.z, 2, nz));
-    let (x_axis, z_axis) = (planes.x, planes.z);
-    let value = |field: Field, c: [usize; 3]| -> Option<f64> {
-        let ci = d.cell_index(c[0], c[1], c[2]);
-        if !scene.is_fluid_cell(ci) {
-            return None;
-        }
-        if let Field::Pressure = field {
-            return Some(scene.state.p_cell_pa[ci]);
-        }
-        let u = scene.cell_velocity(c);
-        let x = d.cell_centre_m(c[0], c[1], c[2]);
-        let (xr, zr) = (x.x - x_axis, x.z - z_axis);
-        let r = (xr * xr + zr * zr).sqrt();
-        Some(match field {
-            Field::Speed => u.norm(),
-            Field::Axial => u.y,
-            Field::Tangential => if r > 0.0 { (zr * u.x - xr * u.z) / r } else { 0.0 },
-            Field::Radial => if r > 0.0 { (xr * u.x + zr * u.z) / r } else { 0.0 },
-            Field::Pressure => unreachable!("handled above"),
-        })
-    };
+    let [i0, j0, k0] = plane_cells(scene);
     // The three planes as (horizontal count, vertical count, cell of (h, v)).
     let at_x = |a: usize, b: usize| [i0, a, b];
     let at_z = |a: usize, b: usize| [b, a, k0];
@@ -122,7 +189,7 @@ pub(crate) fn write(scene: &FluidScene, folder: &Path) -> Result<Vec<PathBuf>, G
                 let mut cells = Vec::with_capacity(n_h * n_v);
                 for b in 0..*n_v {
                     for a in 0..*n_h {
-                        cells.push((a, b, value(field, at(a, b))));
+                        cells.push((a, b, value(scene, field, at(a, b))));
                     }
                 }
                 cells

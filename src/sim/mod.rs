@@ -8,6 +8,7 @@
 pub mod dem_scene;
 pub mod dem_walls;
 pub mod fluid_scene;
+pub mod fluid_probes;
 pub(crate) mod fluid_sections;
 
 use std::fmt;
@@ -448,6 +449,11 @@ impl Simulation {
             self.publish_stop(&mut sinks, wall, reason);
             stepped = self.write_end_state(out);
         }
+        // The probes' last rows and spectra: also of a stopped or failed run.
+        if let Some(fluid) = self.fluid.as_mut() {
+            let probes = fluid.probes.finish(out).map_err(SimError::from);
+            stepped = stepped.and(probes);
+        }
         self.control.finish(self.status_snapshot());
         // Finished also on error: the workers flush and join, and what was sent stays sent.
         let stream_stats = sinks.finish();
@@ -549,6 +555,9 @@ impl Simulation {
             self.step(t_next - self.clock.time_s)?;
             let row = self.series_row();
             series.write_row(&row)?;
+            if let Some(fluid) = self.fluid.as_mut() {
+                fluid.probes.flush(out)?;
+            }
             // A steady fluid stops at convergence (its last row is the converged state).
             let last = k == n || self.fluid.as_ref().is_some_and(FluidScene::converged);
             let sections = match self.fluid.as_mut() {
