@@ -17,6 +17,8 @@
 //!   given in mm: mm -> m moves it by ~1e-16 m, which the trilinear weights see as round-off);
 //! - a probe outside the domain box or in a wall fails `dpisim check` and `dpisim run` with
 //!   the key `output.probes_mm[i]` named; without probes neither file is written;
+//! - a failed run (a steady run that does not converge) keeps its probe rows and writes their
+//!   spectra (exact counts);
 //! - the VTK section files parse (a small reader below for the legacy ASCII format), lie where
 //!   the grid lies (origin and spacing in metres), mark every wall cell with `fluid = 0`, and
 //!   hold the solver's final state: pressure and the velocity vector bit for bit (written in
@@ -294,4 +296,36 @@ fn check_vtk_sections(folder: &Path, fluid: &FluidScene) {
         assert!(walls > 0 && walls < m, "{name}: walls and fluid in the plane");
         assert!(max_err <= 1e-12 * scale, "{name}: {max_err} m/s");
     }
+}
+
+/// Contract: a run that fails keeps what its probes recorded. A steady run that cannot converge
+/// by its end time fails there (after its last row, `fluid_scene`'s `not_steady` case); through
+/// `dpisim run` it still leaves one probes.csv row per fluid step and the spectra of them, and
+/// summary.json (`failed`) still reports the probe. Fails if the probe files were written only
+/// on success.
+#[test]
+fn failed_run_keeps_the_probe_rows_and_writes_their_spectra() {
+    let dir = scratch("failed");
+    let case = short_case(&dir);
+    let out = dir.join("out");
+    let sets = [
+        "drive.mode=flow", "drive.profile.kind=constant", "drive.profile.quantity=flow_rate", "drive.profile.value_lpm=2.0",
+        "fluid.fidelity=steady", "case.end_time_s=0.0005", "output.section_interval_s=0", "output.probes_mm=[[0.5, 10.0, 0.5]]",
+    ];
+    let mut args = vec!["run", case.to_str().unwrap(), "--out", out.to_str().unwrap()];
+    for s in &sets {
+        args.extend(["--set", s]);
+    }
+    let o = dpisim(&args);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("no steady state"), "{err}");
+    let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["status"], "failed");
+    let steps = summary["fluid_steps"].as_u64().unwrap();
+    let (_, rows) = read_csv(&out.join("probes.csv"));
+    assert!(steps > 4 && rows.len() as u64 == steps, "{} rows, {steps} steps", rows.len());
+    let (_, spectra) = read_csv(&out.join("probe_spectra.csv"));
+    assert!(!spectra.is_empty(), "no spectrum of the {steps} samples");
+    assert!(summary["probes"][0]["dominant_frequency_hz"].as_f64().is_some_and(|f| f > 0.0), "{}", summary["probes"]);
+    println!("failed steady run: {steps} steps, {} probe rows, {} spectrum bins", rows.len(), spectra.len());
 }
