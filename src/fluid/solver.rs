@@ -36,8 +36,14 @@
 //! - *Eddy viscosity.* With a cell field `nu_t` (`set_eddy_viscosity`), each link of the
 //!   Laplacian carries `nu + nu_t` at the point it crosses (the cell centre along the component's
 //!   own axis, the mean of the four cells around the edge otherwise) and the wall term `nu_t` of
-//!   the face: `div((nu + nu_t) grad u)`. The transpose part `div(nu_t (grad u)^T)` is not included
-//!   yet; it vanishes for unidirectional flows (the tests: variable-viscosity and SST channels).
+//!   the face: `div((nu + nu_t) grad u)`, plus the transpose part `div(nu_t (grad u)^T)`, so the
+//!   Reynolds stress is `nu_t (grad u + grad u^T)`: `nu_t d_a u_a` at the two cell centres across
+//!   the face and `nu_t d_a u_d` on the same edges (same `nu_t`) as the Laplacian's links, left out
+//!   on an edge whose `d`-faces are not both unknowns (next to walls the wall term carries the
+//!   shear). It vanishes for uniform `nu_t` in a divergence-free field and for unidirectional
+//!   flows; without it a rotating core whose `nu_t` varies with radius feels a spurious torque
+//!   `-(d nu_t/dr) u_theta / r` (for a rigid rotation the full stress is zero, the Laplacian
+//!   form's is not: test `rigid_rotation_carries_no_eddy_stress`).
 //! - *Momentum sources* (`set_momentum_source`): `s_f - beta_f u_f` per face, for the particle
 //!   drag of the coupling (DESIGN.md §4: semi-implicit drag) or a porous resistance; `beta u` is
 //!   implicit with the wall shear (Crank-Nicolson in stage 2: stable for any `beta dt`, but for
@@ -724,6 +730,49 @@ impl FluidSolver {
             }
             s / m
         };
+        // The transpose part of the Reynolds stress, h^2 div(nu_t (grad u)^T) on face f:
+        // sum_d D_d(nu_t D_a u_d), nu_t d_a u_a at the two cell centres for d = a, nu_t d_a u_d on
+        // the two edges along d (the links of the Laplacian) otherwise. An edge whose d-faces are
+        // not both unknowns (a wall or a patch beside it) is left out, as are uniform axes.
+        let eddy_transpose = |f: usize, c: [usize; 3]| -> f64 {
+            if n[a] == 1 && per[a] {
+                return 0.0; // d_a of anything vanishes along a uniform axis
+            }
+            let mut t = 0.0;
+            let (lo, hi) = (comp.cell_lo[f], comp.cell_hi[f]);
+            if lo != NONE && hi != NONE {
+                let along = |off: isize| {
+                    let x = wrap_clamp(c[a] as isize + off, da[a], n[a], per[a]) as isize;
+                    ua[(f as isize + (x - c[a] as isize) * stride_a[a]) as usize]
+                };
+                t += nu_t[hi as usize] * (along(1) - ua[f]) - nu_t[lo as usize] * (ua[f] - along(-1));
+            }
+            let (Some(xl), Some(xh)) = (wrap(c[a] as isize - 1, n[a], n[a], per[a]), wrap(c[a] as isize, n[a], n[a], per[a])) else {
+                return t;
+            };
+            for dd in 0..3 {
+                if dd == a || (n[dd] == 1 && per[dd]) {
+                    continue;
+                }
+                let dg = dims_all[dd];
+                let base = |xa: usize| {
+                    let mut q = c;
+                    q[a] = xa;
+                    q[0] + dg[0] * (q[1] + dg[1] * q[2])
+                };
+                let sd = [1, dg[0], dg[0] * dg[1]][dd];
+                let (ud, cd) = (vel[dd], &self.comps[dd]);
+                let known = |g: usize| cd.active[g] || cd.mirror[g];
+                for (up, off) in [(false, 0), (true, sd)] {
+                    let (gl, gh) = (base(xl) + off, base(xh) + off);
+                    if known(gl) && known(gh) {
+                        let term = link_eddy(f, c, 2 * dd + up as usize) * (ud[gh] - ud[gl]);
+                        t += if up { term } else { -term };
+                    }
+                }
+            }
+            t
+        };
         for_rows(out, nx_f, |row, o| {
             let (j, k) = (row % ny_f, row / ny_f);
             for (i, oi) in o.iter_mut().enumerate() {
@@ -783,6 +832,7 @@ impl FluidSolver {
                             lap += (nu + link_eddy(f, c, dir)) * (ua[*nb as usize] - ua[f]);
                         }
                     }
+                    lap += eddy_transpose(f, c);
                 } else {
                     for nb in comp.lap_nbr[f] {
                         if nb != NONE {
@@ -1293,5 +1343,90 @@ impl LimiterFn for Koren {
         let s = dn.signum();
         let (up, dn) = (up.abs(), dn.abs());
         qc + 0.5 * s * (2.0 * up).min((dn + 2.0 * up) / 3.0).min(2.0 * dn)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The eddy part of the explicit terms: F with `nu_t` minus F with `nu_t = 0` (the advection
+    /// and molecular viscosity are the same in both).
+    fn eddy_force(solver: &mut FluidSolver, state: &FluidState, nu_t: &[f64], a: usize) -> Vec<f64> {
+        let params = FluidParams::default();
+        let mut with = vec![0.0; state.velocity(a).len()];
+        let mut without = with.clone();
+        solver.set_eddy_viscosity(nu_t).unwrap();
+        solver.explicit_terms(state, a, &params, &mut with);
+        solver.set_eddy_viscosity(&vec![0.0; nu_t.len()]).unwrap();
+        solver.explicit_terms(state, a, &params, &mut without);
+        with.iter().zip(&without).map(|(w, o)| w - o).collect()
+    }
+
+    /// Faces at least two cells from every side of the box: all their links are interior.
+    fn interior_faces(d: &FluidDomain, a: usize) -> Vec<(usize, [usize; 3])> {
+        let dims = d.face_dims(a);
+        let mut out = Vec::new();
+        for k in 2..dims[2] - 2 {
+            for j in 2..dims[1] - 2 {
+                for i in 2..dims[0] - 2 {
+                    out.push((i + dims[0] * (j + dims[1] * k), [i, j, k]));
+                }
+            }
+        }
+        out
+    }
+
+    /// Law: the Reynolds stress nu_t (grad u + grad u^T) of a rigid rotation is zero for any
+    /// nu_t field, so it exerts no force; and a simple shear u = gamma y under nu_t(y) feels
+    /// d(nu_t gamma)/dy. Tolerance 1e-9 of nu_t Omega / h (round-off of differences of O(1)
+    /// terms); the Laplacian form alone (without the transpose part) leaves 9.7 m/s2 against the
+    /// scale's 10 here (measured).
+    #[test]
+    fn rigid_rotation_carries_no_eddy_stress() {
+        let (n, h) = (12, 1e-3);
+        let d = FluidDomain::new_box([n, n, n], h, Vec3::zeros());
+        let mut solver = FluidSolver::new(&d).unwrap();
+        let mut state = FluidState::at_rest(&d);
+        let (omega, centre, nu0) = (100.0, 0.5 * n as f64 * h, 1e-4);
+        let nu_t: Vec<f64> = (0..d.n_cells_total())
+            .map(|ci| {
+                let (i, j, k) = (ci % n, (ci / n) % n, ci / (n * n));
+                let x = d.cell_centre_m(i, j, k);
+                let r2 = (x.x - centre).powi(2) + (x.y - centre).powi(2);
+                nu0 * (1.0 + 5.0 * r2 / (centre * centre) + 0.3 * (x.z / h).sin())
+            })
+            .collect();
+        for a in 0..2 {
+            let dims = d.face_dims(a);
+            let u = state.velocity_mut(a);
+            for (f, v) in u.iter_mut().enumerate() {
+                let c = [f % dims[0], (f / dims[0]) % dims[1], f / (dims[0] * dims[1])];
+                let x = d.face_centre_m(a, c);
+                *v = if a == 0 { -omega * (x.y - centre) } else { omega * (x.x - centre) };
+            }
+        }
+        let scale = nu0 * omega / h;
+        for a in 0..3 {
+            let force = eddy_force(&mut solver, &state, &nu_t, a);
+            let worst = interior_faces(&d, a).iter().map(|(f, _)| force[*f].abs()).fold(0.0, f64::max);
+            assert!(worst < 1e-9 * scale, "axis {a}: eddy force {worst:e} m/s2 on a rigid rotation (scale {scale:e})");
+        }
+        // Simple shear u = gamma y with nu_t linear in y: force d(nu_t)/dy gamma on u, 0 on v, w.
+        let gamma = 1e3;
+        let slope = nu0 / (n as f64 * h);
+        let nu_t: Vec<f64> = (0..d.n_cells_total()).map(|ci| nu0 + slope * d.cell_centre_m(0, (ci / n) % n, 0).y).collect();
+        let mut state = FluidState::at_rest(&d);
+        let dims = d.face_dims(0);
+        for (f, v) in state.velocity_mut(0).iter_mut().enumerate() {
+            *v = gamma * d.face_centre_m(0, [f % dims[0], (f / dims[0]) % dims[1], f / (dims[0] * dims[1])]).y;
+        }
+        for a in 0..3 {
+            let force = eddy_force(&mut solver, &state, &nu_t, a);
+            let want = if a == 0 { slope * gamma } else { 0.0 };
+            for (f, c) in interior_faces(&d, a) {
+                assert!((force[f] - want).abs() < 1e-9 * slope * gamma, "axis {a}, face {c:?}: {} against {want}", force[f]);
+            }
+        }
     }
 }

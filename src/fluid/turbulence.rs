@@ -38,9 +38,8 @@
 //! - nu_t is `y u_tau^2 / |u| - nu`, so that the solver's wall term `(nu + nu_t) u / y` carries the
 //!   wall shear `u_tau^2` of the law of the wall (the paper's `nutUSpaldingWallFunction`).
 //!
-//! Not yet: the transpose part of the Reynolds stress in the momentum equation (see `solver`), TVD
-//! advection of k and omega, box sides as walls (the
-//! wall distance is the SDF of the embedded walls only).
+//! Not yet: TVD advection of k and omega, box sides as walls (the wall distance is the SDF of the
+//! embedded walls only).
 //!
 //! Verification (`tests/fluid.rs`): homogeneous decay against the exact solution (k to 1.8e-5,
 //! omega to round-off), Spalding's inversion, channel friction against Dean (+2.2% at
