@@ -1,4 +1,5 @@
-//! The `dpisim` command line (DESIGN.md §6): check, run, geometry, profile, feed, replay.
+//! The `dpisim` command line (DESIGN.md §6): check, run, geometry, profile, feed, replay,
+//! fit-relaxation.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -77,6 +78,32 @@ enum Command {
     Feed(FeedArgs),
     /// Publish a finished run's MCAP recording (DIR/run.mcap) again on the live topics.
     Replay(ReplayArgs),
+    /// Fit the paper's eq. (1), Q(t) = Q_max [tanh(t/tau*) + e^(-t/tau*) sum a_i sin(w_i t)], to
+    /// a flow rate after a sudden constant pressure drop from rest (a run's series.csv); prints
+    /// JSON (an object, or an array for several files) and a summary line per file on stderr.
+    FitRelaxation(FitRelaxationArgs),
+}
+
+#[derive(Args)]
+struct FitRelaxationArgs {
+    /// Series CSV(s) with a time_s column (e.g. <out>/series.csv).
+    #[arg(required = true)]
+    series: Vec<PathBuf>,
+    /// The column to fit.
+    #[arg(long, default_value = "flow_rate_lpm")]
+    column: String,
+    /// Number of damped sines (0: tanh only).
+    #[arg(long, default_value_t = 1)]
+    sines: usize,
+    /// Time of the step, s: earlier rows are dropped, t is counted from here.
+    #[arg(long, default_value_t = 0.0)]
+    from_s: f64,
+    /// Last time fitted, s (default: the whole series).
+    #[arg(long)]
+    to_s: Option<f64>,
+    /// PNG of the samples with both fits (all files in one figure).
+    #[arg(long, value_name = "FILE")]
+    png: Option<PathBuf>,
 }
 
 /// `dpisim feed`: the profile is a case file (its [drive]), a profile CSV, or a patient preset
@@ -199,7 +226,62 @@ fn dispatch(command: Command) -> Result<ExitCode> {
         Command::Profile { case, png, rows } => profile(&load(&case)?, png.as_deref(), rows),
         Command::Feed(args) => feed(&args),
         Command::Replay(args) => replay(args),
+        Command::FitRelaxation(args) => fit_relaxation(&args),
     }
+}
+
+/// `dpisim fit-relaxation`: eq. (1) fitted to each series.
+fn fit_relaxation(args: &FitRelaxationArgs) -> Result<ExitCode> {
+    use dpisim::observe::relaxation;
+    let to_s = args.to_s.unwrap_or(f64::INFINITY);
+    let mut results = vec![];
+    for path in &args.series {
+        let (t, q) = relaxation::read_series(path, &args.column, args.from_s, to_s)?;
+        let fit = relaxation::fit(&t, &q, args.sines).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let e = &fit.eq1;
+        let sines: Vec<String> =
+            e.frequencies_hz.iter().zip(&e.amplitudes).map(|(f, a)| format!("{f:.0} Hz (a = {a:.3})")).collect();
+        eprintln!(
+            "{}: tau* = {:.3} ms, Q_max = {:.3} (eq. 1, {} sine(s){}{}; rms {:.2} % of Q_max); tanh only: tau* = {:.3} ms, Q_max = {:.3} (rms {:.2} %); {} samples, t {:.4}-{:.4} s",
+            path.display(),
+            e.tau_s * 1e3,
+            e.q_max,
+            e.omegas_rad_s.len(),
+            if sines.is_empty() { "" } else { ": " },
+            sines.join(", "),
+            100.0 * e.rms_residual_rel,
+            fit.tanh_only.tau_s * 1e3,
+            fit.tanh_only.q_max,
+            100.0 * fit.tanh_only.rms_residual_rel,
+            fit.samples,
+            args.from_s + fit.t_first_s,
+            args.from_s + fit.t_last_s,
+        );
+        let mut json = serde_json::to_value(&fit)?;
+        json["series"] = serde_json::json!(path.display().to_string());
+        json["column"] = serde_json::json!(args.column);
+        json["from_s"] = serde_json::json!(args.from_s);
+        json["to_s"] = serde_json::json!(args.to_s);
+        json["model"] = serde_json::json!("Q(t) = Q_max [tanh(t/tau) + exp(-t/tau) sum_i a_i sin(w_i t)], t from from_s (eq. 1 of Ponzini et al. 2021)");
+        results.push((path.clone(), t, q, fit, json));
+    }
+    if let Some(png) = &args.png {
+        let runs: Vec<_> = results
+            .iter()
+            .map(|(path, t, q, fit, _)| relaxation::PlotRun {
+                label: path.parent().and_then(|p| p.file_name()).unwrap_or(path.as_os_str()).to_string_lossy().into_owned(),
+                t,
+                q,
+                fit,
+            })
+            .collect();
+        relaxation::write_plot_png(&runs, &args.column, png)?;
+        eprintln!("plot: {}", png.display());
+    }
+    let jsons: Vec<_> = results.into_iter().map(|r| r.4).collect();
+    let out = if jsons.len() == 1 { jsons.into_iter().next().unwrap_or_default() } else { serde_json::Value::Array(jsons) };
+    println!("{}", serde_json::to_string_pretty(&out)?);
+    Ok(ExitCode::SUCCESS)
 }
 
 /// The drive `dpisim feed` publishes, with the run name and duration a case gives.

@@ -12,6 +12,8 @@ mod mcap_replay;
 mod geometry;
 mod output;
 mod profile;
+// The paper's eq. (1) relaxation fit and `dpisim fit-relaxation`.
+mod relaxation;
 mod rig_flow;
 // Real peers (a Python eclipse-zenoh subscriber); needs the `zenoh` feature (on by default).
 #[cfg(feature = "zenoh")]

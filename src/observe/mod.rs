@@ -29,6 +29,8 @@
 //! length ([`OutletMonitor::take_interval`]), so its integral over the series (rows times their
 //! intervals) is the emitted mass, to round-off.
 
+pub mod relaxation;
+
 use crate::Vec3;
 use crate::dem::{ParticleId, ParticleSet};
 use crate::geometry::{Device, PatchId, PatchKind};
