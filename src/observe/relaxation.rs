@@ -18,9 +18,15 @@
 //!    golden-section search in the bracket around the grid minimum;
 //! 2. each further sine in turn: `w` scanned on a grid from `pi / T` (half a period in the
 //!    window) to `pi / median dt` (the Nyquist rate of the median spacing) in steps of
-//!    `pi / (4 T)` (4x oversampled against the window's resolution `2 pi / T`) with the other
-//!    parameters held: the least-squares periodogram of the residual, exact for non-uniform
-//!    samples; the best `w` is refined by golden section in its grid bracket;
+//!    `pi / (4 T)` (4x oversampled against the window's resolution `2 pi / T`) with the other frequencies
+//!    held: the least-squares periodogram of the residual, exact for non-uniform
+//!    samples; at each `w` tau is tried on a coarse log grid (25 points over `[T/1000, 10 T]`,
+//!    and the current tau), since a sine that damps more slowly than the current tau allows is
+//!    invisible at that tau; the best `(w, tau)` is refined by golden section in `w`;
+//!    frequencies closer than the resolution `2 pi / T` to one already found are skipped (and
+//!    kept apart in step 3): unresolved pairs fit as a beat with huge opposite amplitudes;
+//!    step 3 also keeps each `w` in `[w_min / 2, w_max]` (a `w -> 0` sine is a `t e^(-t/tau)`
+//!    term with a diverging amplitude, not an oscillation);
 //! 3. after each added sine, coordinate descent on `ln tau` and every `w_i` (golden section in
 //!    a local bracket that moves while the minimum sits on its edge) until `S` changes by less
 //!    than 1e-13 relative.
@@ -215,25 +221,43 @@ impl<'a> Problem<'a> {
         let mut omegas = base.omegas.clone();
         omegas.push(0.0);
         let k = omegas.len() - 1;
-        let trial = |w: f64, ws: &mut Vec<f64>| {
+        let trial = |w: f64, tau: f64, ws: &mut Vec<f64>| {
             ws[k] = w;
-            self.ssr(base.tau, ws)
+            self.ssr(tau, ws)
         };
+        // The scan holds the other frequencies but not tau: a sine that damps more slowly than
+        // the tanh-only tau allows is missed at that tau (it is found with its own).
+        let (lo, hi) = ((self.span * 1e-3).ln(), (self.span * 10.0).ln());
+        let taus: Vec<f64> = (0..25).map(|i| (lo + (hi - lo) * f64::from(i) / 24.0).exp()).chain([base.tau]).collect();
         let mut ws = omegas.clone();
-        let (mut best_w, mut best_s) = (self.w_min, f64::INFINITY);
+        let (mut best_w, mut best_tau, mut best_s) = (self.w_min, base.tau, f64::INFINITY);
         let mut w = self.w_min;
         while w <= self.w_max {
-            let s = trial(w, &mut ws);
-            if s < best_s {
-                (best_w, best_s) = (w, s);
+            if !self.separated(w, &omegas[..k]) {
+                w += self.dw;
+                continue;
+            }
+            for &tau in &taus {
+                let s = trial(w, tau, &mut ws);
+                if s < best_s {
+                    (best_w, best_tau, best_s) = (w, tau, s);
+                }
             }
             w += self.dw;
         }
-        let w = golden(&|w| trial(w, &mut ws.clone()), (best_w - self.dw).max(0.5 * self.w_min), best_w + self.dw);
+        let w = golden(&|w| trial(w, best_tau, &mut ws.clone()), (best_w - self.dw).max(0.5 * self.w_min), best_w + self.dw);
         omegas[k] = w;
-        let mut state = Outer { tau: base.tau, ssr: self.ssr(base.tau, &omegas), omegas };
+        let mut state = Outer { tau: best_tau, ssr: self.ssr(best_tau, &omegas), omegas };
         self.descend(&mut state);
         Ok(state)
+    }
+
+    /// Whether `w` is at least the window's frequency resolution `2 pi / T` from each of
+    /// `others`: two sines closer than that are not resolved by the samples, and the least
+    /// squares then pairs them with huge opposite amplitudes (a beat standing in for a different
+    /// envelope), which is not eq. (1)'s meaning.
+    fn separated(&self, w: f64, others: &[f64]) -> bool {
+        others.iter().all(|o| (w - o).abs() >= 2.0 * std::f64::consts::PI / self.span)
     }
 
     /// Coordinate descent on ln tau and each w_i.
@@ -247,6 +271,10 @@ impl<'a> Problem<'a> {
                 let (tau, base) = (s.tau, s.omegas.clone());
                 let w = local_min(
                     &|w: f64| {
+                        let others: Vec<f64> = base.iter().enumerate().filter(|(j, _)| *j != i).map(|(_, w)| *w).collect();
+                        if !self.separated(w, &others) || w < 0.5 * self.w_min || w > self.w_max {
+                            return f64::INFINITY;
+                        }
                         let mut ws = base.clone();
                         ws[i] = w;
                         self.ssr(tau, &ws)
