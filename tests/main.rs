@@ -14,6 +14,8 @@ mod output;
 // Fluid probes (probes.csv, probe_spectra.csv) and the VTK sections.
 mod probes;
 mod profile;
+// The paper's eq. (1) relaxation fit and `dpisim fit-relaxation`.
+mod relaxation;
 mod rig_flow;
 // Real peers (a Python eclipse-zenoh subscriber); needs the `zenoh` feature (on by default).
 #[cfg(feature = "zenoh")]
