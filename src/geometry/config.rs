@@ -118,7 +118,8 @@ impl Default for TestRigConfig {
             chamber_height_mm: 6.0,
             cup_diameter_mm: 4.0,
             cup_depth_mm: 2.0,
-            // Calibrated (issue 3): dp(60 L/min) = 4.53 kPa on the 1 mm grid, see the field docs.
+            // Calibrated (issue 3) on the quasi-steady plateau: dp(60 L/min) = 4.53 kPa on the 1 mm grid
+            // (see the field docs); the settled state is ~45 % higher, to be recalibrated (VALIDATION.md).
             inlet_width_mm: 3.0,
             inlet_height_mm: 6.0,
             inlet_length_mm: 14.0,
