@@ -67,6 +67,16 @@ fn spectrum_recovers_frequency_and_amplitude_of_a_sine_at_non_uniform_steps() {
     assert!((a / amplitude - 1.0).abs() <= 0.01, "amplitude {a}, sine {amplitude}");
     assert!(s.amplitude[0] <= 1e-3 * amplitude, "the mean {offset} leaked into 0 Hz: {}", s.amplitude[0]);
 
+    // A start-up drift 20 times the sine's amplitude is removed with the trend: the peak stays on
+    // its bin at the same 1 % (with the mean alone removed, the ramp's leakage, about
+    // drift / (pi k) at bin k, would be the largest amplitude, at bin 1).
+    let t_end = times[times.len() - 1];
+    let drifting: Vec<f64> = sine(on_bin).iter().zip(&times).map(|(v, t)| v + 20.0 * amplitude * t / t_end).collect();
+    let s = amplitude_spectrum(&times, &drifting).expect("spectrum");
+    let (f, a) = s.dominant().expect("a peak");
+    println!("on bin with a drift: found {f:.1} Hz, amplitude {a:.5}");
+    assert!((f - on_bin).abs() <= 1e-9 * on_bin && (a / amplitude - 1.0).abs() <= 0.01, "peak {a} at {f} Hz with the drift");
+
     let between = 40.5 * df;
     let s = amplitude_spectrum(&times, &sine(between)).expect("spectrum");
     let (f, a) = s.dominant().expect("a peak");

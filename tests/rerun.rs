@@ -170,7 +170,13 @@ fn assert_recording_of_the_drop(rec: &Value, series: &BTreeMap<String, Vec<f64>>
     assert_eq!(u64_of(carriers, "rows"), particle_frames, "{sink}: one carriers row per particle frame sent");
     assert_eq!(strings(&entities["/device/carriers"]["timelines"]), ["sim_time", "step"]);
     let times: Vec<i64> = carriers["sim_time_ns"].as_array().unwrap().iter().map(|t| t.as_i64().unwrap()).collect();
-    assert!(times.windows(2).all(|w| w[1] - w[0] >= 2_000_000 - 1), "{sink}: carriers at least 2 ms apart: {times:?}");
+    if expect_all_frames {
+        assert!(times.windows(2).all(|w| w[1] - w[0] >= 2_000_000 - 1), "{sink}: carriers at least 2 ms apart: {times:?}");
+    } else {
+        // A lossy stream that dropped a slot's first frame sends the next one of that slot.
+        let slots: Vec<i64> = times.iter().map(|t| (t + 1) / 2_000_000).collect();
+        assert!(slots.windows(2).all(|w| w[1] > w[0]), "{sink}: at most one carriers row per 2 ms slot: {times:?}");
+    }
     assert!(carriers["points"].as_array().unwrap().iter().all(|n| n == 1), "one carrier in every row");
 
     // The device: a static mesh per patch, ViewCoordinates on `device`.

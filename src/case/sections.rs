@@ -53,6 +53,27 @@ pub enum Turbulence {
     KOmegaSst,
 }
 
+/// Steady mode: what the pressure-drop window criterion compares (`fluid.steady_pressure_drop_criterion`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SteadyDpCriterion {
+    /// The rows of the last window lie within the relative spread (max - min) / |mean|.
+    Spread,
+    /// Statistically steady: the means of the last two consecutive windows differ by at most the
+    /// relative tolerance (for a flow that settles into an oscillation).
+    WindowMeans,
+}
+
+impl SteadyDpCriterion {
+    /// The case-file spelling.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Spread => "spread",
+            Self::WindowMeans => "window_means",
+        }
+    }
+}
+
 /// `[fluid]`: air properties and solver choices (paper §2.2.1, Table 3).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -94,8 +115,11 @@ pub struct FluidConfig {
     /// vortex whose max-norm residual stalls above `steady_tolerance_per_s` while the drop has
     /// settled. Default 0 (off: the residual criterion alone).
     pub steady_pressure_drop_window_s: f64,
-    /// Relative spread of the pressure drop over the window that counts as steady. Default 0.01.
+    /// Relative spread of the pressure drop over the window (`spread`), or relative difference of
+    /// two consecutive window means (`window_means`), that counts as steady. Default 0.01.
     pub steady_pressure_drop_tolerance: f64,
+    /// `spread` | `window_means`: see [`SteadyDpCriterion`]. Default `spread`.
+    pub steady_pressure_drop_criterion: SteadyDpCriterion,
 }
 
 impl Default for FluidConfig {
@@ -116,6 +140,7 @@ impl Default for FluidConfig {
             steady_pressure_tolerance: 1e-3,
             steady_pressure_drop_window_s: 0.0,
             steady_pressure_drop_tolerance: 0.01,
+            steady_pressure_drop_criterion: SteadyDpCriterion::Spread,
         }
     }
 }

@@ -16,13 +16,15 @@
 //! ## The spectrum
 //! The fluid step is adaptive, so the samples are first resampled linearly onto a uniform grid
 //! `t_0 + n dt`, `dt` the median step, `n = 0 .. N - 1` with `N = floor((t_last - t_0) / dt) + 1`;
-//! then the mean is removed, the periodic Hann window `w_n = (1 - cos(2 pi n / N)) / 2` applied
-//! and the FFT taken (`rustfft`). Amplitude at `f_k = k / (N dt)`, `k = 0 .. N/2`:
-//! `A_k = 2 |X_k| / sum(w)` (`|X_k| / sum(w)` at `k = 0` and at `k = N/2`), i.e. the window's
-//! coherent gain `sum(w) / N = 1/2` is divided out, so a sine `A sin(2 pi f t)` with `f` on a
-//! bin gives a peak of exactly `A`; between two bins the Hann window reads up to 15 % low
-//! (scalloping, -1.42 dB) and the peak may fall on either neighbour. Linear resampling
-//! attenuates a component by about `(2 pi f dt)^2 / 12` (0.2 % at 40 samples a period).
+//! then the least-squares line is removed (the mean and a linear drift, such as the start-up
+//! of a run, which would otherwise fill the lowest bins), the periodic Hann window
+//! `w_n = (1 - cos(2 pi n / N)) / 2` applied and the FFT taken (`rustfft`). Amplitude at
+//! `f_k = k / (N dt)`, `k = 0 .. N/2`: `A_k = 2 |X_k| / sum(w)` (`|X_k| / sum(w)` at `k = 0`
+//! and at `k = N/2`), i.e. the window's coherent gain `sum(w) / N = 1/2` is divided out, so a
+//! sine `A sin(2 pi f t)` with `f` on a bin gives a peak of exactly `A`; between two bins the
+//! Hann window reads up to 15 % low (scalloping, -1.42 dB) and the peak may fall on either
+//! neighbour. Linear resampling attenuates a component by about `(2 pi f dt)^2 / 12` (0.2 % at
+//! 40 samples a period).
 //! The dominant frequency is the largest amplitude of the speed over `k >= 1`; its inverse is
 //! the shortest characteristic time (the paper's 0.6 ms, 5-20 kHz band, needs `dt` well below
 //! 25 us and a run much longer than 1 / f).
@@ -102,8 +104,8 @@ fn median_step(times_s: &[f64]) -> f64 {
 }
 
 /// The one-sided amplitude spectrum of `values` sampled at the strictly increasing `times_s`
-/// (module doc: linear resampling at the median step, mean removed, Hann window, coherent gain
-/// divided out). `None` with fewer than 4 samples or times that do not increase.
+/// (module doc: linear resampling at the median step, linear trend removed, Hann window,
+/// coherent gain divided out). `None` with fewer than 4 samples or times that do not increase.
 pub fn amplitude_spectrum(times_s: &[f64], values: &[f64]) -> Option<Spectrum> {
     let n_in = times_s.len().min(values.len());
     if n_in < 4 || times_s[..n_in].windows(2).any(|w| !(w[1] > w[0])) {
@@ -124,10 +126,14 @@ pub fn amplitude_spectrum(times_s: &[f64], values: &[f64]) -> Option<Spectrum> {
         let f = ((t - times_s[seg]) / (times_s[seg + 1] - times_s[seg])).clamp(0.0, 1.0);
         uniform.push(values[seg] + f * (values[seg + 1] - values[seg]));
     }
+    // The least-squares line a + b (i - centre) over the uniform samples.
+    let centre = 0.5 * (n - 1) as f64;
     let mean = uniform.iter().sum::<f64>() / n as f64;
+    let sxx: f64 = (0..n).map(|i| (i as f64 - centre).powi(2)).sum();
+    let slope = if sxx > 0.0 { uniform.iter().enumerate().map(|(i, v)| (i as f64 - centre) * v).sum::<f64>() / sxx } else { 0.0 };
     let window: Vec<f64> = (0..n).map(|i| 0.5 * (1.0 - (2.0 * std::f64::consts::PI * i as f64 / n as f64).cos())).collect();
     let window_sum: f64 = window.iter().sum();
-    let mut buffer: Vec<Complex<f64>> = uniform.iter().zip(&window).map(|(v, w)| Complex::new((v - mean) * w, 0.0)).collect();
+    let mut buffer: Vec<Complex<f64>> = uniform.iter().zip(&window).enumerate().map(|(i, (v, w))| Complex::new((v - mean - slope * (i as f64 - centre)) * w, 0.0)).collect();
     FftPlanner::<f64>::new().plan_fft_forward(n).process(&mut buffer);
     let bins = n / 2 + 1;
     let frequency_hz = (0..bins).map(|k| k as f64 / (n as f64 * dt)).collect();

@@ -33,8 +33,11 @@
 //!   naming the residual. With `fluid.steady_pressure_drop_window_s` > 0 a second criterion
 //!   also stops it: the measured pressure drop (sampled at each output row) has stayed within
 //!   the relative spread `fluid.steady_pressure_drop_tolerance` over the last window of
-//!   pseudo-time; the steady drop reported is then the window's mean (summary.json names the
-//!   criterion that stopped the run). `quasi_steady` is refused (not built yet).
+//!   pseudo-time, or, with `fluid.steady_pressure_drop_criterion = "window_means"` (a flow
+//!   that settles into an oscillation), the means of the last two consecutive windows differ by
+//!   at most that tolerance; the steady drop reported is then the last window's mean
+//!   (summary.json names the criterion that stopped the run, and the window's min and max).
+//!   `quasi_steady` is refused (not built yet).
 //!
 //! ## Diagnostics (one series.csv row per output interval; see `SERIES_COLUMNS`)
 //! Pressure drop as the paper measures it: the area-averaged pressure on the inlet patches minus
@@ -57,7 +60,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::case::{Case, Fidelity, Turbulence};
+use crate::case::{Case, Fidelity, SteadyDpCriterion, Turbulence};
 use crate::fluid::from_voxels::OpenBoundaries;
 use crate::fluid::{
     FluidDomain, FluidError, FluidParams, FluidSolver, FluidState, KOmegaSst, PatchBc, PoissonParams, Side, SstConstants,
@@ -129,10 +132,12 @@ pub struct FluidScene {
     /// Steady mode: the held drive value (Pa or m^3/s).
     held_value: Option<f64>,
     steady_tolerance_per_s: f64,
-    /// Steady mode: the pressure-drop window criterion (0 = off) and its relative spread.
+    /// Steady mode: the pressure-drop window criterion (0 = off), its tolerance and kind.
     steady_dp_window_s: f64,
     steady_dp_tolerance: f64,
-    /// (pseudo-time, pressure drop) of the output rows within the window.
+    steady_dp_criterion: SteadyDpCriterion,
+    /// (pseudo-time, pressure drop) of the output rows within the window (two windows for
+    /// `window_means`).
     dp_history: std::collections::VecDeque<(f64, f64)>,
     /// Which criterion stopped a steady run: "residual" or "pressure_drop_window".
     pub converged_by: Option<&'static str>,
@@ -346,6 +351,7 @@ impl FluidScene {
             steady_tolerance_per_s: cfg.steady_tolerance_per_s,
             steady_dp_window_s: cfg.steady_pressure_drop_window_s,
             steady_dp_tolerance: cfg.steady_pressure_drop_tolerance,
+            steady_dp_criterion: cfg.steady_pressure_drop_criterion,
             dp_history: std::collections::VecDeque::new(),
             converged_by: None,
             dp_window_stats_pa: None,
@@ -491,8 +497,8 @@ impl FluidScene {
                 self.steady_tolerance_per_s,
                 if self.steady_dp_window_s > 0.0 {
                     format!(
-                        ", and the pressure drop not within {} (relative) over {} s (fluid.steady_pressure_drop_window_s)",
-                        self.steady_dp_tolerance, self.steady_dp_window_s
+                        ", and the pressure drop not steady by fluid.steady_pressure_drop_criterion = {} to {} (relative) over {} s windows",
+                        self.steady_dp_criterion.name(), self.steady_dp_tolerance, self.steady_dp_window_s
                     )
                 } else {
                     String::new()
@@ -585,30 +591,26 @@ impl FluidScene {
         o
     }
 
-    /// Steady mode, the window criterion: records `(t, dp)` and marks the run converged when the
-    /// rows of the last `steady_pressure_drop_window_s` (spanning the whole window) all lie within
-    /// the relative spread `steady_pressure_drop_tolerance` of their mean.
+    /// Steady mode, the window criterion: records `(t, dp)` and marks the run converged when
+    /// [`pressure_drop_window_test`] passes on the kept rows.
     fn check_pressure_drop_window(&mut self, t: f64, dp: f64) {
         let window = self.steady_dp_window_s;
         if !self.is_steady() || self.converged() || !(window > 0.0) || !dp.is_finite() || self.steps == 0 {
             return;
         }
         self.dp_history.push_back((t, dp));
-        // Keep the newest row at or before t - window (so the kept rows span the whole window).
-        while self.dp_history.len() >= 2 && self.dp_history[1].0 <= t - window * (1.0 - 1e-9) {
+        let span = match self.steady_dp_criterion {
+            SteadyDpCriterion::Spread => window,
+            SteadyDpCriterion::WindowMeans => 2.0 * window,
+        };
+        // Keep the newest row at or before t - span (so the kept rows span it whole).
+        while self.dp_history.len() >= 2 && self.dp_history[1].0 <= t - span * (1.0 - 1e-9) {
             self.dp_history.pop_front();
         }
-        let span = t - self.dp_history[0].0;
-        if span < window * (1.0 - 1e-9) {
-            return;
-        }
-        let n = self.dp_history.len() as f64;
-        let mean = self.dp_history.iter().map(|r| r.1).sum::<f64>() / n;
-        let (lo, hi) = self.dp_history.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), r| (lo.min(r.1), hi.max(r.1)));
-        if mean.abs() > 0.0 && (hi - lo) <= self.steady_dp_tolerance * mean.abs() {
+        if let Some(stats) = pressure_drop_window_test(&self.dp_history, window, self.steady_dp_tolerance, self.steady_dp_criterion) {
             self.converged_at_s = Some(t);
             self.converged_by = Some("pressure_drop_window");
-            self.dp_window_stats_pa = Some((mean, lo, hi));
+            self.dp_window_stats_pa = Some(stats);
         }
     }
 
@@ -730,6 +732,7 @@ impl FluidScene {
             s.set("steady_pseudo_time_s", num(self.converged_at_s.unwrap_or(self.state.time_s)));
             s.set("steady_pressure_drop_window_s", self.steady_dp_window_s);
             s.set("steady_pressure_drop_tolerance", self.steady_dp_tolerance);
+            s.set("steady_pressure_drop_criterion", self.steady_dp_criterion.name());
             s.set("steady_converged_by", self.converged_by.map_or(serde_json::Value::Null, serde_json::Value::from));
             if let Some((_, lo, hi)) = self.dp_window_stats_pa {
                 s.set("steady_pressure_drop_window_min_pa", num(lo));
@@ -747,5 +750,80 @@ impl FluidScene {
     /// Cell-centre velocity of cell `c = (i, j, k)` (m/s).
     pub(crate) fn cell_velocity(&self, c: [usize; 3]) -> Vec3 {
         self.solver.cell_velocity_m_s(&self.state, c)
+    }
+}
+
+/// The steady test over pressure-drop rows `(t, dp)`, oldest first, sampled evenly in time and
+/// ending at the newest row's `t`. `Spread`: the rows of the last `window` (which the rows must
+/// span) lie within `tolerance * |mean|`. `WindowMeans`: the rows span two windows, and the
+/// means of the last window and of the one before it differ by at most `tolerance` times the
+/// last one's magnitude. Passes with the last window's (mean, min, max).
+pub fn pressure_drop_window_test(rows: &std::collections::VecDeque<(f64, f64)>, window: f64, tolerance: f64, criterion: SteadyDpCriterion) -> Option<(f64, f64, f64)> {
+    let (&(t0, _), &(t, _)) = (rows.front()?, rows.back()?);
+    let windows = match criterion {
+        SteadyDpCriterion::Spread => 1.0,
+        SteadyDpCriterion::WindowMeans => 2.0,
+    };
+    if t - t0 < windows * window * (1.0 - 1e-9) {
+        return None;
+    }
+    // Mean, min and max of the rows in (from, to], with a rounding margin on the window edges.
+    let eps = 1e-9 * window;
+    let stats = |from: f64, to: f64| {
+        let (mut n, mut sum, mut lo, mut hi) = (0.0, 0.0, f64::INFINITY, f64::NEG_INFINITY);
+        for &(_, dp) in rows.iter().filter(|r| r.0 > from + eps && r.0 <= to + eps) {
+            n += 1.0;
+            sum += dp;
+            lo = f64::min(lo, dp);
+            hi = f64::max(hi, dp);
+        }
+        (sum / n, lo, hi)
+    };
+    match criterion {
+        SteadyDpCriterion::Spread => {
+            let (mean, lo, hi) = stats(f64::NEG_INFINITY, t);
+            (mean.abs() > 0.0 && hi - lo <= tolerance * mean.abs()).then_some((mean, lo, hi))
+        }
+        SteadyDpCriterion::WindowMeans => {
+            // The last window (t - window, t] against the one before, (t - 2 window, t - window].
+            let last = stats(t - window, t);
+            let before = stats(t - 2.0 * window, t - window);
+            (last.0.abs() > 0.0 && (last.0 - before.0).abs() <= tolerance * last.0.abs()).then_some(last)
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::collections::VecDeque;
+
+    /// Rows every 0.2 ms over 12 ms of `dp(t)`.
+    fn rows(dp: impl Fn(f64) -> f64) -> VecDeque<(f64, f64)> {
+        (0..=60).map(|i| i as f64 * 2e-4).map(|t| (t, dp(t))).collect()
+    }
+
+    /// Law: a statistically steady signal (a mean plus a ±2 % oscillation of 1 ms period, whole
+    /// periods per 5 ms window) passes the window-means test to 1e-9 and its reported mean is
+    /// the signal's mean, while the spread test at 1 % refuses it; a drift of 3 % per window (the
+    /// rig's plateau, VALIDATION.md) fails the window-means test at 1 %; fewer rows than two
+    /// windows give no verdict. Tolerances: the sampled sine sums to zero over whole periods up to
+    /// rounding, so 1e-9 relative.
+    #[test]
+    fn window_means_pass_a_steady_oscillation_and_refuse_a_drift() {
+        let window = 5e-3;
+        let oscillating = rows(|t| 4530.0 * (1.0 + 0.02 * (2.0 * std::f64::consts::PI * t / 1e-3).sin()));
+        let (mean, lo, hi) = pressure_drop_window_test(&oscillating, window, 1e-9, SteadyDpCriterion::WindowMeans).expect("steady");
+        assert!((mean / 4530.0 - 1.0).abs() < 1e-9, "mean {mean}");
+        assert!(lo < 4530.0 * 0.985 && hi > 4530.0 * 1.015, "min {lo}, max {hi}");
+        assert_eq!(pressure_drop_window_test(&oscillating, window, 0.01, SteadyDpCriterion::Spread), None);
+
+        let drifting = rows(|t| 3000.0 * (1.0 + 0.03 * t / window));
+        assert_eq!(pressure_drop_window_test(&drifting, window, 0.01, SteadyDpCriterion::WindowMeans), None);
+        assert!(pressure_drop_window_test(&drifting, window, 0.05, SteadyDpCriterion::WindowMeans).is_some());
+
+        let short: VecDeque<_> = oscillating.iter().copied().take(45).collect();
+        assert_eq!(pressure_drop_window_test(&short, window, 0.5, SteadyDpCriterion::WindowMeans), None, "8.8 ms < two windows");
+        assert!(pressure_drop_window_test(&short, window, 0.05, SteadyDpCriterion::Spread).is_some(), "one window of ±2 % within 5 %");
     }
 }

@@ -487,8 +487,9 @@ impl SinkSet {
         Ok(set)
     }
 
-    /// Adds a sink with its own worker thread; particle frames at most every
-    /// `particle_interval_s` of simulated time.
+    /// Adds a sink with its own worker thread; particle frames at most one per slot
+    /// `[k, k + 1) * particle_interval_s` of simulated time. A lossy sink that dropped a slot's
+    /// first frame sends the next one that gets through in that slot.
     pub fn add(&mut self, sink: Box<dyn Sink>, particle_interval_s: f64) -> Result<(), SinkError> {
         let name = sink.name();
         let delivery = sink.delivery();

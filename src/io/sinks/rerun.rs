@@ -20,7 +20,7 @@
 //! | --- | --- | --- |
 //! | `device` | `ViewCoordinates` (up = against the carriers' gravity) | static |
 //! | `device/mesh/<patch>` | `Mesh3D`, metres, vertex normals; walls translucent grey, inlets green, outlets red | static |
-//! | `device/carriers` | `Points3D`: centres (m), true radii (m), colour by speed (below) | at most every `particle_interval_s` |
+//! | `device/carriers` | `Points3D`: centres (m), true radii (m), colour by speed (below) | at most one per `particle_interval_s` slot of `sim_time` |
 //! | `series/<quantity>` | `Scalars`, one per frame: `pressure_drop_pa` (Pa), `flow_rate_m3_s` (m^3/s), `inhaled_volume_m3` (m^3), and whatever [`Quantity`] the frame carries | every frame (`output.interval_s`) |
 //! | `fluid/sections/<field>` | `EncodedImage`: the section PNG of `speed`, `axial`, `tangential`, `radial`, `pressure` (three mid-planes each, as `sections/*.png`) | fluid scenes, every `output.section_interval_s` |
 //! | `events` | `TextLog`, level INFO, the event's JSON (`{"event": ..., "time_s": ...}`) | when it happens |
