@@ -394,7 +394,7 @@ fn geometry_config_validation_names_the_key() {
     let mut cfg = GeometryConfig::default();
     cfg.rig.inlet_width_mm = 0.4;
     cfg.rig.cup_diameter_mm = 15.0;
-    cfg.rig.inlet_height_mm = 7.0;
+    cfg.rig.inlet_height_mm = 9.0;
     cfg.rig.pipe_outlet_y_mm = f64::NAN;
     let mut p = Problems::default();
     cfg.validate("geometry", Path::new("."), &mut p);
@@ -519,19 +519,23 @@ proptest! {
 /// fluid fails. And the embedded wall area of the cells between two y-face planes (20 and 40 mm,
 /// rounded to faces), from the aperture balance `Voxels::embedded_area_vector_m2`, equals the
 /// frustum's lateral area: one smooth surface per cell, tangent-line apertures, O(h²);
-/// measured -0.027 % at h = 0.4 mm (464.52 vs 464.64 mm²); tolerance 0.2 %.
+/// measured -0.028 % at h = 0.4 mm (455.00 vs 455.13 mm² on the default rig); tolerance 0.2 %.
 #[test]
 fn wall_distance_and_normal_in_the_pipe_are_those_of_the_cone() {
     let v = rig().voxelise(0.4e-3).expect("voxelise");
     let h = v.cell_size_m;
-    let s = 0.5e-3 / 44e-3;
+    // The default rig's pipe: radius r0 at the chamber top y0, a straight taper of slope s.
+    let c = dpisim::geometry::TestRigConfig::default();
+    let (r0, y0) = (0.5e-3 * c.pipe_diameter_mm, 1e-3 * c.chamber_height_mm);
+    let s = 0.5e-3 * (c.pipe_outlet_diameter_mm - c.pipe_diameter_mm) / (1e-3 * c.pipe_outlet_y_mm - y0);
+    let radius = |y: f64| r0 + s * (y - y0);
     let (mut checked, mut normals) = (0, 0);
     for k in 0..v.dims[2] {
         for j in 0..v.dims[1] {
             for i in 0..v.dims[0] {
                 let p = v.origin_m + Vec3::new(i as f64 + 0.5, j as f64 + 0.5, k as f64 + 0.5) * h;
                 let rho = (p.x * p.x + p.z * p.z).sqrt();
-                let r = 3.5e-3 + s * (p.y - 6e-3);
+                let r = radius(p.y);
                 if !(20e-3..40e-3).contains(&p.y) || rho >= r || rho < 1e-4 {
                     continue;
                 }
@@ -553,7 +557,7 @@ fn wall_distance_and_normal_in_the_pipe_are_those_of_the_cone() {
     // the frustum's lateral area π (r_a + r_b) √(Δy² + Δr²).
     let oy = v.origin_m.y;
     let (j0, j1) = (((20e-3 - oy) / h).ceil() as usize, ((40e-3 - oy) / h).floor() as usize);
-    let (y0, y1) = (oy + j0 as f64 * h, oy + j1 as f64 * h);
+    let (ya, yb) = (oy + j0 as f64 * h, oy + j1 as f64 * h);
     let mut area = 0.0;
     for k in 0..v.dims[2] {
         for j in j0..j1 {
@@ -562,9 +566,9 @@ fn wall_distance_and_normal_in_the_pipe_are_those_of_the_cone() {
             }
         }
     }
-    let (ra, rb) = (3.5e-3 + s * (y0 - 6e-3), 3.5e-3 + s * (y1 - 6e-3));
-    let lateral = std::f64::consts::PI * (ra + rb) * ((y1 - y0).powi(2) + (rb - ra).powi(2)).sqrt();
-    eprintln!("pipe wall area between y = {:.1} and {:.1} mm from apertures: {:.4} mm^2, exact {:.4} mm^2", y0 * 1e3, y1 * 1e3, area * 1e6, lateral * 1e6);
+    let (ra, rb) = (radius(ya), radius(yb));
+    let lateral = std::f64::consts::PI * (ra + rb) * ((yb - ya).powi(2) + (rb - ra).powi(2)).sqrt();
+    eprintln!("pipe wall area between y = {:.1} and {:.1} mm from apertures: {:.4} mm^2, exact {:.4} mm^2", ya * 1e3, yb * 1e3, area * 1e6, lateral * 1e6);
     assert!((area / lateral - 1.0).abs() < 2e-3, "embedded area {} mm^2 vs {} mm^2", area * 1e6, lateral * 1e6);
 }
 

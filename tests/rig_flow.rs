@@ -71,6 +71,13 @@ fn short_rig() -> TestRigConfig {
         plenum_depth_mm: 12.0,
         plenum_length_mm: 4.0,
         inlet_length_mm: 8.0,
+        // Pinned to the former defaults (the geometry the laws below were measured on): with the
+        // chamber and inlets 8 mm high this 0.5 mm grid splits the inlets unevenly by 3e-5 from
+        // the first step (a voxelisation that is not exactly rotation-symmetric where faces lie
+        // on the surface; open, VALIDATION.md "calibration against the settled state").
+        chamber_height_mm: 6.0,
+        inlet_height_mm: 6.0,
+        pipe_outlet_diameter_mm: 8.0,
         ..Default::default()
     }
 }
