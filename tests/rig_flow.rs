@@ -73,8 +73,10 @@ fn short_rig() -> TestRigConfig {
         inlet_length_mm: 8.0,
         // Pinned to the former defaults (the geometry the laws below were measured on): with the
         // chamber and inlets 8 mm high this 0.5 mm grid splits the inlets unevenly by 3e-5 from
-        // the first step (a voxelisation that is not exactly rotation-symmetric where faces lie
-        // on the surface; open, VALIDATION.md "calibration against the settled state").
+        // the first step, because y-faces lying in the chamber ceiling's plane (y = 8 mm, a face
+        // plane) get an aperture of 0 or about 0.5 by rounding (the aperture rule is 0/0 on a face
+        // lying in a wall plane), differently on the two sides (open, VALIDATION.md "calibration
+        // against the settled state").
         chamber_height_mm: 6.0,
         inlet_height_mm: 6.0,
         pipe_outlet_diameter_mm: 8.0,
