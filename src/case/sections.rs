@@ -72,6 +72,14 @@ impl SteadyDpCriterion {
             Self::WindowMeans => "window_means",
         }
     }
+
+    /// How many consecutive windows of rows the criterion compares.
+    pub fn windows(self) -> f64 {
+        match self {
+            Self::Spread => 1.0,
+            Self::WindowMeans => 2.0,
+        }
+    }
 }
 
 /// `[fluid]`: air properties and solver choices (paper §2.2.1, Table 3).

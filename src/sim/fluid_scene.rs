@@ -599,10 +599,7 @@ impl FluidScene {
             return;
         }
         self.dp_history.push_back((t, dp));
-        let span = match self.steady_dp_criterion {
-            SteadyDpCriterion::Spread => window,
-            SteadyDpCriterion::WindowMeans => 2.0 * window,
-        };
+        let span = self.steady_dp_criterion.windows() * window;
         // Keep the newest row at or before t - span (so the kept rows span it whole).
         while self.dp_history.len() >= 2 && self.dp_history[1].0 <= t - span * (1.0 - 1e-9) {
             self.dp_history.pop_front();
@@ -760,11 +757,7 @@ impl FluidScene {
 /// last one's magnitude. Passes with the last window's (mean, min, max).
 pub fn pressure_drop_window_test(rows: &std::collections::VecDeque<(f64, f64)>, window: f64, tolerance: f64, criterion: SteadyDpCriterion) -> Option<(f64, f64, f64)> {
     let (&(t0, _), &(t, _)) = (rows.front()?, rows.back()?);
-    let windows = match criterion {
-        SteadyDpCriterion::Spread => 1.0,
-        SteadyDpCriterion::WindowMeans => 2.0,
-    };
-    if t - t0 < windows * window * (1.0 - 1e-9) {
+    if t - t0 < criterion.windows() * window * (1.0 - 1e-9) {
         return None;
     }
     // Mean, min and max of the rows in (from, to], with a rounding margin on the window edges.
