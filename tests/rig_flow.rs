@@ -71,15 +71,6 @@ fn short_rig() -> TestRigConfig {
         plenum_depth_mm: 12.0,
         plenum_length_mm: 4.0,
         inlet_length_mm: 8.0,
-        // Pinned to the former defaults (the geometry the laws below were measured on): with the
-        // chamber and inlets 8 mm high this 0.5 mm grid splits the inlets unevenly by 3e-5 from
-        // the first step, because y-faces lying in the chamber ceiling's plane (y = 8 mm, a face
-        // plane) get an aperture of 0 or about 0.5 by rounding (the aperture rule is 0/0 on a face
-        // lying in a wall plane), differently on the two sides (open, VALIDATION.md "calibration
-        // against the settled state").
-        chamber_height_mm: 6.0,
-        inlet_height_mm: 6.0,
-        pipe_outlet_diameter_mm: 8.0,
         ..Default::default()
     }
 }
@@ -239,21 +230,22 @@ fn change_since(history: &[(f64, f64)], t0: f64) -> f64 {
 
 /// Laws, for laminar flow through the shortened rig (`short_rig`, 0.5 mm cells, 3 across an
 /// inlet, 43k cells) started from rest under dp = 2 Pa (inlet Reynolds number ~ 100), over the
-/// first 20 ms, in which the flow rate rises to ~1.7 L/min (measured: 1.153 L/min at 10 ms,
-/// 1.710 at 20 ms, 163 steps, 11 s; a 30 ms run peaked at 1.72 at 21 ms and fell to 1.42 at
-/// 30 ms as the swirl in the chamber spun up: the laminar steady state is tens of ms away,
-/// beyond CI time):
+/// first 20 ms, in which the flow rate rises to ~3 L/min (measured with the chamber and inlets
+/// 8 mm high: 2.42 L/min at 10 ms, 3.03 at 20 ms, 104 steps, 12 s; with the former 6 mm 1.71 at
+/// 20 ms, and a 30 ms run peaked at 1.72 at 21 ms and fell to 1.42 at 30 ms as the swirl in the
+/// chamber spun up: the laminar steady state is tens of ms away, beyond CI time):
 /// - mass conservation: the air is incompressible, so what enters through the two inlets leaves
 ///   through the outlet at every step, `|Q_1 + Q_2 - Q_out| <= 1e-7 Q_out` (the projection
 ///   leaves a net cell outflow at the Poisson tolerance, 1e-10 relative; summed over the ~10^4
-///   open cells it can add up to ~1e-8 of the flux; measured 3.4e-11);
+///   open cells it can add up to ~1e-8 of the flux; measured 4.0e-11);
 /// - symmetry: the rig and its grid are invariant under the 180° rotation about the pipe axis,
 ///   which swaps inlet_1 and inlet_2, so the two inlets carry the same flow at every step,
 ///   `|Q_1 - Q_2| <= 1e-6 (Q_1 + Q_2)` (round-off, and the red-black sweep order, which is not
-///   rotation-invariant, at the Poisson tolerance; measured 7e-16);
+///   rotation-invariant, at the Poisson tolerance; measured 5.5e-16, 3e-5 before faces lying in
+///   a wall plane were closed in `geometry::voxel`);
 /// - stability: the run stays finite (the solver stops on any non-finite value), the flow rate
 ///   rises (Q at 20 ms above Q at 10 ms), and the largest face speed stays below
-///   3 sqrt(2 dp / rho) = 5.6 m/s (measured 3.65 m/s: the swirl's free vortex and the static-
+///   3 sqrt(2 dp / rho) = 5.6 m/s (measured 2.10 m/s: the swirl's free vortex and the static-
 ///   pressure inlets let the speed exceed sqrt(2 dp / rho), but a growing instability does not
 ///   stay below three times it).
 /// Fails if the face-patch tags land on the wrong faces (one inlet or none would carry the flow,

@@ -184,12 +184,17 @@ fn snap(f: f64) -> f64 {
 }
 
 const SNAP: f64 = 1e-9;
+const PARALLEL: f64 = 1e-6;
 
 /// Open fraction of the square face of edge `h` centred where `d = d_f`, in-plane gradient `t`.
+/// A face parallel to the wall (in-plane gradient below `PARALLEL`, the finite-difference
+/// gradient's rounding being far above 1e-12) is open only where it lies clearly in the fluid:
+/// one lying in a wall plane (`|d_f|` at rounding level) is the wall, closed, whatever the
+/// rounding (else the apertures of such faces are 0 or 0.5 at random).
 pub fn square_open_fraction(t: [f64; 2], d_f: f64, h: f64) -> f64 {
     let s = t[0].abs() + t[1].abs();
-    if s < 1e-12 {
-        return if d_f < 0.0 { 1.0 } else { 0.0 };
+    if s < PARALLEL {
+        return if d_f < -SNAP * h { 1.0 } else { 0.0 };
     }
     snap(unit_square_area([t[0].abs() / s, t[1].abs() / s], 0.5 - d_f / (h * s)))
 }
