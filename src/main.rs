@@ -365,7 +365,7 @@ fn feed(args: &FeedArgs) -> Result<ExitCode> {
         speed: args.speed,
         rate_hz: args.rate_hz,
         duration_s,
-        session: dpisim::case::ZenohConfig { enabled: true, listen: args.listen.clone(), connect: args.connect.clone(), multicast_scouting: false },
+        session: dpisim::case::ZenohConfig { enabled: true, listen: args.listen.clone(), connect: args.connect.clone(), ..Default::default() },
         wait_for_subscriber: std::time::Duration::from_secs_f64(args.wait_s),
     };
     eprintln!("dpisim feed: {} as {} on {key}, {duration_s} s at {} Hz, speed {}", drive.description(), quantity.name(), args.rate_hz, args.speed);

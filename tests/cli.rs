@@ -117,6 +117,8 @@ fn override_is_validated_like_the_file() {
     assert_refused(&ok, "restitution_unknown");
     let bad = dpisim(&["check", case.to_str().unwrap(), "--set", "fluid.density_kg_m3=-1"]);
     assert_refused(&bad, "fluid.density_kg_m3");
+    let linger = dpisim(&["check", case.to_str().unwrap(), "--set", "stream.zenoh.close_linger_s=-1"]);
+    assert_refused(&linger, "stream.zenoh.close_linger_s");
     let good = dpisim(&["check", case.to_str().unwrap(), "--set", "carriers.particle_wall.restitution=0.3"]);
     let (out, err) = text(&good);
     assert!(good.status.success(), "{err}");

@@ -527,7 +527,7 @@ fn zenoh_sink_frame_rate_with_1000_particles() {
         assert!(peer.try_wait().expect("wait").is_none(), "the Python subscriber exited early");
         std::thread::sleep(Duration::from_millis(20));
     }
-    let cfg = ZenohConfig { enabled: true, listen: vec![], connect: vec![format!("tcp/127.0.0.1:{port}")], multicast_scouting: false };
+    let cfg = ZenohConfig { enabled: true, listen: vec![], connect: vec![format!("tcp/127.0.0.1:{port}")], ..Default::default() };
     let mut sink = ZenohSink::open(&cfg, "bench").expect("zenoh session");
     let n = 1000usize;
     let states = Arc::new(ParticleStates {

@@ -233,7 +233,7 @@ fn zenoh_peer_decodes_the_particle_point_cloud() {
         enabled: true,
         listen: vec![],
         connect: vec![format!("tcp/127.0.0.1:{port}")],
-        multicast_scouting: false,
+        ..Default::default()
     };
     let sink = ZenohSink::open(&cfg, run).expect("zenoh session");
     let mut set = SinkSet::default();

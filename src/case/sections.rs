@@ -413,11 +413,30 @@ pub struct ZenohConfig {
     pub connect: Vec<String>,
     /// Multicast scouting. Default false (never leaves the machine unasked).
     pub multicast_scouting: bool,
+    /// Kernel send buffer of each TCP link (SO_SNDBUF), bytes; 0: the system's (autotuned to
+    /// megabytes). Default 65536. It bounds how far a slow subscriber falls behind: beyond it the
+    /// samples sent with congestion control `Drop` are dropped at the source instead of queued
+    /// (measured on loopback, 2 cores at load 8, a Python subscriber of a 1e-5 s output
+    /// interval: 0.2 s behind with 65536, 1.4-1.9 s with the system's).
+    pub send_buffer_bytes: u32,
+    /// Before closing a session with peers connected, wait this long, s (its links still
+    /// reading). Default 0.5. Zenoh stops reading a link before it closes it; a peer's keep-alive
+    /// arriving then makes Linux reset the connection, which discards whatever the peer had not
+    /// yet read (the last events included). The wait lets a subscriber that is behind by less
+    /// than it read the tail first.
+    pub close_linger_s: f64,
 }
 
 impl Default for ZenohConfig {
     fn default() -> Self {
-        Self { enabled: false, listen: vec!["tcp/127.0.0.1:0".into()], connect: vec![], multicast_scouting: false }
+        Self {
+            enabled: false,
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            connect: vec![],
+            multicast_scouting: false,
+            send_buffer_bytes: 65536,
+            close_linger_s: 0.5,
+        }
     }
 }
 
@@ -483,5 +502,6 @@ impl StreamConfig {
             p.positive(at, "ros2.particle_rate_hz", rate);
         }
         p.non_negative(at, "ros2.wait_for_subscribers_s", self.ros2.wait_for_subscribers_s);
+        p.non_negative(at, "zenoh.close_linger_s", self.zenoh.close_linger_s);
     }
 }

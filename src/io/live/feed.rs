@@ -73,7 +73,7 @@ pub fn feed(drive: &Drive, opts: &FeedOptions) -> Result<FeedReport, LiveError> 
         publisher.put(super::zenoh::encode_sample(s)).wait().map_err(zerr(format!("put on {}", opts.key)))
     })?;
     drop(publisher);
-    session.close().wait().map_err(zerr("closing the session".into()))?;
+    crate::io::sinks::zenoh::close_session(&session, opts.session.close_linger_s).map_err(zerr("closing the session".into()))?;
     Ok(FeedReport { samples: n, wall_time_s, subscriber_matched: matched })
 }
 

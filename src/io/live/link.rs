@@ -54,6 +54,9 @@ pub struct RunLink {
     run_name: String,
     #[cfg(feature = "zenoh")]
     session: Option<::zenoh::Session>,
+    /// `stream.zenoh.close_linger_s`, for `close`.
+    #[cfg(feature = "zenoh")]
+    close_linger_s: f64,
     /// The DDS subscriber of a `source = "ros2"` live input (stopped by `close`).
     #[cfg(feature = "ros2")]
     ros2_input: Option<crate::io::sinks::ros2::InputSource>,
@@ -72,6 +75,8 @@ impl RunLink {
             run_name: String::new(),
             #[cfg(feature = "zenoh")]
             session: None,
+            #[cfg(feature = "zenoh")]
+            close_linger_s: 0.0,
             #[cfg(feature = "ros2")]
             ros2_input: None,
             ros2: None,
@@ -104,6 +109,7 @@ impl RunLink {
                 .wait()
                 .map_err(|e| LiveError::Zenoh { what: "opening the peer session".into(), why: e.to_string() })?;
             link.session = Some(session);
+            link.close_linger_s = case.stream.zenoh.close_linger_s;
             Ok(link)
         }
         #[cfg(not(feature = "zenoh"))]
@@ -175,8 +181,7 @@ impl RunLink {
         }
         #[cfg(feature = "zenoh")]
         if let Some(session) = self.session {
-            use ::zenoh::Wait;
-            let _ = session.close().wait();
+            let _ = crate::io::sinks::zenoh::close_session(&session, self.close_linger_s);
         }
     }
 }

@@ -24,7 +24,13 @@
 //!
 //! QoS: events are sent with congestion control `Block` (they must arrive; this blocks the sink's
 //! worker thread, never the solver); everything else with `Drop` (a slow link loses samples, the
-//! worker goes on).
+//! worker goes on). The kernel send buffer of each TCP link is `stream.zenoh.send_buffer_bytes`
+//! (so a slow subscriber is dropped to, not queued for, by megabytes), and a session with peers
+//! stays open `stream.zenoh.close_linger_s` before it closes ([`close_session`]): zenoh closes a
+//! link without reading it first, so a peer's keep-alive arriving then draws a TCP reset that
+//! discards all that peer had not read yet (measured: the tail of the stream and `run_finished`,
+//! in 2 of 4 runs of a slow Python subscriber at load 8, `TcpExtTCPAbortOnData` counting one
+//! reset per loss).
 
 use zenoh::Wait;
 use zenoh::pubsub::Publisher;
@@ -47,6 +53,8 @@ pub struct ZenohSink {
     /// Held for the publishers' lifetime; closed in `finish` when the sink opened it.
     session: zenoh::Session,
     owns_session: bool,
+    /// `stream.zenoh.close_linger_s` of the session the sink opened.
+    close_linger_s: f64,
     prefix: String,
     scalars: Vec<(Quantity, Publisher<'static>)>,
     particles: Publisher<'static>,
@@ -75,10 +83,20 @@ pub fn session_config(cfg: &ZenohConfig) -> Result<zenoh::Config, SinkError> {
         ("scouting/multicast/enabled", json(&cfg.multicast_scouting)),
         ("scouting/gossip/enabled", json(&false)),
     ];
-    for (key, value) in settings {
+    let send_buffer = (cfg.send_buffer_bytes > 0).then(|| ("transport/link/tcp/so_sndbuf", json(&cfg.send_buffer_bytes)));
+    for (key, value) in settings.into_iter().chain(send_buffer) {
         config.insert_json5(key, &value).map_err(zerr(format!("config {key} = {value}")))?;
     }
     Ok(config)
+}
+
+/// Closes `session`, first waiting `linger_s` if it has peers (`stream.zenoh.close_linger_s`:
+/// a subscriber still reading the tail of the stream gets it before the links close).
+pub fn close_session(session: &zenoh::Session, linger_s: f64) -> Result<(), zenoh::Error> {
+    if linger_s > 0.0 && session.info().peers_zid().wait().next().is_some() {
+        std::thread::sleep(std::time::Duration::from_secs_f64(linger_s));
+    }
+    session.close().wait()
 }
 
 pub fn check_run_name(run_name: &str) -> Result<(), SinkError> {
@@ -101,7 +119,7 @@ impl ZenohSink {
     pub fn open(cfg: &ZenohConfig, run_name: &str) -> Result<Self, SinkError> {
         check_run_name(run_name)?;
         let session = zenoh::open(session_config(cfg)?).wait().map_err(zerr("opening the peer session"))?;
-        Ok(Self { owns_session: true, ..Self::on_session(session, run_name)? })
+        Ok(Self { owns_session: true, close_linger_s: cfg.close_linger_s, ..Self::on_session(session, run_name)? })
     }
 
     /// Declares the publishers on a session the run shares (`io::live::RunLink`); `finish`
@@ -120,7 +138,7 @@ impl ZenohSink {
         let particles = declare("state/particles", CongestionControl::Drop)?;
         let events = declare("events", CongestionControl::Block)?;
         let status = declare("status", CongestionControl::Drop)?;
-        Ok(Self { session, owns_session: false, prefix, scalars, particles, events, status, rmw: None })
+        Ok(Self { session, owns_session: false, close_linger_s: 0.0, prefix, scalars, particles, events, status, rmw: None })
     }
 
     /// Keeps the publishers of `quantities` only (the scalars the run reports,
@@ -184,6 +202,6 @@ impl Sink for ZenohSink {
         if !self.owns_session {
             return Ok(());
         }
-        self.session.close().wait().map_err(zerr("closing the session"))
+        close_session(&self.session, self.close_linger_s).map_err(zerr("closing the session"))
     }
 }
