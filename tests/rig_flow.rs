@@ -60,7 +60,7 @@ fn rig_patch_ids(v: &Voxels) -> (u16, u16, u16) {
     (id("inlet_1"), id("inlet_2"), id("outlet"))
 }
 
-/// A rig shortened to a few thousand fluid cells at 0.5 mm: 8 mm pipe, 12 x 12 x 4 mm plenum,
+/// A rig shortened to a few thousand fluid cells at 0.5 mm: a 6 mm pipe (y = 8 to 14 mm), 12 x 12 x 4 mm plenum,
 /// inlet channels 1 mm longer than the chamber radius. Its box is [-8, 8] x [-3, 18] x [-8, 8] mm,
 /// whole cells at 0.5 mm and centred on the pipe axis in x and z, so the grid keeps the rig's
 /// symmetry under the 180° rotation about the pipe axis.
@@ -228,24 +228,25 @@ fn change_since(history: &[(f64, f64)], t0: f64) -> f64 {
     (q_end - q0).abs() / q_end.abs()
 }
 
-/// Laws, for laminar flow through the shortened rig (`short_rig`, 0.5 mm cells, 3 across an
+/// Laws, for laminar flow through the shortened rig (`short_rig`, 0.5 mm cells, 6-7 across an
 /// inlet, 43k cells) started from rest under dp = 2 Pa (inlet Reynolds number ~ 100), over the
 /// first 20 ms, in which the flow rate rises to ~3 L/min (measured with the chamber and inlets
-/// 8 mm high: 2.42 L/min at 10 ms, 3.03 at 20 ms, 104 steps, 12 s; with the former 6 mm 1.71 at
+/// 8 mm high and 3.3 mm wide: 2.58 L/min at 10 ms, 3.16 at 20 ms, 109 steps; 3.03 at 20 ms with
+/// 3 mm wide inlets; with the former 6 mm heights 1.71 at
 /// 20 ms, and a 30 ms run peaked at 1.72 at 21 ms and fell to 1.42 at 30 ms as the swirl in the
 /// chamber spun up: the laminar steady state is tens of ms away, beyond CI time):
 /// - mass conservation: the air is incompressible, so what enters through the two inlets leaves
 ///   through the outlet at every step, `|Q_1 + Q_2 - Q_out| <= 1e-7 Q_out` (the projection
 ///   leaves a net cell outflow at the Poisson tolerance, 1e-10 relative; summed over the ~10^4
-///   open cells it can add up to ~1e-8 of the flux; measured 4.0e-11);
+///   open cells it can add up to ~1e-8 of the flux; measured 1.8e-11);
 /// - symmetry: the rig and its grid are invariant under the 180° rotation about the pipe axis,
 ///   which swaps inlet_1 and inlet_2, so the two inlets carry the same flow at every step,
 ///   `|Q_1 - Q_2| <= 1e-6 (Q_1 + Q_2)` (round-off, and the red-black sweep order, which is not
-///   rotation-invariant, at the Poisson tolerance; measured 5.5e-16, 3e-5 before faces lying in
+///   rotation-invariant, at the Poisson tolerance; measured 8.9e-16, 3e-5 before faces lying in
 ///   a wall plane were closed in `geometry::voxel`);
 /// - stability: the run stays finite (the solver stops on any non-finite value), the flow rate
 ///   rises (Q at 20 ms above Q at 10 ms), and the largest face speed stays below
-///   3 sqrt(2 dp / rho) = 5.6 m/s (measured 2.10 m/s: the swirl's free vortex and the static-
+///   3 sqrt(2 dp / rho) = 5.6 m/s (measured 2.20 m/s: the swirl's free vortex and the static-
 ///   pressure inlets let the speed exceed sqrt(2 dp / rho), but a growing instability does not
 ///   stay below three times it).
 /// Fails if the face-patch tags land on the wrong faces (one inlet or none would carry the flow,

@@ -10,8 +10,9 @@
 //! cell_size_mm = 0.25
 //!
 //! [geometry.rig]
-//! chamber_height_mm = 8.0      # chamber and inlet height, and the pipe's outlet diameter:
-//! inlet_height_mm = 8.0        #   the calibration, dp(60 L/min) = 4.53 kPa (1 mm grid)
+//! chamber_height_mm = 8.0      # chamber and inlet height, inlet width and the pipe's outlet
+//! inlet_height_mm = 8.0        #   diameter: the calibration, dp(60 L/min) = 4.53 kPa (1 mm grid)
+//! inlet_width_mm = 3.3
 //! pipe_outlet_diameter_mm = 7.75
 //!
 //! [geometry.stl]               # used with source = "stl"
@@ -76,12 +77,11 @@ pub struct TestRigConfig {
     /// Dose-cup depth below the chamber floor, mm. Default 2 (cup volume 25.1 mm^3; 10 mg of
     /// lactose is about 11 mm^3 of bulk powder).
     pub cup_depth_mm: f64,
-    /// Width of each tangential inlet channel (along z), mm. Default 3 (3 cells across on the 1 mm
-    /// grid of the rig cases). The paper's inlet is 1.5 mm wide, but on this rig 1.5 mm inlets spin
-    /// the chamber's vortex up too hard (0.75 mm grid: 11 kPa at 60 L/min with 1.5 × 4 mm,
-    /// 7.7 kPa with 1.5 × 6 mm; 1 mm grid: ~6 kPa with 2.5 × 6 mm); widths between 3 and 3.5 mm
-    /// are quantised to 3 on the 1 mm grid. Must stay below the chamber radius minus the pipe
-    /// radius.
+    /// Width of each tangential inlet channel (along z), mm. Default 3.3: part of the
+    /// device-resistance calibration (see `pipe_outlet_diameter_mm`). The paper's inlet is 1.5 mm
+    /// wide, but on this rig 1.5 mm inlets spin the chamber's vortex up too hard (0.75 mm grid:
+    /// 11 kPa at 60 L/min with 1.5 × 4 mm, 7.7 kPa with 1.5 × 6 mm; 1 mm grid: ~6 kPa with
+    /// 2.5 × 6 mm). Must stay below the chamber radius minus the pipe radius.
     pub inlet_width_mm: f64,
     /// Height of each inlet channel along y, from the chamber floor, mm. Default 8 (the chamber
     /// height, its bound; part of the calibration, see `pipe_outlet_diameter_mm`).
@@ -94,16 +94,17 @@ pub struct TestRigConfig {
     /// Default 7 (the paper's value).
     pub pipe_diameter_mm: f64,
     /// Pipe diameter at the outlet end, mm; the pipe is a straight taper. Default 7.75: with the
-    /// chamber and inlets 8 mm high and the inlets 3 mm wide, the device-resistance calibration
-    /// (issue 3 item 6; VALIDATION.md "Device resistance of the test rig: calibration against the
-    /// settled state"), found by steady runs of `cases/rig_steady_60lpm.toml` (flow-driven 60 L/min,
-    /// k-omega SST, 1 mm grid, the window-means criterion) so that the pressure drop of the state
-    /// the flow settles in is the paper's 4.53 kPa: measured 4.460 kPa (-1.6 %); 7.25 mm gives
-    /// 5.09 kPa. On the 1 mm grid these dimensions act in whole cells: the heights by cell rows
+    /// chamber and inlets 8 mm high and the inlets 3.3 mm wide, the device-resistance calibration
+    /// (issue 3 item 6; VALIDATION.md "Device resistance of the test rig: recalibration"), found by
+    /// steady runs of `cases/rig_steady_60lpm.toml` (flow-driven 60 L/min, k-omega SST, 1 mm grid,
+    /// the window-means criterion) so that the pressure drop of the state the flow settles in is
+    /// the paper's 4.53 kPa: measured 4.421 kPa (-2.4 %); 3 mm wide inlets give 4.96-5.01 kPa. On
+    /// the 1 mm grid these dimensions act in whole cells or nearly: the heights by cell rows
     /// (6 → 7 mm lowered dp by 21 %), the taper by where the pipe's next ring of axial faces
-    /// (r = 3.54 mm) opens (y = 12 mm for 7.75). 40 and 80 L/min were then run without retuning:
-    /// 1.957 kPa (-2.6 % against 2.01) and 7.989 kPa (+0.9 % against 7.92), peak speed 98 m/s at
-    /// 80 L/min against the paper's 95.
+    /// (r = 3.54 mm) opens (y = 12 mm for 7.75; 7.25 mm gave +14 % before the chamber ceiling's
+    /// faces were closed in `geometry::voxel`). 80 L/min, run without retuning: 7.918 kPa (0.0 %
+    /// against 7.92), peak speed 97.9 m/s against the paper's 95. 40 L/min: its run stops on the
+    /// plateau before the flow settles (VALIDATION.md).
     pub pipe_outlet_diameter_mm: f64,
     /// y of the pipe's outlet end (where it opens into the plenum), mm. Default 50.
     pub pipe_outlet_y_mm: f64,
@@ -124,9 +125,10 @@ impl Default for TestRigConfig {
             chamber_height_mm: 8.0,
             cup_diameter_mm: 4.0,
             cup_depth_mm: 2.0,
-            // Calibrated (issue 3): chamber and inlet heights with the pipe's outlet diameter, so that the
-            // settled steady dp(60 L/min) is 4.53 kPa on the 1 mm grid (see pipe_outlet_diameter_mm).
-            inlet_width_mm: 3.0,
+            // Calibrated (issue 3): chamber and inlet heights, inlet width and the pipe's outlet diameter,
+            // so that the settled steady dp(60 L/min) is 4.53 kPa on the 1 mm grid (see
+            // pipe_outlet_diameter_mm).
+            inlet_width_mm: 3.3,
             inlet_height_mm: 8.0,
             inlet_length_mm: 14.0,
             pipe_diameter_mm: 7.0,
