@@ -60,10 +60,10 @@ fn rig_patch_ids(v: &Voxels) -> (u16, u16, u16) {
     (id("inlet_1"), id("inlet_2"), id("outlet"))
 }
 
-/// A rig shortened to a few thousand fluid cells at 0.5 mm: a 6 mm pipe (y = 8 to 14 mm), 12 x 12 x 4 mm plenum,
-/// inlet channels 1 mm longer than the chamber radius. Its box is [-8, 8] x [-3, 18] x [-8, 8] mm,
-/// whole cells at 0.5 mm and centred on the pipe axis in x and z, so the grid keeps the rig's
-/// symmetry under the 180° rotation about the pipe axis.
+/// A rig shortened to a few thousand fluid cells at 0.5 mm: a 6 mm pipe (y = 8 to 14 mm),
+/// 12 x 12 x 4 mm plenum, inlet channels 1 mm longer than the chamber radius. Its box is
+/// [-8, 8] x [-3, 18] x [-8, 8] mm, whole cells at 0.5 mm and centred on the pipe axis in x and
+/// z, so the grid keeps the rig's symmetry under the 180° rotation about the pipe axis.
 fn short_rig() -> TestRigConfig {
     TestRigConfig {
         pipe_outlet_y_mm: 14.0,
@@ -232,9 +232,9 @@ fn change_since(history: &[(f64, f64)], t0: f64) -> f64 {
 /// inlet, 43k cells) started from rest under dp = 2 Pa (inlet Reynolds number ~ 100), over the
 /// first 20 ms, in which the flow rate rises to ~3 L/min (measured with the chamber and inlets
 /// 8 mm high and 3.3 mm wide: 2.58 L/min at 10 ms, 3.16 at 20 ms, 109 steps; 3.03 at 20 ms with
-/// 3 mm wide inlets; with the former 6 mm heights 1.71 at
-/// 20 ms, and a 30 ms run peaked at 1.72 at 21 ms and fell to 1.42 at 30 ms as the swirl in the
-/// chamber spun up: the laminar steady state is tens of ms away, beyond CI time):
+/// 3 mm wide inlets; with the former 6 mm heights 1.71 at 20 ms, and a 30 ms run peaked at 1.72
+/// at 21 ms and fell to 1.42 at 30 ms as the swirl in the chamber spun up: the laminar steady
+/// state is tens of ms away, beyond CI time):
 /// - mass conservation: the air is incompressible, so what enters through the two inlets leaves
 ///   through the outlet at every step, `|Q_1 + Q_2 - Q_out| <= 1e-7 Q_out` (the projection
 ///   leaves a net cell outflow at the Poisson tolerance, 1e-10 relative; summed over the ~10^4

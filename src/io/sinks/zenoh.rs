@@ -52,9 +52,9 @@ pub fn attachment(step: u64, time_s: f64) -> [u8; ATTACHMENT_LEN] {
 pub struct ZenohSink {
     /// Held for the publishers' lifetime; closed in `finish` when the sink opened it.
     session: zenoh::Session,
-    owns_session: bool,
-    /// `stream.zenoh.close_linger_s` of the session the sink opened.
-    close_linger_s: f64,
+    /// Some(`stream.zenoh.close_linger_s`) when the sink opened the session (and so closes it);
+    /// None on a session the run shares.
+    close_linger_s: Option<f64>,
     prefix: String,
     scalars: Vec<(Quantity, Publisher<'static>)>,
     particles: Publisher<'static>,
@@ -119,7 +119,7 @@ impl ZenohSink {
     pub fn open(cfg: &ZenohConfig, run_name: &str) -> Result<Self, SinkError> {
         check_run_name(run_name)?;
         let session = zenoh::open(session_config(cfg)?).wait().map_err(zerr("opening the peer session"))?;
-        Ok(Self { owns_session: true, close_linger_s: cfg.close_linger_s, ..Self::on_session(session, run_name)? })
+        Ok(Self { close_linger_s: Some(cfg.close_linger_s), ..Self::on_session(session, run_name)? })
     }
 
     /// Declares the publishers on a session the run shares (`io::live::RunLink`); `finish`
@@ -138,7 +138,7 @@ impl ZenohSink {
         let particles = declare("state/particles", CongestionControl::Drop)?;
         let events = declare("events", CongestionControl::Block)?;
         let status = declare("status", CongestionControl::Drop)?;
-        Ok(Self { session, owns_session: false, close_linger_s: 0.0, prefix, scalars, particles, events, status, rmw: None })
+        Ok(Self { session, close_linger_s: None, prefix, scalars, particles, events, status, rmw: None })
     }
 
     /// Keeps the publishers of `quantities` only (the scalars the run reports,
@@ -199,9 +199,7 @@ impl Sink for ZenohSink {
     }
 
     fn finish(&mut self) -> Result<(), SinkError> {
-        if !self.owns_session {
-            return Ok(());
-        }
-        close_session(&self.session, self.close_linger_s).map_err(zerr("closing the session"))
+        let Some(linger_s) = self.close_linger_s else { return Ok(()) };
+        close_session(&self.session, linger_s).map_err(zerr("closing the session"))
     }
 }
