@@ -770,12 +770,12 @@ fn pressure_solve_reports_no_convergence() {
 /// 1e-10 and then |x - x_true| < 1e-7 max|x_true| (the condition number of K at this size is
 /// ~1e3-1e4); at most 40 iterations (a plain Jacobi-CG needs hundreds). Measured: 11 and 10
 /// iterations on 5 levels, error 3e-11. Also the singular case
-/// (no Dirichlet side) up to a constant. Fails on a wrong restriction/prolongation pairing (a
+/// (no Dirichlet side) up to a constant, and a 33 x 25 x 16 grid, whose odd axes coarsen with a
+/// one-child cell at their end (the test rig's 28 x 73 x 26). Fails on a wrong restriction/prolongation pairing (a
 /// non-symmetric preconditioner stalls CG) or a wrong operator (the solution differs).
 #[test]
 fn multigrid_cg_solves_aperture_poisson() {
-    for dirichlet in [true, false] {
-        let n = [32usize, 24, 16];
+    for (n, dirichlet) in [([32usize, 24, 16], true), ([32, 24, 16], false), ([33, 25, 16], true), ([33, 25, 16], false)] {
         let periodic = [false, false, true];
         let mut seed = 12345u64;
         let mut rnd = || {
@@ -882,7 +882,7 @@ fn multigrid_cg_solves_aperture_poisson() {
         let scale = x_true.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         let err = fluid.iter().map(|c| ((x[*c] - mx) - (x_true[*c] - mt)).abs()).fold(0.0, f64::max) / scale;
         println!(
-            "Poisson {} : {} iterations, {} levels, residual {:.1e}, error {err:.1e}",
+            "Poisson {n:?} {} : {} iterations, {} levels, residual {:.1e}, error {err:.1e}",
             if dirichlet { "Dirichlet" } else { "singular" },
             report.iterations,
             solver.level_count(),

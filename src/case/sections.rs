@@ -128,6 +128,11 @@ pub struct FluidConfig {
     pub steady_pressure_drop_tolerance: f64,
     /// `spread` | `window_means`: see [`SteadyDpCriterion`]. Default `spread`.
     pub steady_pressure_drop_criterion: SteadyDpCriterion,
+    /// Amplitude of a smooth, deterministic, asymmetric velocity perturbation added to the
+    /// state at rest, m/s (`FluidState::add_perturbation`). It seeds the instability that takes
+    /// a symmetric device out of an unstable symmetric state, which from round-off alone takes
+    /// tens of ms of pseudo-time. Default 0 (none).
+    pub initial_perturbation_m_s: f64,
 }
 
 impl Default for FluidConfig {
@@ -149,6 +154,7 @@ impl Default for FluidConfig {
             steady_pressure_drop_window_s: 0.0,
             steady_pressure_drop_tolerance: 0.01,
             steady_pressure_drop_criterion: SteadyDpCriterion::Spread,
+            initial_perturbation_m_s: 0.0,
         }
     }
 }
@@ -167,6 +173,7 @@ impl FluidConfig {
         p.in_range(at, "steady_pressure_tolerance", self.steady_pressure_tolerance, 1e-14, 0.1);
         p.non_negative(at, "steady_pressure_drop_window_s", self.steady_pressure_drop_window_s);
         p.in_range(at, "steady_pressure_drop_tolerance", self.steady_pressure_drop_tolerance, 1e-9, 0.5);
+        p.non_negative(at, "initial_perturbation_m_s", self.initial_perturbation_m_s);
     }
 }
 

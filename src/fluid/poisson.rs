@@ -16,7 +16,8 @@
 //! faces are all closed are not unknowns: their row is the identity with zero right-hand side.
 //!
 //! ## Multigrid
-//! Cell-centred coarsening by 2 along every axis whose cell count is even and at least 4; the
+//! Cell-centred coarsening by 2 along every axis with at least 3 cells (an odd count ends in a
+//! coarse cell with one child; a periodic axis coarsens only when even and at least 4); the
 //! coarse face coefficient is the sum of the fine face coefficients it covers times `h/H` along
 //! its normal (1/2 where that axis was coarsened), which keeps the coarse operator a flux balance
 //! of the same aperture field: a closed face stays closed on every level. Restriction sums the
@@ -310,8 +311,12 @@ impl Level {
         let mut nc = self.n;
         let mut any = false;
         for a in 0..3 {
-            if self.n[a] % 2 == 0 && self.n[a] >= 4 {
-                nc[a] /= 2;
+            let n = self.n[a];
+            // An odd count coarsens too (its last coarse cell has one child); a periodic axis
+            // needs pairs all the way round.
+            let coarsens = if self.periodic[a] { n % 2 == 0 && n >= 4 } else { n >= 3 };
+            if coarsens {
+                nc[a] = n.div_ceil(2);
                 any = true;
             }
         }
@@ -364,6 +369,12 @@ impl PoissonSolver {
                                         for b in 0..3 {
                                             c[b] = if cr[b] { 2 * cf[b] + off[b] } else { cf[b] };
                                         }
+                                        // an odd count: the last coarse cell's missing
+                                        // tangential child, and its upper face is face n
+                                        if (0..3).any(|b| b != a && c[b] >= fine.n[b]) {
+                                            continue;
+                                        }
+                                        c[a] = c[a].min(fine.n[a]);
                                         s += fine.coef[a][face_index(fine.n, a, c)];
                                     }
                                 }

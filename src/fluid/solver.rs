@@ -182,6 +182,35 @@ impl FluidState {
         }
     }
 
+    /// Adds a smooth, deterministic perturbation of amplitude `amplitude_m_s` to the velocity on
+    /// the open interior faces: component `a` gets `A sin(2 pi x_b / L_b + phi) sin(2 pi x_c / L_c + psi)`
+    /// (`b`, `c` the other two axes, `L` the box lengths, fixed phases that match none of the
+    /// box's mirror planes). It seeds the modes that break a geometric symmetry, which round-off
+    /// alone seeds at ~1e-16 (a symmetric but unstable state then persists for tens of ms of
+    /// pseudo-time); the first projection removes its divergence. Boundary and closed faces
+    /// are left alone.
+    pub fn add_perturbation(&mut self, domain: &FluidDomain, amplitude_m_s: f64) {
+        const PHASES: [[f64; 2]; 3] = [[0.37, 1.91], [2.53, 0.84], [1.22, 2.96]];
+        let n = domain.n_cells;
+        let length = |a: usize| n[a] as f64 * domain.cell_size_m;
+        for a in 0..3 {
+            let d = domain.face_dims(a);
+            let (b, c) = ((a + 1) % 3, (a + 2) % 3);
+            let aperture = domain.aperture(a);
+            let u = self.velocity_mut(a);
+            for (f, uf) in u.iter_mut().enumerate() {
+                let idx = [f % d[0], (f / d[0]) % d[1], f / (d[0] * d[1])];
+                let interior = domain.periodic[a] || (idx[a] > 0 && idx[a] < n[a]);
+                if !interior || aperture[f] <= 0.0 {
+                    continue;
+                }
+                let x = domain.face_centre_m(a, idx) - domain.origin_m;
+                let wave = |axis: usize, phase: f64| (std::f64::consts::TAU * x[axis] / length(axis) + phase).sin();
+                *uf += amplitude_m_s * wave(b, PHASES[a][0]) * wave(c, PHASES[a][1]);
+            }
+        }
+    }
+
     /// The face velocity component along `axis`.
     pub fn velocity(&self, axis: usize) -> &[f64] {
         match axis {
@@ -1361,6 +1390,51 @@ mod tests {
         solver.set_eddy_viscosity(&vec![0.0; nu_t.len()]).unwrap();
         solver.explicit_terms(state, a, &params, &mut without);
         with.iter().zip(&without).map(|(w, o)| w - o).collect()
+    }
+
+    /// Law: the seed of `add_perturbation` has a part that is odd under each mirror of the box
+    /// and each composition of mirrors (the 180-degree rotations about the axes, the inversion),
+    /// so it seeds any mode that breaks a symmetry of a device placed symmetrically in the box;
+    /// it stays within its amplitude and leaves boundary and closed faces at rest. Tolerance: the
+    /// odd part is at least 20 % of the field (L2 norm; measured 56-100 %), so a phase that puts a
+    /// mirror plane on the box's middle fails.
+    #[test]
+    fn seed_perturbation_breaks_every_mirror_symmetry_of_the_box() {
+        let n = [12, 10, 8];
+        let mut d = FluidDomain::new_box(n, 1e-3, Vec3::zeros());
+        let closed = 5 + 13 * (4 + 10 * 3);
+        d.aperture_face_x[closed] = 0.0;
+        let mut state = FluidState::at_rest(&d);
+        let amplitude = 0.1;
+        state.add_perturbation(&d, amplitude);
+        assert_eq!(state.u_face_x[closed], 0.0);
+        for mirrored in 1..8usize {
+            let flip = |b: usize| mirrored & (1 << b) != 0;
+            let (mut odd, mut all) = (0.0, 0.0);
+            for a in 0..3 {
+                let dims = d.face_dims(a);
+                let u = state.velocity(a);
+                for (f, uf) in u.iter().enumerate() {
+                    let c = [f % dims[0], (f / dims[0]) % dims[1], f / (dims[0] * dims[1])];
+                    assert!(uf.abs() <= amplitude);
+                    if c[a] == 0 || c[a] == n[a] {
+                        assert_eq!(*uf, 0.0, "boundary face {c:?} of axis {a}");
+                    }
+                    let mut m = c;
+                    for b in 0..3 {
+                        if flip(b) {
+                            m[b] = if b == a { n[b] - c[b] } else { n[b] - 1 - c[b] };
+                        }
+                    }
+                    let image = u[m[0] + dims[0] * (m[1] + dims[1] * m[2])] * if flip(a) { -1.0 } else { 1.0 };
+                    odd += (uf - image).powi(2) / 4.0;
+                    all += uf * uf;
+                }
+            }
+            let ratio = (odd / all).sqrt();
+            println!("mirrors {mirrored:03b}: odd part {ratio:.2}");
+            assert!(ratio > 0.2, "mirrors {mirrored:03b}: odd part {ratio}");
+        }
     }
 
     /// Faces at least two cells from every side of the box: all their links are interior.

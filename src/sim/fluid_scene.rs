@@ -38,6 +38,11 @@
 //!   at most that tolerance; the steady drop reported is then the last window's mean
 //!   (summary.json names the criterion that stopped the run, and the window's min and max).
 //!   `quasi_steady` is refused (not built yet).
+//! - Seed (`fluid.initial_perturbation_m_s` > 0): the state at rest plus
+//!   `FluidState::add_perturbation`, a smooth field of that amplitude that no mirror of the box
+//!   maps onto itself. Without it a symmetric device leaves an unstable symmetric state only once
+//!   round-off has grown into the mode that breaks the symmetry (on the test rig at 40 L/min,
+//!   after ~50 ms of pseudo-time: VALIDATION.md).
 //!
 //! ## Diagnostics (one series.csv row per output interval; see `SERIES_COLUMNS`)
 //! Pressure drop as the paper measures it: the area-averaged pressure on the inlet patches minus
@@ -311,7 +316,10 @@ impl FluidScene {
                 solver.set_pressure_function(id, f).map_err(|e| SimError::Fluid(e.to_string()))?;
             }
         }
-        let state = FluidState::at_rest(&domain);
+        let mut state = FluidState::at_rest(&domain);
+        if cfg.initial_perturbation_m_s > 0.0 {
+            state.add_perturbation(&domain, cfg.initial_perturbation_m_s);
+        }
         let turbulence = match cfg.turbulence {
             Turbulence::Laminar => None,
             Turbulence::KOmegaSst => {
