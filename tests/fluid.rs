@@ -768,10 +768,10 @@ fn pressure_solve_reports_no_convergence() {
 /// apertures in [0.05, 1], a solid block (closed faces), a Dirichlet side (x-min) and a periodic
 /// axis (z); b = K x_true with K written out independently here. Tolerance: relative residual
 /// 1e-10 and then |x - x_true| < 1e-7 max|x_true| (the condition number of K at this size is
-/// ~1e3-1e4); at most 40 iterations (a plain Jacobi-CG needs hundreds). Measured: 11 and 10
-/// iterations on 5 levels, error 3e-11. Also the singular case
+/// ~1e3-1e4); at most 40 iterations (a plain Jacobi-CG needs hundreds). Also the singular case
 /// (no Dirichlet side) up to a constant, and a 33 x 25 x 16 grid, whose odd axes coarsen with a
-/// one-child cell at their end (the test rig's 28 x 73 x 26). Fails on a wrong restriction/prolongation pairing (a
+/// one-child cell at their end (as the test rig's 28 x 73 x 26 does). Measured (Dirichlet,
+/// singular): 10 and 10 iterations on 5 levels, 11 and 10 on 6 levels, error <= 2e-10. Fails on a wrong restriction/prolongation pairing (a
 /// non-symmetric preconditioner stalls CG) or a wrong operator (the solution differs).
 #[test]
 fn multigrid_cg_solves_aperture_poisson() {

@@ -1396,7 +1396,7 @@ mod tests {
     /// and each composition of mirrors (the 180-degree rotations about the axes, the inversion),
     /// so it seeds any mode that breaks a symmetry of a device placed symmetrically in the box;
     /// it stays within its amplitude and leaves boundary and closed faces at rest. Tolerance: the
-    /// odd part is at least 20 % of the field (L2 norm; measured 56-100 %), so a phase that puts a
+    /// odd part is at least 20 % of the field (L2 norm; measured 53-97 %), so a phase that puts a
     /// mirror plane on the box's middle fails.
     #[test]
     fn seed_perturbation_breaks_every_mirror_symmetry_of_the_box() {
