@@ -95,16 +95,17 @@ pub struct TestRigConfig {
     pub pipe_diameter_mm: f64,
     /// Pipe diameter at the outlet end, mm; the pipe is a straight taper. Default 7.75: with the
     /// chamber and inlets 8 mm high and the inlets 3.3 mm wide, the device-resistance calibration
-    /// (issue 3 item 6; VALIDATION.md "Device resistance of the test rig: recalibration"), found by
-    /// steady runs of `cases/rig_steady_60lpm.toml` (flow-driven 60 L/min, k-omega SST, 1 mm grid,
-    /// the window-means criterion) so that the pressure drop of the state the flow settles in is
-    /// the paper's 4.53 kPa: measured 4.421 kPa (-2.4 %); 3 mm wide inlets give 4.96-5.01 kPa. On
+    /// (issue 3 item 6; VALIDATION.md "Device resistance of the test rig: recalibration", and
+    /// "seeded" for the runs of the current case files), found by steady runs of
+    /// `cases/rig_steady_60lpm.toml` (flow-driven 60 L/min, k-omega SST, 1 mm grid, the
+    /// window-means criterion) so that the pressure drop of the state the flow settles in is the
+    /// paper's 4.53 kPa: measured 4.422 kPa (-2.4 %); 3 mm wide inlets give 4.96-5.01 kPa. On
     /// the 1 mm grid these dimensions act in whole cells or nearly: the heights by cell rows
     /// (6 → 7 mm lowered dp by 21 %), the taper by where the pipe's next ring of axial faces
     /// (r = 3.54 mm) opens (y = 12 mm for 7.75; 7.25 mm gave +14 % before the chamber ceiling's
-    /// faces were closed in `geometry::voxel`). 80 L/min, run without retuning: 7.918 kPa (0.0 %
-    /// against 7.92), peak speed 97.9 m/s against the paper's 95. 40 L/min: its run stops on the
-    /// plateau before the flow settles (VALIDATION.md).
+    /// faces were closed in `geometry::voxel`). Run without retuning: 80 L/min 7.915 kPa (-0.1 %
+    /// against 7.92), peak speed 97.9 m/s against the paper's 95; 40 L/min 1.943 kPa (-3.3 %
+    /// against 2.01).
     pub pipe_outlet_diameter_mm: f64,
     /// y of the pipe's outlet end (where it opens into the plenum), mm. Default 50.
     pub pipe_outlet_y_mm: f64,
