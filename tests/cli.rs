@@ -119,6 +119,8 @@ fn override_is_validated_like_the_file() {
     assert_refused(&bad, "fluid.density_kg_m3");
     let linger = dpisim(&["check", case.to_str().unwrap(), "--set", "stream.zenoh.close_linger_s=-1"]);
     assert_refused(&linger, "stream.zenoh.close_linger_s");
+    let seed = dpisim(&["check", case.to_str().unwrap(), "--set", "fluid.initial_perturbation_m_s=-0.1"]);
+    assert_refused(&seed, "fluid.initial_perturbation_m_s");
     let good = dpisim(&["check", case.to_str().unwrap(), "--set", "carriers.particle_wall.restitution=0.3"]);
     let (out, err) = text(&good);
     assert!(good.status.success(), "{err}");

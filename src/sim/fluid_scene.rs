@@ -131,6 +131,8 @@ pub struct FluidScene {
     params: FluidParams,
     /// `fluid.dt_max_s`.
     dt_cap_s: f64,
+    /// `fluid.initial_perturbation_m_s` (reported in summary.json).
+    initial_perturbation_m_s: f64,
     drive: Drive,
     mode: DriveMode,
     fidelity: Fidelity,
@@ -352,6 +354,7 @@ impl FluidScene {
             turbulence,
             params,
             dt_cap_s: cfg.dt_max_s,
+            initial_perturbation_m_s: cfg.initial_perturbation_m_s,
             drive,
             mode,
             fidelity: cfg.fidelity,
@@ -711,6 +714,7 @@ impl FluidScene {
         s.set("fluid_pressure_iterations_per_step", if self.steps > 0 { self.pressure_iterations as f64 / self.steps as f64 } else { 0.0 });
         s.set("fluid_first_dt_s", self.first_dt_s.map_or(serde_json::Value::Null, num));
         s.set("fluid_dt_cap_s", self.dt_cap_s);
+        s.set("fluid_initial_perturbation_m_s", self.initial_perturbation_m_s);
         let inlet: Vec<_> = self.inlets.iter().map(|p| serde_json::json!({"name": p.name, "area_mm2": p.area_m2 * 1e6})).collect();
         let outlet: Vec<_> = self.outlets.iter().map(|p| serde_json::json!({"name": p.name, "area_mm2": p.area_m2 * 1e6})).collect();
         s.set("fluid_inlets", inlet);
