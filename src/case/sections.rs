@@ -129,7 +129,7 @@ pub struct FluidConfig {
     /// `spread` | `window_means`: see [`SteadyDpCriterion`]. Default `spread`.
     pub steady_pressure_drop_criterion: SteadyDpCriterion,
     /// Amplitude of a smooth, deterministic, asymmetric velocity perturbation added to the
-    /// state at rest, m/s (`FluidState::add_perturbation`). It seeds the instability that takes
+    /// state at rest, m/s (`FluidSolver::add_perturbation`). It seeds the instability that takes
     /// a symmetric device out of an unstable symmetric state, which from round-off alone takes
     /// tens of ms of pseudo-time. Default 0 (none).
     pub initial_perturbation_m_s: f64,

@@ -182,35 +182,6 @@ impl FluidState {
         }
     }
 
-    /// Adds a smooth, deterministic perturbation of amplitude `amplitude_m_s` to the velocity on
-    /// the open interior faces: component `a` gets `A sin(2 pi x_b / L_b + phi) sin(2 pi x_c / L_c + psi)`
-    /// (`b`, `c` the other two axes, `L` the box lengths, fixed phases that match none of the
-    /// box's mirror planes). It seeds the modes that break a geometric symmetry, which round-off
-    /// alone seeds at ~1e-16 (a symmetric but unstable state then persists for tens of ms of
-    /// pseudo-time); the first projection removes its divergence. Boundary and closed faces
-    /// are left alone.
-    pub fn add_perturbation(&mut self, domain: &FluidDomain, amplitude_m_s: f64) {
-        const PHASES: [[f64; 2]; 3] = [[0.37, 1.91], [2.53, 0.84], [1.22, 2.96]];
-        let n = domain.n_cells;
-        let length = |a: usize| n[a] as f64 * domain.cell_size_m;
-        for a in 0..3 {
-            let d = domain.face_dims(a);
-            let (b, c) = ((a + 1) % 3, (a + 2) % 3);
-            let aperture = domain.aperture(a);
-            let u = self.velocity_mut(a);
-            for (f, uf) in u.iter_mut().enumerate() {
-                let idx = [f % d[0], (f / d[0]) % d[1], f / (d[0] * d[1])];
-                let interior = domain.periodic[a] || (idx[a] > 0 && idx[a] < n[a]);
-                if !interior || aperture[f] <= 0.0 {
-                    continue;
-                }
-                let x = domain.face_centre_m(a, idx) - domain.origin_m;
-                let wave = |axis: usize, phase: f64| (std::f64::consts::TAU * x[axis] / length(axis) + phase).sin();
-                *uf += amplitude_m_s * wave(b, PHASES[a][0]) * wave(c, PHASES[a][1]);
-            }
-        }
-    }
-
     /// The face velocity component along `axis`.
     pub fn velocity(&self, axis: usize) -> &[f64] {
         match axis {
@@ -1337,6 +1308,33 @@ impl FluidSolver {
     pub fn is_active_face(&self, axis: usize, f: usize) -> bool {
         self.comps[axis].active[f]
     }
+
+    /// Adds a smooth, deterministic perturbation of amplitude `amplitude_m_s` to the unknown face
+    /// velocities off the box sides: component `a` gets
+    /// `A sin(2 pi x_b / L_b + phi) sin(2 pi x_c / L_c + psi)` (`b`, `c` the other two axes, `L` the
+    /// box lengths, fixed phases that match none of the box's mirror planes), periodic mirror
+    /// faces the value of face 0. It seeds the modes that break a geometric symmetry, which
+    /// round-off alone seeds at ~1e-16 (a symmetric but unstable state then persists for tens of
+    /// ms of pseudo-time); the first projection removes its divergence.
+    pub fn add_perturbation(&self, state: &mut FluidState, amplitude_m_s: f64) {
+        const PHASES: [[f64; 2]; 3] = [[0.37, 1.91], [2.53, 0.84], [1.22, 2.96]];
+        let d = &self.domain;
+        let length = |a: usize| d.n_cells[a] as f64 * d.cell_size_m;
+        for (a, comp) in self.comps.iter().enumerate() {
+            let (b, c) = ((a + 1) % 3, (a + 2) % 3);
+            let u = state.velocity_mut(a);
+            for (f, uf) in u.iter_mut().enumerate() {
+                let idx = comp.coords(f);
+                let side = idx[a] == 0 || idx[a] == d.n_cells[a];
+                if !(comp.active[f] || comp.mirror[f]) || (side && !d.periodic[a]) {
+                    continue;
+                }
+                let x = d.face_centre_m(a, idx) - d.origin_m;
+                let wave = |axis: usize, phase: f64| (std::f64::consts::TAU * x[axis] / length(axis) + phase).sin();
+                *uf += amplitude_m_s * wave(b, PHASES[a][0]) * wave(c, PHASES[a][1]);
+            }
+        }
+    }
 }
 
 fn max_abs(v: &[f64]) -> f64 {
@@ -1392,10 +1390,10 @@ mod tests {
         with.iter().zip(&without).map(|(w, o)| w - o).collect()
     }
 
-    /// Law: the seed of `add_perturbation` has a part that is odd under each mirror of the box
+    /// Law: the seed of `FluidSolver::add_perturbation` has a part that is odd under each mirror of the box
     /// and each composition of mirrors (the 180-degree rotations about the axes, the inversion),
     /// so it seeds any mode that breaks a symmetry of a device placed symmetrically in the box;
-    /// it stays within its amplitude and leaves boundary and closed faces at rest. Tolerance: the
+    /// it stays within its amplitude and leaves boundary faces and faces that are not unknowns at rest. Tolerance: the
     /// odd part is at least 20 % of the field (L2 norm; measured 53-97 %), so a phase that puts a
     /// mirror plane on the box's middle fails.
     #[test]
@@ -1404,9 +1402,10 @@ mod tests {
         let mut d = FluidDomain::new_box(n, 1e-3, Vec3::zeros());
         let closed = 5 + 13 * (4 + 10 * 3);
         d.aperture_face_x[closed] = 0.0;
+        let solver = FluidSolver::new(&d).unwrap();
         let mut state = FluidState::at_rest(&d);
         let amplitude = 0.1;
-        state.add_perturbation(&d, amplitude);
+        solver.add_perturbation(&mut state, amplitude);
         assert_eq!(state.u_face_x[closed], 0.0);
         for mirrored in 1..8usize {
             let flip = |b: usize| mirrored & (1 << b) != 0;

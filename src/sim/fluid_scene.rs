@@ -39,7 +39,7 @@
 //!   (summary.json names the criterion that stopped the run, and the window's min and max).
 //!   `quasi_steady` is refused (not built yet).
 //! - Seed (`fluid.initial_perturbation_m_s` > 0): the state at rest plus
-//!   `FluidState::add_perturbation`, a smooth field of that amplitude that no mirror of the box
+//!   `FluidSolver::add_perturbation`, a smooth field of that amplitude that no mirror of the box
 //!   maps onto itself. Without it a symmetric device leaves an unstable symmetric state only once
 //!   round-off has grown into the mode that breaks the symmetry (on the test rig at 40 L/min,
 //!   after ~50 ms of pseudo-time: VALIDATION.md).
@@ -320,7 +320,7 @@ impl FluidScene {
         }
         let mut state = FluidState::at_rest(&domain);
         if cfg.initial_perturbation_m_s > 0.0 {
-            state.add_perturbation(&domain, cfg.initial_perturbation_m_s);
+            solver.add_perturbation(&mut state, cfg.initial_perturbation_m_s);
         }
         let turbulence = match cfg.turbulence {
             Turbulence::Laminar => None,
