@@ -1361,18 +1361,19 @@ fn sst_homogeneous_decay_matches_analytic() {
 
 /// Law: Spalding's law of the wall, y+ = u+ + e^{-kappa B} (e^{kappa u+} - 1 - kappa u+ -
 /// (kappa u+)^2/2 - (kappa u+)^3/6), is inverted for the friction velocity from a speed and a
-/// distance in the viscous sublayer, the buffer layer and the log layer (u+ = 1 ... 25,
-/// y+ = 1 ... 5000) to 1e-10. Fails if the Newton iteration stops early or diverges.
+/// distance in the viscous sublayer, the buffer layer and the log layer (u+ = 1 ... 30,
+/// y+ = 1 ... 2e4) to 1e-12 (the iteration stops at a relative step of 1e-15; 1e-12 leaves room
+/// for the round-off of Y near the root). Fails if the Newton iteration stops early or diverges.
 #[test]
 fn spalding_law_inversion_round_trips() {
     let c = SstConstants::default();
     let nu = 1.5e-5;
     let y = 1e-4;
-    for u_plus in [1.0, 3.0, 8.0, 12.0, 16.0, 20.0, 25.0] {
+    for u_plus in [1.0, 1.5, 3.0, 5.0, 8.0, 12.0, 16.0, 20.0, 25.0, 30.0] {
         let y_plus = c.spalding_y_plus(u_plus);
         let u_tau = y_plus * nu / y;
         let got = c.friction_velocity(u_plus * u_tau, y, nu);
-        assert!((got / u_tau - 1.0).abs() < 1e-10, "u+ {u_plus}: {got} vs {u_tau}");
+        assert!((got / u_tau - 1.0).abs() < 1e-12, "u+ {u_plus}: {got} vs {u_tau}");
     }
 }
 

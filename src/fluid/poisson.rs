@@ -72,6 +72,10 @@ struct Level {
     /// Diagonal of K (1 on cells that are not unknowns).
     diag: Vec<f64>,
     unknown: Vec<bool>,
+    /// Per row (j, k): the range `lo..hi` of i that holds every unknown of the row (empty when
+    /// none). The kernels skip the rest: on a device in its bounding box most rows are mostly
+    /// solid.
+    span: Vec<[usize; 2]>,
     x: Vec<f64>,
     b: Vec<f64>,
     r: Vec<f64>,
@@ -94,6 +98,31 @@ impl SharedMut {
     }
 }
 
+/// The face coefficients around the cells of one row (j, k) away from the box sides, on a grid
+/// with at least 3 cells along every axis: the neighbour sum of `Level::neighbour_sum`'s
+/// interior branch, in the same order, from slices cut once per row.
+struct InteriorRow<'a> {
+    cx: &'a [f64],
+    cy: [&'a [f64]; 2],
+    cz: [&'a [f64]; 2],
+    c0: usize,
+    sy: usize,
+    sz: usize,
+}
+
+impl InteriorRow<'_> {
+    /// For 1 <= i < nx - 1.
+    #[inline(always)]
+    fn sum(&self, x: &[f64], i: usize) -> f64 {
+        let c = self.c0 + i;
+        let mut s = 0.0;
+        s += self.cx[i] * x[c - 1] + self.cx[i + 1] * x[c + 1];
+        s += self.cy[0][i] * x[c - self.sy] + self.cy[1][i] * x[c + self.sy];
+        s += self.cz[0][i] * x[c - self.sz] + self.cz[1][i] * x[c + self.sz];
+        s
+    }
+}
+
 #[inline]
 fn face_index(n: [usize; 3], a: usize, c: [usize; 3]) -> usize {
     let mut d = n;
@@ -110,6 +139,7 @@ impl Level {
             coef,
             diag: vec![0.0; cells],
             unknown: vec![false; cells],
+            span: vec![[0, 0]; n[1] * n[2]],
             x: vec![0.0; cells],
             b: vec![0.0; cells],
             r: vec![0.0; cells],
@@ -148,6 +178,12 @@ impl Level {
                     l.unknown[c] = d > 0.0;
                     l.diag[c] = if d > 0.0 { d } else { 1.0 };
                 }
+            }
+        }
+        for (row, span) in l.span.iter_mut().enumerate() {
+            let u = &l.unknown[row * n[0]..(row + 1) * n[0]];
+            if let (Some(lo), Some(hi)) = (u.iter().position(|x| *x), u.iter().rposition(|x| *x)) {
+                *span = [lo, hi + 1];
             }
         }
         l
@@ -212,19 +248,42 @@ impl Level {
         o
     }
 
-    /// True when cell (i, j, k) has all six neighbours at the plain offsets.
+    /// True when every cell of row (j, k) away from the x sides has all six neighbours at the
+    /// plain offsets.
     #[inline]
-    fn interior(&self, i: usize, j: usize, k: usize) -> bool {
+    fn row_interior(&self, j: usize, k: usize) -> bool {
         let ok = |x: usize, n: usize| n == 1 || (x >= 1 && x + 1 < n);
-        ok(i, self.n[0]) && ok(j, self.n[1]) && ok(k, self.n[2])
+        ok(j, self.n[1]) && ok(k, self.n[2])
     }
 
-    /// Sum of coef * x[nb] over the neighbours of cell (i, j, k) (index c).
+    /// The stencil of row (j, k) for its cells away from the x sides, where `InteriorRow::sum` applies.
+    fn interior_row(&self, j: usize, k: usize) -> Option<InteriorRow<'_>> {
+        let [nx, ny, nz] = self.n;
+        if nx < 3 || ny < 3 || nz < 3 || !self.row_interior(j, k) {
+            return None;
+        }
+        let row = j + ny * k;
+        let fx = (nx + 1) * row;
+        let fy = nx * (j + (ny + 1) * k);
+        let c0 = nx * row;
+        let sz = nx * ny;
+        Some(InteriorRow {
+            cx: &self.coef[0][fx..fx + nx + 1],
+            cy: [&self.coef[1][fy..fy + nx], &self.coef[1][fy + nx..fy + 2 * nx]],
+            cz: [&self.coef[2][c0..c0 + nx], &self.coef[2][c0 + sz..c0 + sz + nx]],
+            c0,
+            sy: nx,
+            sz,
+        })
+    }
+
+    /// Sum of coef * x[nb] over the neighbours of cell (i, j, k) (index c); `row_interior` is
+    /// `self.row_interior(j, k)`.
     #[inline]
-    fn neighbour_sum(&self, x: &[f64], i: usize, j: usize, k: usize, c: usize, off: &[isize; 6]) -> f64 {
-        if self.interior(i, j, k) {
+    fn neighbour_sum(&self, x: &[f64], i: usize, j: usize, k: usize, c: usize, off: &[isize; 6], row_interior: bool) -> f64 {
+        let [nx, ny, nz] = self.n;
+        if row_interior && (nx == 1 || (i >= 1 && i + 1 < nx)) {
             // faces of the cell on the three face grids, read where they lie (no wrap needed)
-            let [nx, ny, nz] = self.n;
             let mut s = 0.0;
             if nx > 1 {
                 let fx = i + (nx + 1) * (j + ny * k);
@@ -259,9 +318,24 @@ impl Level {
         let off = self.offsets();
         for_rows(out, nx, |row, o| {
             let (j, k) = (row % ny, row / ny);
-            for (i, oi) in o.iter_mut().enumerate() {
+            let [lo, hi] = self.span[row];
+            let xr = &x[nx * row..nx * (row + 1)];
+            // outside the span no cell is an unknown: the identity rows
+            o[..lo].copy_from_slice(&xr[..lo]);
+            o[hi..].copy_from_slice(&xr[hi..]);
+            let interior = self.row_interior(j, k);
+            let fast = self.interior_row(j, k);
+            for i in lo..hi {
                 let c = i + nx * row;
-                *oi = if self.unknown[c] { self.diag[c] * x[c] - self.neighbour_sum(x, i, j, k, c, &off) } else { x[c] };
+                o[i] = if !self.unknown[c] {
+                    x[c]
+                } else {
+                    let s = match &fast {
+                        Some(r) if i >= 1 && i + 1 < nx => r.sum(x, i),
+                        _ => self.neighbour_sum(x, i, j, k, c, &off, interior),
+                    };
+                    self.diag[c] * x[c] - s
+                };
             }
         });
     }
@@ -289,13 +363,21 @@ impl Level {
             // the other colour (the neighbours) and its own cell; no two tasks write the same cell
             // and no task reads a cell that another task writes in this half-sweep.
             let xs = unsafe { x.slice() };
-            let start = (colour + j + k) % 2;
-            for i in (start..nx).step_by(2) {
+            let [lo, hi] = this.span[row];
+            // the first i >= lo of this colour
+            let start = lo + (colour + j + k + lo) % 2;
+            let interior = this.row_interior(j, k);
+            let fast = this.interior_row(j, k);
+            for i in (start..hi).step_by(2) {
                 let c = i + nx * row;
                 if !this.unknown[c] {
                     continue;
                 }
-                let s = this.b[c] + this.neighbour_sum(xs, i, j, k, c, &off);
+                let nbs = match &fast {
+                    Some(r) if i >= 1 && i + 1 < nx => r.sum(xs, i),
+                    _ => this.neighbour_sum(xs, i, j, k, c, &off, interior),
+                };
+                let s = this.b[c] + nbs;
                 xs[c] = s / this.diag[c];
             }
         };

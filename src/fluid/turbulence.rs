@@ -101,31 +101,53 @@ impl SstConstants {
     }
 
     /// Friction velocity (m/s) from Spalding's law for a speed `u` (m/s) at wall distance `y` (m).
-    /// `g(u_tau) = y u_tau / nu - Y(u / u_tau)` increases with u_tau; its root lies between the
-    /// viscous-sublayer value sqrt(nu u / y) (where g <= 0, since Y(u+) >= u+) and u (u+ = 1),
-    /// found by bisection in log u_tau (robust where Newton overshoots on the exponential).
+    /// With `Re_y = y u / nu` and `y+ = Re_y / u+`, the root in u+ of `F(u+) = u+ Y(u+) - Re_y`
+    /// (increasing and convex: Y, Y' > 0 increase) lies between 1 (where `F <= 0` unless
+    /// `Re_y <= Y(1)`, the wall point inside the sublayer: `u_tau = u`) and `sqrt(Re_y)` (where
+    /// `F >= 0`, since Y(u+) >= u+). Newton from the log-law estimate, kept inside that bracket
+    /// (a bisection where a step would leave it), to a relative step of 1e-15.
     pub fn friction_velocity(&self, u: f64, y: f64, nu: f64) -> f64 {
         if u <= 0.0 || y <= 0.0 {
             return 0.0;
         }
-        let g = |ut: f64| y * ut / nu - self.spalding_y_plus(u / ut);
-        let mut lo = (nu * u / y).sqrt();
-        let mut hi = u.max(lo);
-        if g(hi) <= 0.0 {
-            return hi; // y u / nu < 1: the wall point is inside the sublayer at u+ <= 1
+        let re_y = y * u / nu;
+        let e = (-self.kappa * self.log_law_b).exp();
+        // F(u+) and F'(u+) = Y + u+ Y'
+        let f_df = |up: f64| {
+            let ku = self.kappa * up;
+            let ex = ku.exp();
+            let y_plus = up + e * (ex - 1.0 - ku - ku * ku / 2.0 - ku.powi(3) / 6.0);
+            let dy = 1.0 + e * self.kappa * (ex - 1.0 - ku - ku * ku / 2.0);
+            (up * y_plus - re_y, y_plus + up * dy)
+        };
+        let (mut lo, mut hi) = (1.0, re_y.sqrt());
+        if hi <= lo || f_df(lo).0 >= 0.0 {
+            return u; // u+ <= 1
+        }
+        // log-law estimate u+ = ln(Re_y / u+) / kappa + B, two fixed-point passes from 20
+        let mut up = 20.0f64;
+        for _ in 0..2 {
+            up = (re_y / up).ln() / self.kappa + self.log_law_b;
+        }
+        if !(up > lo && up < hi) {
+            up = 0.5 * (lo + hi);
         }
         for _ in 0..100 {
-            let mid = (lo * hi).sqrt();
-            if g(mid) > 0.0 {
-                hi = mid;
+            let (f, df) = f_df(up);
+            if f > 0.0 {
+                hi = up;
             } else {
-                lo = mid;
+                lo = up;
             }
-            if hi / lo - 1.0 < 1e-14 {
+            let newton = up - f / df;
+            let next = if newton > lo && newton < hi { newton } else { 0.5 * (lo + hi) };
+            let done = (next - up).abs() <= 1e-15 * up || hi - lo <= 1e-15 * hi;
+            up = next;
+            if done {
                 break;
             }
         }
-        (lo * hi).sqrt()
+        u / up
     }
 }
 
