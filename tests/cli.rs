@@ -121,10 +121,16 @@ fn override_is_validated_like_the_file() {
     assert_refused(&linger, "stream.zenoh.close_linger_s");
     let seed = dpisim(&["check", case.to_str().unwrap(), "--set", "fluid.initial_perturbation_m_s=-0.1"]);
     assert_refused(&seed, "fluid.initial_perturbation_m_s");
+    let limiter = dpisim(&["check", case.to_str().unwrap(), "--set", "fluid.limiter=superbee"]);
+    assert_refused(&limiter, "fluid.limiter: unknown variant `superbee`, expected `van_leer` or `koren`");
     let good = dpisim(&["check", case.to_str().unwrap(), "--set", "carriers.particle_wall.restitution=0.3"]);
     let (out, err) = text(&good);
     assert!(good.status.success(), "{err}");
     assert!(out.contains("restitution = 0.3\n"), "{out}");
+    let koren = dpisim(&["check", case.to_str().unwrap(), "--set", "fluid.limiter=koren"]);
+    let (out, err) = text(&koren);
+    assert!(koren.status.success(), "{err}");
+    assert!(out.contains("limiter = \"koren\"\n"), "{out}");
 }
 
 #[test]

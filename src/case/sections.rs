@@ -8,6 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::problems::{Problems, join};
+use crate::fluid::Limiter;
 
 /// `[case]`: identity and clock of the run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -102,6 +103,9 @@ pub struct FluidConfig {
     pub courant_max: f64,
     /// Cap on the fluid step, s. Default 2e-6 (the paper's dt_CFD).
     pub dt_max_s: f64,
+    /// TVD limiter of the advection: `van_leer` (default) | `koren` (third order where smooth,
+    /// less diffusive at a vortex's core on a coarse grid; `fluid::Limiter`).
+    pub limiter: Limiter,
     /// Relative residual at which the pressure Poisson solve stops. Default 1e-6.
     pub pressure_tolerance: f64,
     /// Turbulence intensity of air entering the inlets, fraction. Default 0.05 (assumption).
@@ -146,6 +150,7 @@ impl Default for FluidConfig {
             sound_speed_m_s: 343.0,
             courant_max: 0.5,
             dt_max_s: 2e-6,
+            limiter: Limiter::VanLeer,
             pressure_tolerance: 1e-6,
             inlet_turbulence_intensity: 0.05,
             inlet_length_scale_mm: 0.1,

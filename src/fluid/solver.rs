@@ -101,8 +101,9 @@ pub const THETA_MIN: f64 = 0.01;
 
 const NONE: u32 = u32::MAX;
 
-/// Flux limiter of the TVD advection.
+/// Flux limiter of the TVD advection (case file: `fluid.limiter = "van_leer" | "koren"`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum Limiter {
     /// psi(r) = (r + |r|) / (1 + |r|) (van Leer 1974).
     VanLeer,

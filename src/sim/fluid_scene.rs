@@ -302,6 +302,7 @@ impl FluidScene {
             viscosity_pa_s: cfg.viscosity_pa_s,
             cfl: cfg.courant_max,
             dt_max_s: cfg.dt_max_s,
+            limiter: cfg.limiter,
             pressure: PoissonParams { relative_tolerance: pressure_tolerance, max_iterations: 500, ..Default::default() },
             ..FluidParams::default()
         };
