@@ -21,7 +21,10 @@ from pathlib import Path
 
 def read_vtk(path):
     """The section's grid and its cell fields: (dims, origin, spacing, {name: [values]})."""
-    lines = Path(path).read_text().split("\n")
+    try:
+        lines = Path(path).read_text().split("\n")
+    except OSError as e:
+        sys.exit(f"{path}: cannot read: {e.strerror}")
     head = {}
     fields = {}
     i = 0
@@ -48,7 +51,10 @@ def read_vtk(path):
 
 
 def rows(path, radius, y_range):
-    dims, origin, spacing, f = read_vtk(path)
+    try:
+        dims, origin, spacing, f = read_vtk(path)
+    except (ValueError, IndexError, UnboundLocalError) as e:
+        sys.exit(f"{path}: not a readable dpisim section VTK file ({e})")
     for name in ("axial_m_s", "tangential_m_s", "fluid"):
         if name not in f:
             sys.exit(f"{path}: no field {name}")
