@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
-"""Swirl and core back-flow along the pipe, from one or more z (or x) mid-plane section VTK files
-of a run (sections/t<ms>ms_plane_z.vtk): per row of cells along the device axis (y) inside the
+"""Swirl and core back-flow along the pipe, from one or more z or x mid-plane section VTK files
+of a run (sections/t<ms>ms_plane_z.vtk, _plane_x.vtk): per row of cells along the device axis (y) inside the
 pipe radius, the axial velocity next to the axis, the row's minimum axial velocity within the
 radius, the peak tangential speed and the swirl number
 
@@ -58,16 +58,22 @@ def rows(path, radius, y_range):
     for name in ("axial_m_s", "tangential_m_s", "fluid"):
         if name not in f:
             sys.exit(f"{path}: no field {name}")
-    nx, ny = dims[0] - 1, dims[1] - 1  # cells along the two in-plane axes (x or z, then y)
+    n = [d - 1 for d in dims]  # cells per axis; the section's normal axis has one
+    if n[2] == 1:
+        across = 0  # a z plane: the line through the axis runs along x
+    elif n[0] == 1:
+        across = 2  # an x plane: along z
+    else:
+        sys.exit(f"{path}: neither an x nor a z section (cells {n[0]} x {n[1]} x {n[2]})")
     out = []
-    for j in range(ny):
+    for j in range(n[1]):
         y = origin[1] + (j + 0.5) * spacing[1]
         if not (y_range[0] <= y <= y_range[1]):
             continue
         cells = []
-        for i in range(nx):
-            r = origin[0] + (i + 0.5) * spacing[0]
-            c = i + nx * j
+        for i in range(n[across]):
+            r = origin[across] + (i + 0.5) * spacing[across]
+            c = i + n[0] * j if across == 0 else n[0] * (j + n[1] * i)
             if abs(r) < radius and f["fluid"][c] > 0:
                 cells.append((r, f["axial_m_s"][c], f["tangential_m_s"][c]))
         if not cells:
