@@ -123,6 +123,30 @@ impl InteriorRow<'_> {
     }
 }
 
+/// The neighbour sum over the cells of one row (j, k), for the kernels that sweep it: the
+/// `InteriorRow` slices where they apply, `Level::neighbour_sum` elsewhere.
+struct RowStencil<'a> {
+    level: &'a Level,
+    j: usize,
+    k: usize,
+    off: [isize; 6],
+    row_interior: bool,
+    fast: Option<InteriorRow<'a>>,
+}
+
+impl RowStencil<'_> {
+    /// Sum of coef * x[nb] over the neighbours of cell i of the row.
+    #[inline(always)]
+    fn sum(&self, x: &[f64], i: usize) -> f64 {
+        let l = self.level;
+        let nx = l.n[0];
+        match &self.fast {
+            Some(r) if i >= 1 && i + 1 < nx => r.sum(x, i),
+            _ => l.neighbour_sum(x, i, self.j, self.k, i + nx * (self.j + l.n[1] * self.k), &self.off, self.row_interior),
+        }
+    }
+}
+
 #[inline]
 fn face_index(n: [usize; 3], a: usize, c: [usize; 3]) -> usize {
     let mut d = n;
@@ -277,6 +301,11 @@ impl Level {
         })
     }
 
+    /// The neighbour sums of row (j, k).
+    fn row_stencil(&self, j: usize, k: usize) -> RowStencil<'_> {
+        RowStencil { level: self, j, k, off: self.offsets(), row_interior: self.row_interior(j, k), fast: self.interior_row(j, k) }
+    }
+
     /// Sum of coef * x[nb] over the neighbours of cell (i, j, k) (index c); `row_interior` is
     /// `self.row_interior(j, k)`.
     #[inline]
@@ -315,7 +344,6 @@ impl Level {
     /// out = K x.
     fn apply(&self, x: &[f64], out: &mut [f64]) {
         let [nx, ny, _] = self.n;
-        let off = self.offsets();
         for_rows(out, nx, |row, o| {
             let (j, k) = (row % ny, row / ny);
             let [lo, hi] = self.span[row];
@@ -323,19 +351,10 @@ impl Level {
             // outside the span no cell is an unknown: the identity rows
             o[..lo].copy_from_slice(&xr[..lo]);
             o[hi..].copy_from_slice(&xr[hi..]);
-            let interior = self.row_interior(j, k);
-            let fast = self.interior_row(j, k);
+            let stencil = self.row_stencil(j, k);
             for i in lo..hi {
                 let c = i + nx * row;
-                o[i] = if !self.unknown[c] {
-                    x[c]
-                } else {
-                    let s = match &fast {
-                        Some(r) if i >= 1 && i + 1 < nx => r.sum(x, i),
-                        _ => self.neighbour_sum(x, i, j, k, c, &off, interior),
-                    };
-                    self.diag[c] * x[c] - s
-                };
+                o[i] = if self.unknown[c] { self.diag[c] * x[c] - stencil.sum(x, i) } else { x[c] };
             }
         });
     }
@@ -353,7 +372,6 @@ impl Level {
     /// colour depend only on cells of the other, so the rows can be updated concurrently.
     fn half_sweep(&mut self, colour: usize) {
         let [nx, ny, _] = self.n;
-        let off = self.offsets();
         let x = SharedMut(self.x.as_mut_ptr(), self.x.len());
         let this = &*self;
         let rows = this.n[1] * this.n[2];
@@ -366,18 +384,13 @@ impl Level {
             let [lo, hi] = this.span[row];
             // the first i >= lo of this colour
             let start = lo + (colour + j + k + lo) % 2;
-            let interior = this.row_interior(j, k);
-            let fast = this.interior_row(j, k);
+            let stencil = this.row_stencil(j, k);
             for i in (start..hi).step_by(2) {
                 let c = i + nx * row;
                 if !this.unknown[c] {
                     continue;
                 }
-                let nbs = match &fast {
-                    Some(r) if i >= 1 && i + 1 < nx => r.sum(xs, i),
-                    _ => this.neighbour_sum(xs, i, j, k, c, &off, interior),
-                };
-                let s = this.b[c] + nbs;
+                let s = this.b[c] + stencil.sum(xs, i);
                 xs[c] = s / this.diag[c];
             }
         };

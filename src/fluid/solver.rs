@@ -794,66 +794,49 @@ impl FluidSolver {
                 }
                 let c = [i, j, k];
                 let mut div = 0.0;
-                if away_from_sides(c) {
-                    // The same sums as below, with every offset in range (no wrap, no clamp).
-                    for dd in 0..3 {
-                        if n[dd] == 1 && per[dd] {
-                            continue;
-                        }
-                        let s = stride_a[dd] as usize;
-                        let q = [ua[f - 2 * s], ua[f - s], ua[f], ua[f + s], ua[f + 2 * s]];
-                        let (adv_lo, adv_hi) = if dd == a {
-                            (0.5 * (q[1] + q[2]), 0.5 * (q[2] + q[3]))
-                        } else {
-                            let dg = dims_all[dd];
-                            let ud = vel[dd];
-                            let sg = [1, dg[0], dg[0] * dg[1]];
-                            let b1 = c[0] + dg[0] * (c[1] + dg[1] * c[2]);
-                            let b0 = b1 - sg[a];
-                            ((0.0 + ud[b0] + ud[b1]) / 2.0, (0.0 + ud[b0 + sg[dd]] + ud[b1 + sg[dd]]) / 2.0)
-                        };
-                        div += flux(adv_hi, q[1], q[2], q[3], q[4]) - flux(adv_lo, q[0], q[1], q[2], q[3]);
+                // Away from the sides every offset is in range: the same sums without wrap or clamp.
+                let fast = away_from_sides(c);
+                for dd in 0..3 {
+                    if n[dd] == 1 && per[dd] {
+                        continue; // uniform along this axis
                     }
-                } else {
-                    for dd in 0..3 {
-                        if n[dd] == 1 && per[dd] {
-                            continue; // uniform along this axis
-                        }
-                        // u_a along dd at offsets -2..=2 (wrapped, or clamped: zero-gradient ghost)
+                    // u_a along dd at offsets -2..=2 (wrapped, or clamped: zero-gradient ghost)
+                    let q = if fast {
+                        let s = stride_a[dd] as usize;
+                        [ua[f - 2 * s], ua[f - s], ua[f], ua[f + s], ua[f + 2 * s]]
+                    } else {
                         let x0 = c[dd] as isize;
                         let line = |off: isize| -> f64 {
                             let x = wrap_clamp(x0 + off, da[dd], n[dd], per[dd]) as isize;
                             ua[(f as isize + (x - x0) * stride_a[dd]) as usize]
                         };
-                        let q = [line(-2), line(-1), ua[f], line(1), line(2)];
-                        // advecting velocities at the lower (e = c[dd]) and upper (e = c[dd] + 1) edges
-                        let (adv_lo, adv_hi) = if dd == a {
-                            (0.5 * (q[1] + q[2]), 0.5 * (q[2] + q[3]))
-                        } else {
-                            let dg = dims_all[dd];
-                            let ud = vel[dd];
-                            let mut lo = 0.0;
-                            let mut hi = 0.0;
-                            let mut m = 0.0;
-                            for xa in [c[a] as isize - 1, c[a] as isize] {
-                                if let Some(xa) = wrap(xa, n[a], n[a], per[a]) {
-                                    let mut q2 = c;
-                                    q2[a] = xa;
-                                    let base = q2[0] + dg[0] * (q2[1] + dg[1] * q2[2]);
-                                    let sd = match dd {
-                                        0 => 1,
-                                        1 => dg[0],
-                                        _ => dg[0] * dg[1],
-                                    };
-                                    lo += ud[base];
-                                    hi += ud[base + sd];
-                                    m += 1.0;
-                                }
+                        [line(-2), line(-1), ua[f], line(1), line(2)]
+                    };
+                    // advecting velocities at the lower (e = c[dd]) and upper (e = c[dd] + 1) edges:
+                    // the means of the dd-velocities on the two cells across face f along a
+                    let (adv_lo, adv_hi) = if dd == a {
+                        (0.5 * (q[1] + q[2]), 0.5 * (q[2] + q[3]))
+                    } else {
+                        let dg = dims_all[dd];
+                        let ud = vel[dd];
+                        let sg = [1, dg[0], dg[0] * dg[1]];
+                        let mut lo = 0.0;
+                        let mut hi = 0.0;
+                        let mut m = 0.0;
+                        for xa in [c[a] as isize - 1, c[a] as isize] {
+                            let xa = if fast { Some(xa as usize) } else { wrap(xa, n[a], n[a], per[a]) };
+                            if let Some(xa) = xa {
+                                let mut q2 = c;
+                                q2[a] = xa;
+                                let base = q2[0] + dg[0] * (q2[1] + dg[1] * q2[2]);
+                                lo += ud[base];
+                                hi += ud[base + sg[dd]];
+                                m += 1.0;
                             }
-                            (lo / m, hi / m)
-                        };
-                        div += flux(adv_hi, q[1], q[2], q[3], q[4]) - flux(adv_lo, q[0], q[1], q[2], q[3]);
-                    }
+                        }
+                        (lo / m, hi / m)
+                    };
+                    div += flux(adv_hi, q[1], q[2], q[3], q[4]) - flux(adv_lo, q[0], q[1], q[2], q[3]);
                 }
                 let mut lap = 0.0;
                 if eddy {
