@@ -1,7 +1,9 @@
 //! Deterministic data-parallel loops. Each output element is written by exactly one task from
 //! read-only inputs, so results do not depend on the thread count. Small arrays run serially:
 //! on the small grids of the tests the cost of a rayon dispatch (microseconds) exceeds the
-//! work of a whole multigrid level.
+//! work of a whole multigrid level. In a pool of one thread every loop runs on the calling
+//! thread: handing work to the pool's one worker and waiting for it only adds the hand-over
+//! (about 6 % of a rig step at `RAYON_NUM_THREADS=1`, in futex wake-ups and yields).
 
 use rayon::prelude::*;
 
@@ -10,12 +12,18 @@ pub(crate) const PAR_MIN_LEN: usize = 16_384;
 /// Elements per rayon task, at least.
 const TASK_LEN: usize = 4_096;
 
+/// True when a loop over `len` elements should run on the calling thread.
+#[inline]
+pub(crate) fn serial(len: usize) -> bool {
+    len < PAR_MIN_LEN || rayon::current_num_threads() == 1
+}
+
 /// Calls `f(row, slice)` for each consecutive row of `row_len` elements of `out`.
 pub(crate) fn for_rows<F>(out: &mut [f64], row_len: usize, f: F)
 where
     F: Fn(usize, &mut [f64]) + Sync + Send,
 {
-    if out.len() < PAR_MIN_LEN {
+    if serial(out.len()) {
         out.chunks_mut(row_len).enumerate().for_each(|(r, o)| f(r, o));
     } else {
         let rows_per_task = (TASK_LEN / row_len.max(1)).max(1);
@@ -24,13 +32,13 @@ where
 }
 
 /// Calls `f(index, &mut element)` for every element of `out`, any element type (a field value,
-/// or a struct of a cell's outputs); serial below `PAR_MIN_LEN` elements.
+/// or a struct of a cell's outputs); serial below `PAR_MIN_LEN` elements or in a one-thread pool.
 pub(crate) fn for_each<T, F>(out: &mut [T], f: F)
 where
     T: Send,
     F: Fn(usize, &mut T) + Sync + Send,
 {
-    if out.len() < PAR_MIN_LEN {
+    if serial(out.len()) {
         out.iter_mut().enumerate().for_each(|(i, o)| f(i, o));
     } else {
         out.par_chunks_mut(TASK_LEN).enumerate().for_each(|(b, o)| {

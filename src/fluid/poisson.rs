@@ -351,6 +351,9 @@ impl Level {
             // outside the span no cell is an unknown: the identity rows
             o[..lo].copy_from_slice(&xr[..lo]);
             o[hi..].copy_from_slice(&xr[hi..]);
+            if lo >= hi {
+                return; // a row with no unknown (most of a solid region): no stencil to cut
+            }
             let stencil = self.row_stencil(j, k);
             for i in lo..hi {
                 let c = i + nx * row;
@@ -384,6 +387,9 @@ impl Level {
             let [lo, hi] = this.span[row];
             // the first i >= lo of this colour
             let start = lo + (colour + j + k + lo) % 2;
+            if start >= hi {
+                return;
+            }
             let stencil = this.row_stencil(j, k);
             for i in (start..hi).step_by(2) {
                 let c = i + nx * row;
@@ -394,7 +400,7 @@ impl Level {
                 xs[c] = s / this.diag[c];
             }
         };
-        if this.cells() < super::par::PAR_MIN_LEN {
+        if super::par::serial(this.cells()) {
             (0..rows).for_each(body);
         } else {
             use rayon::prelude::*;

@@ -318,6 +318,10 @@ pub struct FluidSolver {
     /// Eddy viscosity at cell centres (m^2/s), written by a turbulence model; zero when laminar.
     eddy_viscosity_cell_m2_s: Vec<f64>,
     eddy_viscosity_max_m2_s: f64,
+    /// Eddy viscosity on the six Laplacian links (-x, +x, -y, ...) of each active face of each
+    /// component (m^2/s), from `eddy_viscosity_cell_m2_s` by `link_eddy_viscosity`: filled by
+    /// `set_eddy_viscosity`, read by both stages' explicit terms. Empty until then.
+    link_eddy_m2_s: [Vec<[f64; 6]>; 3],
     /// Momentum source per face (m/s^2), explicit part; empty until set.
     source_face_m_s2: [Vec<f64>; 3],
     /// Momentum source per face, implicit coefficient beta (1/s): the source is -beta u.
@@ -372,6 +376,7 @@ impl FluidSolver {
             pressure_functions: (0..domain.patches.len()).map(|_| None).collect(),
             eddy_viscosity_cell_m2_s: vec![0.0; cells],
             eddy_viscosity_max_m2_s: 0.0,
+            link_eddy_m2_s: Default::default(),
             source_face_m_s2: Default::default(),
             drag_face_per_s: Default::default(),
         };
@@ -420,7 +425,45 @@ impl FluidSolver {
         }
         self.eddy_viscosity_cell_m2_s.copy_from_slice(nu_t_cell_m2_s);
         self.eddy_viscosity_max_m2_s = nu_t_cell_m2_s.iter().fold(0.0, |m: f64, v| m.max(*v));
+        let (n, per) = (self.domain.n_cells, self.domain.periodic);
+        for (comp, links) in self.comps.iter().zip(&mut self.link_eddy_m2_s) {
+            links.resize(comp.active.len(), [0.0; 6]);
+            let nu_t = &self.eddy_viscosity_cell_m2_s;
+            for_each(links, |f, l| {
+                if comp.active[f] {
+                    let c = comp.coords(f);
+                    *l = std::array::from_fn(|dir| Self::link_eddy_viscosity(comp, n, per, nu_t, f, c, dir));
+                }
+            });
+        }
         Ok(())
+    }
+
+    /// Eddy viscosity on the link from face f (at `c`) of `comp` in direction `dir` (-x, +x,
+    /// -y, ...): at the cell centre crossed along the component's own axis, else the mean of the
+    /// four cells around the edge crossed.
+    fn link_eddy_viscosity(comp: &Component, n: [usize; 3], per: [bool; 3], nu_t: &[f64], f: usize, c: [usize; 3], dir: usize) -> f64 {
+        let dd = dir / 2;
+        let up = dir % 2 == 1;
+        if dd == comp.axis {
+            let cell = if up { comp.cell_hi[f] } else { comp.cell_lo[f] };
+            return if cell != NONE { nu_t[cell as usize] } else { Self::face_eddy_viscosity(comp, nu_t, f) };
+        }
+        let cell_stride = [1usize, n[0], n[0] * n[1]];
+        let x = c[dd] as isize + if up { 1 } else { -1 };
+        let shift: isize = match wrap(x, n[dd], n[dd], per[dd]) {
+            Some(xn) => (xn as isize - c[dd] as isize) * cell_stride[dd] as isize,
+            None => 0,
+        };
+        let mut s = 0.0;
+        let mut m = 0.0;
+        for cell in [comp.cell_lo[f], comp.cell_hi[f]] {
+            if cell != NONE {
+                s += nu_t[cell as usize] + nu_t[(cell as isize + shift) as usize];
+                m += 2.0;
+            }
+        }
+        s / m
     }
 
     /// Sets a momentum source on the faces of component `axis` (a particle drag, a porous
@@ -705,32 +748,7 @@ impl FluidSolver {
         let ny_f = da[1];
         let eddy = self.eddy_viscosity_max_m2_s > 0.0;
         let nu_t = &self.eddy_viscosity_cell_m2_s;
-        let cell_stride = [1usize, n[0], n[0] * n[1]];
-        // Eddy viscosity on the link from face f in direction `dir` (-x, +x, -y, ...): at the cell
-        // centre crossed along the component's own axis, else the mean of the four cells around
-        // the edge crossed.
-        let link_eddy = |f: usize, c: [usize; 3], dir: usize| -> f64 {
-            let dd = dir / 2;
-            let up = dir % 2 == 1;
-            if dd == a {
-                let cell = if up { comp.cell_hi[f] } else { comp.cell_lo[f] };
-                return if cell != NONE { nu_t[cell as usize] } else { Self::face_eddy_viscosity(comp, nu_t, f) };
-            }
-            let x = c[dd] as isize + if up { 1 } else { -1 };
-            let shift: isize = match wrap(x, n[dd], n[dd], per[dd]) {
-                Some(xn) => (xn as isize - c[dd] as isize) * cell_stride[dd] as isize,
-                None => 0,
-            };
-            let mut s = 0.0;
-            let mut m = 0.0;
-            for cell in [comp.cell_lo[f], comp.cell_hi[f]] {
-                if cell != NONE {
-                    s += nu_t[cell as usize] + nu_t[(cell as isize + shift) as usize];
-                    m += 2.0;
-                }
-            }
-            s / m
-        };
+        let links = &self.link_eddy_m2_s[a];
         // The transpose part of the Reynolds stress, h^2 div(nu_t (grad u)^T) on face f:
         // sum_d D_d(nu_t D_a u_d), nu_t d_a u_a at the two cell centres for d = a, nu_t d_a u_d on
         // the two edges along d (the links of the Laplacian) otherwise. An edge whose d-faces are
@@ -767,7 +785,7 @@ impl FluidSolver {
                 for (up, off) in [(false, 0), (true, sd)] {
                     let (gl, gh) = (base(xl) + off, base(xh) + off);
                     if known(gl) && known(gh) {
-                        let term = link_eddy(f, c, 2 * dd + up as usize) * (ud[gh] - ud[gl]);
+                        let term = links[f][2 * dd + up as usize] * (ud[gh] - ud[gl]);
                         t += if up { term } else { -term };
                     }
                 }
@@ -840,9 +858,9 @@ impl FluidSolver {
                 }
                 let mut lap = 0.0;
                 if eddy {
-                    for (dir, nb) in comp.lap_nbr[f].iter().enumerate() {
+                    for (nb, link) in comp.lap_nbr[f].iter().zip(&links[f]) {
                         if *nb != NONE {
-                            lap += (nu + link_eddy(f, c, dir)) * (ua[*nb as usize] - ua[f]);
+                            lap += (nu + link) * (ua[*nb as usize] - ua[f]);
                         }
                     }
                     lap += eddy_transpose(f, c);
