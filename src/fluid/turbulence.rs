@@ -50,7 +50,7 @@ use serde::{Deserialize, Serialize};
 
 use super::FluidError;
 use super::domain::FluidDomain;
-use super::par::for_each;
+use super::par::{for_each, for_rows};
 use super::solver::FluidState;
 
 /// Model constants (Menter 2003) and the law-of-the-wall constants.
@@ -322,12 +322,13 @@ impl KOmegaSst {
         // cell-centre velocities
         for a in 0..3 {
             let v = fluid.velocity(a);
-            for_each(&mut self.u_cell[a], |ci, out| {
-                let mut q = grid.coords(ci);
-                let lo = grid.face(a, q);
-                q[a] += 1;
-                let hi = grid.face(a, q);
-                *out = 0.5 * (v[lo] + v[hi]);
+            // face a of cell (i, j, k) and the one above it along a, row by row (no index division)
+            let up = grid.face(a, [usize::from(a == 0), usize::from(a == 1), usize::from(a == 2)]);
+            for_rows(&mut self.u_cell[a], n[0], |row, out| {
+                let lo0 = grid.face(a, [0, row % n[1], row / n[1]]);
+                for (i, o) in out.iter_mut().enumerate() {
+                    *o = 0.5 * (v[lo0 + i] + v[lo0 + i + up]);
+                }
             });
         }
         // strain rate S^2 = 2 S_ij S_ij, cross-diffusion grad k . grad omega / omega, F1, nu_t
@@ -335,11 +336,11 @@ impl KOmegaSst {
         {
             let (u_cell, is_fluid, wall_distance) = (&self.u_cell, &self.fluid, &self.wall_distance_m);
             for_each(&mut self.derived, |ci, out| {
-                let c = grid.coords(ci);
                 if !is_fluid[ci] {
                     *out = Derived { nu_t: 0.0, ..*out };
                     return;
                 }
+                let c = grid.coords(ci);
                 let mut grad = [[0.0; 3]; 3]; // grad[a][b] = d u_a / d x_b
                 let mut gk = [0.0; 3];
                 let mut gw = [0.0; 3];
@@ -421,11 +422,11 @@ impl KOmegaSst {
             let (is_fluid, open, f1, nu_t, strain2, cross, wall_cell, wall_values) =
                 (&self.fluid, &self.open, &self.f1, &self.nu_t, &self.strain2, &self.cross, &self.wall_cell, &self.wall_values);
             for_each(&mut self.kw_new, |ci, out| {
-                let c = grid.coords(ci);
                 if !is_fluid[ci] {
                     *out = [kf[ci], wf[ci]];
                     return;
                 }
+                let c = grid.coords(ci);
                 let mut tk = 0.0;
                 let mut tw = 0.0;
                 let f1c = f1[ci];
