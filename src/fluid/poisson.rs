@@ -602,16 +602,14 @@ impl PoissonSolver {
         let nf = lv.n;
         let nc = co.n;
         co.b.iter_mut().for_each(|v| *v = 0.0);
-        for k in 0..nf[2] {
-            for j in 0..nf[1] {
-                for i in 0..nf[0] {
-                    let f = [i, j, k];
-                    let mut c = [0; 3];
-                    for b in 0..3 {
-                        c[b] = if cr[b] { f[b] / 2 } else { f[b] };
-                    }
-                    co.b[c[0] + nc[0] * (c[1] + nc[1] * c[2])] += lv.r[i + nf[0] * (j + nf[1] * k)];
-                }
+        // The residual is zero outside the unknowns, so only the rows' spans are summed.
+        for (row, &[lo, hi]) in lv.span.iter().enumerate() {
+            let (j, k) = (row % nf[1], row / nf[1]);
+            let (jc, kc) = (if cr[1] { j / 2 } else { j }, if cr[2] { k / 2 } else { k });
+            let base = nc[0] * (jc + nc[1] * kc);
+            for i in lo..hi {
+                let ic = if cr[0] { i / 2 } else { i };
+                co.b[base + ic] += lv.r[i + nf[0] * row];
             }
         }
         for (c, u) in co.unknown.iter().enumerate() {
