@@ -269,6 +269,8 @@ struct Component {
     active: Vec<bool>,
     /// Periodic copy of face 0 along this component's own axis.
     mirror: Vec<bool>,
+    /// The faces with `mirror` set (none unless this axis is periodic).
+    mirror_faces: Vec<u32>,
     aperture: Vec<f64>,
     /// Regular neighbours (unknowns) in -x, +x, -y, +y, -z, +z for the interior Laplacian.
     lap_nbr: Vec<[u32; 6]>,
@@ -562,6 +564,7 @@ impl FluidSolver {
             dims,
             active: vec![false; size],
             mirror: vec![false; size],
+            mirror_faces: Vec::new(),
             aperture,
             lap_nbr: vec![[NONE; 6]; size],
             wall_coef: vec![0.0; size],
@@ -621,10 +624,10 @@ impl FluidSolver {
         }
         // A periodic mirror face is face 0: same aperture (whatever the caller filled in).
         let stride_a = [1, dims[0], dims[0] * dims[1]][a];
-        for f in 0..size {
-            if comp.mirror[f] {
-                comp.aperture[f] = comp.aperture[f - n[a] * stride_a];
-            }
+        comp.mirror_faces = (0..size as u32).filter(|f| comp.mirror[*f as usize]).collect();
+        for &f in &comp.mirror_faces {
+            let f = f as usize;
+            comp.aperture[f] = comp.aperture[f - n[a] * stride_a];
         }
         // Neighbour classification of the unknowns.
         for f in 0..size {
@@ -712,10 +715,9 @@ impl FluidSolver {
             _ => c.dims[0] * c.dims[1],
         };
         let n_a = c.dims[a] - 1;
-        for f in 0..u.len() {
-            if c.mirror[f] {
-                u[f] = u[f - n_a * stride];
-            }
+        for &f in &c.mirror_faces {
+            let f = f as usize;
+            u[f] = u[f - n_a * stride];
         }
     }
 
