@@ -131,6 +131,12 @@ fn override_is_validated_like_the_file() {
     let (out, err) = text(&koren);
     assert!(koren.status.success(), "{err}");
     assert!(out.contains("limiter = \"koren\"\n"), "{out}");
+    let projection = dpisim(&["check", case.to_str().unwrap(), "--set", "fluid.projection=never"]);
+    assert_refused(&projection, "fluid.projection: unknown variant `never`, expected `each_stage` or `final`");
+    let last = dpisim(&["check", case.to_str().unwrap(), "--set", "fluid.projection=final"]);
+    let (out, err) = text(&last);
+    assert!(last.status.success(), "{err}");
+    assert!(out.contains("projection = \"final\"\n"), "{out}");
 }
 
 #[test]

@@ -9,7 +9,8 @@
 
 use dpisim::Vec3;
 use dpisim::fluid::{
-    FluidDomain, FluidError, FluidParams, FluidSolver, FluidState, KOmegaSst, Limiter, PatchBc, PoissonParams, PoissonSolver, Side, SstConstants, TurbulenceState,
+    FluidDomain, FluidError, FluidParams, FluidSolver, FluidState, KOmegaSst, Limiter, PatchBc, PoissonParams, PoissonSolver, Projection, Side, SstConstants,
+    TurbulenceState,
     SteadyParams, StepInfo,
 };
 
@@ -336,7 +337,7 @@ fn pipe_start_up_follows_bessel_series() {
 /// u = sin x cos y F(t), v = -cos x sin y F(t), F = exp(-2 nu t); kinetic energy ~ exp(-4 nu t).
 /// Returns (L2 error of u and v at t_end relative to the L2 norm of the exact field,
 /// kinetic-energy decay rate / (4 nu) - 1, solver, state).
-fn taylor_green(n: usize, nu: f64, t_end: f64, dt_fixed: Option<f64>, limiter: Limiter) -> (f64, f64, FluidState) {
+fn taylor_green(n: usize, nu: f64, t_end: f64, dt_fixed: Option<f64>, limiter: Limiter, projection: Projection) -> (f64, f64, FluidState) {
     let two_pi = 2.0 * std::f64::consts::PI;
     let h = two_pi / n as f64;
     let mut d = FluidDomain::new_box([n, n, 1], h, Vec3::zeros());
@@ -360,6 +361,7 @@ fn taylor_green(n: usize, nu: f64, t_end: f64, dt_fixed: Option<f64>, limiter: L
     fill(&mut state, 1.0);
     let mut params = params_nu(nu);
     params.limiter = limiter;
+    params.projection = projection;
     if let Some(dt) = dt_fixed {
         params.dt_max_s = dt;
         params.cfl = 10.0;
@@ -395,17 +397,17 @@ fn taylor_green(n: usize, nu: f64, t_end: f64, dt_fixed: Option<f64>, limiter: L
 #[test]
 fn taylor_green_energy_decay_and_spatial_order() {
     let nu = 0.05;
-    let (e16, r16, _) = taylor_green(16, nu, 1.0, None, Limiter::VanLeer);
-    let (e32, r32, _) = taylor_green(32, nu, 1.0, None, Limiter::VanLeer);
-    let (e64, r64, _) = taylor_green(64, nu, 1.0, None, Limiter::VanLeer);
+    let (e16, r16, _) = taylor_green(16, nu, 1.0, None, Limiter::VanLeer, Projection::EachStage);
+    let (e32, r32, _) = taylor_green(32, nu, 1.0, None, Limiter::VanLeer, Projection::EachStage);
+    let (e64, r64, _) = taylor_green(64, nu, 1.0, None, Limiter::VanLeer, Projection::EachStage);
     let o1 = observed_order(e16, e32, 2.0);
     let o2 = observed_order(e32, e64, 2.0);
     println!(
         "Taylor-Green (van Leer): L2 error {e16:.3e} / {e32:.3e} / {e64:.3e} at 16/32/64, orders {o1:.2}, {o2:.2}; \
          decay-rate error {r16:+.2e} / {r32:+.2e} / {r64:+.2e}"
     );
-    let (k32, kr32, _) = taylor_green(32, nu, 1.0, None, Limiter::Koren);
-    let (k64, kr64, _) = taylor_green(64, nu, 1.0, None, Limiter::Koren);
+    let (k32, kr32, _) = taylor_green(32, nu, 1.0, None, Limiter::Koren, Projection::EachStage);
+    let (k64, kr64, _) = taylor_green(64, nu, 1.0, None, Limiter::Koren, Projection::EachStage);
     println!(
         "Taylor-Green (Koren): L2 error {k32:.3e} / {k64:.3e}, order {:.2}; decay-rate error {kr32:+.2e} / {kr64:+.2e}",
         observed_order(k32, k64, 2.0)
@@ -415,32 +417,41 @@ fn taylor_green_energy_decay_and_spatial_order() {
     assert!(observed_order(k32, k64, 2.0) > 1.8, "spatial order with Koren");
 }
 
-/// Law: the time integration is second order. On the 32^2 Taylor-Green grid, steps of fixed
-/// dt = 0.08, 0.04, 0.02 (Courant 0.4 to 0.1) against a dt = 0.005 reference on the same grid;
-/// the observed order of the velocity difference must be at least 1.8. Measured: differences
-/// 5.1e-6, 1.25e-6, 2.9e-7, orders 2.02 and 2.09. A
+/// Law: the time integration is second order, with either projection scheme. On the 32^2
+/// Taylor-Green grid, steps of fixed dt = 0.08, 0.04, 0.02 (Courant 0.4 to 0.1) against a
+/// dt = 0.005 reference of the same scheme on the same grid; the observed order of the velocity
+/// difference must be at least 1.8. Measured, both stages projected: differences 5.1e-6,
+/// 1.25e-6, 2.9e-7, orders 2.02 and 2.09; projected after the corrector only
+/// (`Projection::Final`): 2.56e-3, 6.16e-4, 1.45e-4, orders 2.05 and 2.09 (second order, with a
+/// ~500 times larger constant: the unprojected predictor). A
 /// first-order splitting (e.g. forgetting the pressure increment of stage 1 in stage 2, or the
 /// Heun average) gives 1.
 #[test]
 fn taylor_green_time_order_is_two() {
     let nu = 0.05;
-    let (_, _, reference) = taylor_green(32, nu, 1.0, Some(0.005), Limiter::VanLeer);
-    let diff = |s: &FluidState| {
-        let mut num = 0.0;
-        let mut den = 0.0;
-        for a in 0..2 {
-            for (x, y) in s.velocity(a).iter().zip(reference.velocity(a)) {
-                num += (x - y).powi(2);
-                den += y * y;
+    for projection in [Projection::EachStage, Projection::Final] {
+        let (_, _, reference) = taylor_green(32, nu, 1.0, Some(0.005), Limiter::VanLeer, projection);
+        let diff = |s: &FluidState| {
+            let mut num = 0.0;
+            let mut den = 0.0;
+            for a in 0..2 {
+                for (x, y) in s.velocity(a).iter().zip(reference.velocity(a)) {
+                    num += (x - y).powi(2);
+                    den += y * y;
+                }
             }
-        }
-        (num / den).sqrt()
-    };
-    let errs: Vec<f64> = [0.08, 0.04, 0.02].iter().map(|dt| diff(&taylor_green(32, nu, 1.0, Some(*dt), Limiter::VanLeer).2)).collect();
-    let o1 = observed_order(errs[0], errs[1], 2.0);
-    let o2 = observed_order(errs[1], errs[2], 2.0);
-    println!("Taylor-Green time: errors {:.3e} / {:.3e} / {:.3e} at dt 0.08/0.04/0.02, orders {o1:.2}, {o2:.2}", errs[0], errs[1], errs[2]);
-    assert!(o2 > 1.8, "time order {o2}");
+            (num / den).sqrt()
+        };
+        let errs: Vec<f64> =
+            [0.08, 0.04, 0.02].iter().map(|dt| diff(&taylor_green(32, nu, 1.0, Some(*dt), Limiter::VanLeer, projection).2)).collect();
+        let o1 = observed_order(errs[0], errs[1], 2.0);
+        let o2 = observed_order(errs[1], errs[2], 2.0);
+        println!(
+            "Taylor-Green time ({projection:?}): errors {:.3e} / {:.3e} / {:.3e} at dt 0.08/0.04/0.02, orders {o1:.2}, {o2:.2}",
+            errs[0], errs[1], errs[2]
+        );
+        assert!(o2 > 1.8, "time order {o2} ({projection:?})");
+    }
 }
 
 // ----- lid-driven cavity -----------------------------------------------------------------------

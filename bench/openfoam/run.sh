@@ -65,7 +65,7 @@ rig() {
   # one output row at the end (sections only there).
   local l0; l0=$(load)
   RAYON_NUM_THREADS=$THREADS /usr/bin/time -f 'TIME wall %e user %U sys %S' "$DPISIM_BIN" run "$case" \
-    --set fluid.fidelity=transient --set fluid.dt_max_s="$dt" --set fluid.pressure_tolerance="$tol" \
+    --set fluid.fidelity=transient --set fluid.projection=each_stage --set fluid.dt_max_s="$dt" --set fluid.pressure_tolerance="$tol" \
     --set case.end_time_s="$tend" --set output.interval_s="$tend" --set output.section_interval_s="$tend" \
     --out "$d/dpisim" > "$d/log.dpisim" 2>&1 || { tail -20 "$d/log.dpisim"; exit 1; }
   local l1; l1=$(load)

@@ -8,7 +8,7 @@
 use serde::{Deserialize, Serialize};
 
 use super::problems::{Problems, join};
-use crate::fluid::Limiter;
+use crate::fluid::{Limiter, Projection};
 
 /// `[case]`: identity and clock of the run.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -106,6 +106,10 @@ pub struct FluidConfig {
     /// TVD limiter of the advection: `van_leer` (default) | `koren` (third order where smooth,
     /// less diffusive at a vortex's core on a coarse grid; `fluid::Limiter`).
     pub limiter: Limiter,
+    /// Where Heun's step projects: `each_stage` (default; two pressure solves per step) |
+    /// `final` (after the corrector only, one solve: the same steady state for less work, but
+    /// a much larger time error in transients; `fluid::Projection`, measured in VALIDATION.md).
+    pub projection: Projection,
     /// Relative residual at which the pressure Poisson solve stops. Default 1e-6.
     pub pressure_tolerance: f64,
     /// Turbulence intensity of air entering the inlets, fraction. Default 0.05 (assumption).
@@ -151,6 +155,7 @@ impl Default for FluidConfig {
             courant_max: 0.5,
             dt_max_s: 2e-6,
             limiter: Limiter::VanLeer,
+            projection: Projection::EachStage,
             pressure_tolerance: 1e-6,
             inlet_turbulence_intensity: 0.05,
             inlet_length_scale_mm: 0.1,

@@ -7,7 +7,8 @@
 //!   fractions, face apertures, the signed distance at cell centres, and one patch id per boundary
 //!   face naming a [`PatchBc`] (wall, prescribed pressure, prescribed velocity); periodic axes.
 //! - [`solver`]: the state ([`FluidState`], plain data) apart from the workspace ([`FluidSolver`]),
-//!   and the step: Heun (RK2) with a projection per stage, van Leer / Koren TVD advection,
+//!   and the step: Heun (RK2) with a projection per stage (or after the corrector only), van
+//!   Leer / Koren TVD advection,
 //!   explicit interior viscosity, Crank-Nicolson wall shear from the wall distance, adaptive dt
 //!   (CFL, viscous limit, cap); an eddy-viscosity field and per-face momentum sources with an
 //!   implicit drag part (hooks for the turbulence model and the particle coupling); a steady mode (the same step as pseudo-time, stopped on a relative
@@ -60,7 +61,7 @@ pub mod turbulence;
 pub use domain::{FluidDomain, PatchBc, Side};
 pub use poisson::{PoissonParams, PoissonReport, PoissonSolver};
 pub use solver::{
-    DtLimit, FluidParams, FluidSolver, FluidState, Limiter, StageTimes, SteadyParams, SteadyReport, StepInfo,
+    DtLimit, FluidParams, FluidSolver, FluidState, Limiter, Projection, StageTimes, SteadyParams, SteadyReport, StepInfo,
 };
 pub use turbulence::{KOmegaSst, SstConstants, TurbulenceState};
 

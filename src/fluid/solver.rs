@@ -82,6 +82,12 @@
 //! pressures are taken at `t^{n+1}` in both stages (the pressure is the Lagrange multiplier of the
 //! constraint, not a state).
 //!
+//! With `Projection::Final` stage 1 is not projected (`p1 = p^n`, `u1` keeps a divergence of
+//! order dt^2): one pressure solve per step instead of two. The steady state is the same (at a
+//! fixed point `u1 = u^n` and both forms reduce to it); the velocity is still second order in
+//! time, but its error constant on Taylor-Green 32^2 is about 500 times that of the projected
+//! stages (tests/fluid.rs `taylor_green_time_order_is_two`), so it is meant for pseudo-time.
+//!
 //! ## Time step
 //! `dt = min(dt_max, cfl h / max|u_f|, diffusion_number h^2 / (2 D (nu + max nu_t)))`, `D` the
 //! number of axes with more than one cell: the explicit advection limit of Heun with TVD fluxes, and the stability
@@ -111,6 +117,19 @@ pub enum Limiter {
     Koren,
 }
 
+/// Where Heun's step projects onto divergence-free fields (case file: `fluid.projection =
+/// "each_stage" | "final"`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Projection {
+    /// After the predictor and after the corrector: two pressure solves per step.
+    EachStage,
+    /// After the corrector only: the predictor keeps the pressure of the step's start and is
+    /// not projected, one pressure solve per step (the incremental pressure-correction form of
+    /// the same Heun step; still second order in time, measured in tests/fluid.rs).
+    Final,
+}
+
 /// Physical and numerical parameters of a step (SI).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FluidParams {
@@ -127,6 +146,8 @@ pub struct FluidParams {
     /// Upper bound of dt (s).
     pub dt_max_s: f64,
     pub limiter: Limiter,
+    #[serde(default = "default_projection")]
+    pub projection: Projection,
     pub pressure: PoissonParams,
     /// Pressure solve also stops when ||r||_2 <= this * max|u_f| * sqrt(cells) (the residual is
     /// a net face flux in m/s), so that round-off cannot stall a nearly solved projection.
@@ -144,10 +165,15 @@ impl Default for FluidParams {
             diffusion_number: 0.5,
             dt_max_s: 1e-3,
             limiter: Limiter::VanLeer,
+            projection: Projection::EachStage,
             pressure: PoissonParams::default(),
             pressure_absolute_tolerance_relative_to_speed: 1e-12,
         }
     }
+}
+
+fn default_projection() -> Projection {
+    Projection::EachStage
 }
 
 impl FluidParams {
@@ -243,9 +269,9 @@ pub struct StepInfo {
     pub max_face_speed_m_s: f64,
     /// Largest net outflow of a cell per unit cell volume after the step, |sum A u.n| / h (1/s).
     pub divergence_max_per_s: f64,
-    /// CG iterations of both pressure solves.
+    /// CG iterations of the step's pressure solves (two, or one with `Projection::Final`).
     pub pressure_iterations: usize,
-    /// Largest relative residual of the two pressure solves.
+    /// Largest relative residual of the step's pressure solves.
     pub pressure_residual: f64,
     /// Wall time of the stages of this step.
     pub stage_times: StageTimes,
@@ -256,7 +282,7 @@ pub struct StepInfo {
 pub struct StageTimes {
     /// Explicit terms and predictors of both stages.
     pub momentum_s: f64,
-    /// Both projections (Poisson solves and corrections).
+    /// The projections (Poisson solves and corrections).
     pub pressure_s: f64,
     /// Input and output checks (finiteness, divergence, dt).
     pub checks_s: f64,
@@ -944,7 +970,8 @@ impl FluidSolver {
         let mut residual: f64 = 0.0;
 
         lap(&mut times.checks_s, &mut since);
-        // Stage 1: explicit terms at t^n, predictor with implicit wall shear, projection.
+        // Stage 1: explicit terms at t^n, predictor with implicit wall shear, projection (unless
+        // `Projection::Final`).
         for a in 0..3 {
             self.work.u_n[a].copy_from_slice(state.velocity(a));
             let mut f = std::mem::take(&mut self.work.f_n[a]);
@@ -980,10 +1007,12 @@ impl FluidSolver {
             Self::sync_mirrors(comp, u);
         }
         lap(&mut times.momentum_s, &mut since);
-        let r = self.project(state, dt, rho, umax0, params)?;
-        iterations += r.0;
-        residual = residual.max(r.1);
-        lap(&mut times.pressure_s, &mut since);
+        if params.projection == Projection::EachStage {
+            let r = self.project(state, dt, rho, umax0, params)?;
+            iterations += r.0;
+            residual = residual.max(r.1);
+            lap(&mut times.pressure_s, &mut since);
+        }
 
         // Stage 2: explicit terms at u1, Heun average, Crank-Nicolson wall shear, projection.
         for a in 0..3 {

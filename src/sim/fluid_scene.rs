@@ -303,6 +303,7 @@ impl FluidScene {
             cfl: cfg.courant_max,
             dt_max_s: cfg.dt_max_s,
             limiter: cfg.limiter,
+            projection: cfg.projection,
             pressure: PoissonParams { relative_tolerance: pressure_tolerance, max_iterations: 500, ..Default::default() },
             ..FluidParams::default()
         };
