@@ -200,6 +200,8 @@ fn pressure_driven_run_measures_the_imposed_drop_and_caps_the_first_step() {
     let cap = 0.5 * 0.5e-3 / u_ref;
     let first = s["fluid_first_dt_s"].as_f64().expect("first dt");
     assert_eq!(s["fluid_initial_perturbation_m_s"].as_f64(), Some(0.0), "the seed (none here) is reported");
+    assert_eq!(s["fluid_limiter"].as_str(), Some("van_leer"), "the limiter is reported");
+    assert_eq!(s["fluid_projection"].as_str(), Some("each_stage"), "the projection scheme is reported");
     assert!(first <= cap * (1.0 + 1e-12) && first >= 0.5 * cap, "first dt {first:e} s, cap {cap:e} s");
     let v = s["peak_max_velocity_m_s"].as_f64().unwrap();
     assert!(v < 3.0 * u_ref, "peak speed {v} m/s above 3 sqrt(2 dp / rho) = {}", 3.0 * u_ref);

@@ -717,6 +717,8 @@ impl FluidScene {
         s.set("fluid_first_dt_s", self.first_dt_s.map_or(serde_json::Value::Null, num));
         s.set("fluid_dt_cap_s", self.dt_cap_s);
         s.set("fluid_initial_perturbation_m_s", self.initial_perturbation_m_s);
+        s.set("fluid_limiter", serde_json::json!(self.params.limiter));
+        s.set("fluid_projection", serde_json::json!(self.params.projection));
         let inlet: Vec<_> = self.inlets.iter().map(|p| serde_json::json!({"name": p.name, "area_mm2": p.area_m2 * 1e6})).collect();
         let outlet: Vec<_> = self.outlets.iter().map(|p| serde_json::json!({"name": p.name, "area_mm2": p.area_m2 * 1e6})).collect();
         s.set("fluid_inlets", inlet);
