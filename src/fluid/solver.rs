@@ -82,8 +82,8 @@
 //! pressures are taken at `t^{n+1}` in both stages (the pressure is the Lagrange multiplier of the
 //! constraint, not a state).
 //!
-//! With `Projection::Final` stage 1 is not projected (`p1 = p^n`, `u1` keeps a divergence of
-//! order dt^2): one pressure solve per step instead of two. The steady state is the same (at a
+//! With `Projection::Final` stage 1 is not projected (`p1 = p^n`, `u1` is not divergence-free):
+//! one pressure solve per step instead of two. The steady state is the same (at a
 //! fixed point `u1 = u^n` and both forms reduce to it); the velocity is still second order in
 //! time, but its error constant on Taylor-Green 32^2 is about 500 times that of the projected
 //! stages (tests/fluid.rs `taylor_green_time_order_is_two`), so it is meant for pseudo-time.
