@@ -107,8 +107,8 @@ pub struct FluidConfig {
     /// less diffusive at a vortex's core on a coarse grid; `fluid::Limiter`).
     pub limiter: Limiter,
     /// Where Heun's step projects: `each_stage` (default; two pressure solves per step) |
-    /// `final` (after the corrector only, one solve: the same steady state for less work, but
-    /// a much larger time error in transients; `fluid::Projection`, measured in VALIDATION.md).
+    /// `final` (after the corrector only, one solve: the same steady state for less work, a
+    /// larger time error in transients; `fluid::Projection`, measured in VALIDATION.md).
     pub projection: Projection,
     /// Relative residual at which the pressure Poisson solve stops. Default 1e-6.
     pub pressure_tolerance: f64,

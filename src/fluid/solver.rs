@@ -86,7 +86,8 @@
 //! one pressure solve per step instead of two. The steady state is the same (at a
 //! fixed point `u1 = u^n` and both forms reduce to it); the velocity is still second order in
 //! time, but its error constant on Taylor-Green 32^2 is about 500 times that of the projected
-//! stages (tests/fluid.rs `taylor_green_time_order_is_two`), so it is meant for pseudo-time.
+//! stages (tests/fluid.rs `taylor_green_time_order_is_two`); on the rig's 60/0.3 start-up the
+//! flow rate differs by 5e-4 (VALIDATION.md, "One projection per step").
 //!
 //! ## Time step
 //! `dt = min(dt_max, cfl h / max|u_f|, diffusion_number h^2 / (2 D (nu + max nu_t)))`, `D` the
