@@ -113,30 +113,23 @@ fn open_stl_is_refused_at_check_naming_the_file() {
 #[test]
 fn override_is_validated_like_the_file() {
     let case = cases_dir().join("nexthaler_60lpm_0.3s.toml");
-    let ok = dpisim(&["check", case.to_str().unwrap(), "--set", "carriers.restitution_unknown=1"]);
-    assert_refused(&ok, "restitution_unknown");
-    let bad = dpisim(&["check", case.to_str().unwrap(), "--set", "fluid.density_kg_m3=-1"]);
-    assert_refused(&bad, "fluid.density_kg_m3");
-    let linger = dpisim(&["check", case.to_str().unwrap(), "--set", "stream.zenoh.close_linger_s=-1"]);
-    assert_refused(&linger, "stream.zenoh.close_linger_s");
-    let seed = dpisim(&["check", case.to_str().unwrap(), "--set", "fluid.initial_perturbation_m_s=-0.1"]);
-    assert_refused(&seed, "fluid.initial_perturbation_m_s");
-    let limiter = dpisim(&["check", case.to_str().unwrap(), "--set", "fluid.limiter=superbee"]);
-    assert_refused(&limiter, "fluid.limiter: unknown variant `superbee`, expected `van_leer` or `koren`");
-    let good = dpisim(&["check", case.to_str().unwrap(), "--set", "carriers.particle_wall.restitution=0.3"]);
-    let (out, err) = text(&good);
-    assert!(good.status.success(), "{err}");
-    assert!(out.contains("restitution = 0.3\n"), "{out}");
-    let koren = dpisim(&["check", case.to_str().unwrap(), "--set", "fluid.limiter=koren"]);
-    let (out, err) = text(&koren);
-    assert!(koren.status.success(), "{err}");
-    assert!(out.contains("limiter = \"koren\"\n"), "{out}");
-    let projection = dpisim(&["check", case.to_str().unwrap(), "--set", "fluid.projection=never"]);
-    assert_refused(&projection, "fluid.projection: unknown variant `never`, expected `each_stage` or `final`");
-    let last = dpisim(&["check", case.to_str().unwrap(), "--set", "fluid.projection=final"]);
-    let (out, err) = text(&last);
-    assert!(last.status.success(), "{err}");
-    assert!(out.contains("projection = \"final\"\n"), "{out}");
+    let check = |set: &str| dpisim(&["check", case.to_str().unwrap(), "--set", set]);
+    // `--set set` passes check, and the resolved case it prints holds `printed`
+    let accepted = |set: &str, printed: &str| {
+        let o = check(set);
+        let (out, err) = text(&o);
+        assert!(o.status.success(), "{set}: {err}");
+        assert!(out.contains(printed), "{set}: {out}");
+    };
+    assert_refused(&check("carriers.restitution_unknown=1"), "restitution_unknown");
+    assert_refused(&check("fluid.density_kg_m3=-1"), "fluid.density_kg_m3");
+    assert_refused(&check("stream.zenoh.close_linger_s=-1"), "stream.zenoh.close_linger_s");
+    assert_refused(&check("fluid.initial_perturbation_m_s=-0.1"), "fluid.initial_perturbation_m_s");
+    assert_refused(&check("fluid.limiter=superbee"), "fluid.limiter: unknown variant `superbee`, expected `van_leer` or `koren`");
+    accepted("carriers.particle_wall.restitution=0.3", "restitution = 0.3\n");
+    accepted("fluid.limiter=koren", "limiter = \"koren\"\n");
+    assert_refused(&check("fluid.projection=never"), "fluid.projection: unknown variant `never`, expected `each_stage` or `final`");
+    accepted("fluid.projection=final", "projection = \"final\"\n");
 }
 
 #[test]

@@ -373,15 +373,20 @@ fn taylor_green(n: usize, nu: f64, t_end: f64, dt_fixed: Option<f64>, limiter: L
     let rate = -(e1 / e0).ln() / t_end;
     let mut exact = FluidState::at_rest(&d);
     fill(&mut exact, (-2.0 * nu * t_end).exp());
+    (relative_l2_xy(&state, &exact), rate / (4.0 * nu) - 1.0, state)
+}
+
+/// ||u - u_ref|| / ||u_ref|| over the x and y face velocities of two states on one grid.
+fn relative_l2_xy(s: &FluidState, reference: &FluidState) -> f64 {
     let mut num = 0.0;
     let mut den = 0.0;
     for a in 0..2 {
-        for (x, y) in state.velocity(a).iter().zip(exact.velocity(a)) {
+        for (x, y) in s.velocity(a).iter().zip(reference.velocity(a)) {
             num += (x - y).powi(2);
             den += y * y;
         }
     }
-    ((num / den).sqrt(), rate / (4.0 * nu) - 1.0, state)
+    (num / den).sqrt()
 }
 
 /// Law: the Taylor-Green vortex decays as exp(-2 nu t) in velocity, exp(-4 nu t) in kinetic
@@ -431,19 +436,10 @@ fn taylor_green_time_order_is_two() {
     let nu = 0.05;
     for projection in [Projection::EachStage, Projection::Final] {
         let (_, _, reference) = taylor_green(32, nu, 1.0, Some(0.005), Limiter::VanLeer, projection);
-        let diff = |s: &FluidState| {
-            let mut num = 0.0;
-            let mut den = 0.0;
-            for a in 0..2 {
-                for (x, y) in s.velocity(a).iter().zip(reference.velocity(a)) {
-                    num += (x - y).powi(2);
-                    den += y * y;
-                }
-            }
-            (num / den).sqrt()
-        };
-        let errs: Vec<f64> =
-            [0.08, 0.04, 0.02].iter().map(|dt| diff(&taylor_green(32, nu, 1.0, Some(*dt), Limiter::VanLeer, projection).2)).collect();
+        let errs: Vec<f64> = [0.08, 0.04, 0.02]
+            .iter()
+            .map(|dt| relative_l2_xy(&taylor_green(32, nu, 1.0, Some(*dt), Limiter::VanLeer, projection).2, &reference))
+            .collect();
         let o1 = observed_order(errs[0], errs[1], 2.0);
         let o2 = observed_order(errs[1], errs[2], 2.0);
         println!(
