@@ -601,15 +601,16 @@ impl PoissonSolver {
         let cr = lv.coarsened;
         let nf = lv.n;
         let nc = co.n;
+        // The coarse cell of fine coordinate x along axis b, and the first coarse cell of fine row
+        // `row`'s coarse row.
+        let coarse = move |b: usize, x: usize| if cr[b] { x / 2 } else { x };
+        let coarse_row = move |row: usize| nc[0] * (coarse(1, row % nf[1]) + nc[1] * coarse(2, row / nf[1]));
         co.b.iter_mut().for_each(|v| *v = 0.0);
         // The residual is zero outside the unknowns, so only the rows' spans are summed.
         for (row, &[lo, hi]) in lv.span.iter().enumerate() {
-            let (j, k) = (row % nf[1], row / nf[1]);
-            let (jc, kc) = (if cr[1] { j / 2 } else { j }, if cr[2] { k / 2 } else { k });
-            let base = nc[0] * (jc + nc[1] * kc);
+            let base = coarse_row(row);
             for i in lo..hi {
-                let ic = if cr[0] { i / 2 } else { i };
-                co.b[base + ic] += lv.r[i + nf[0] * row];
+                co.b[base + coarse(0, i)] += lv.r[i + nf[0] * row];
             }
         }
         for (c, u) in co.unknown.iter().enumerate() {
@@ -621,12 +622,9 @@ impl PoissonSolver {
         let co = &tail[0];
         let xc = &co.x;
         for_rows(&mut lv.x, nf[0], |row, xr| {
-            let (j, k) = (row % nf[1], row / nf[1]);
-            let jc = if cr[1] { j / 2 } else { j };
-            let kc = if cr[2] { k / 2 } else { k };
+            let base = coarse_row(row);
             for (i, x) in xr.iter_mut().enumerate() {
-                let ic = if cr[0] { i / 2 } else { i };
-                *x += xc[ic + nc[0] * (jc + nc[1] * kc)];
+                *x += xc[base + coarse(0, i)];
             }
         });
         let unknown = &lv.unknown;

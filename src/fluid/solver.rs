@@ -120,10 +120,11 @@ pub enum Limiter {
 
 /// Where Heun's step projects onto divergence-free fields (case file: `fluid.projection =
 /// "each_stage" | "final"`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Projection {
     /// After the predictor and after the corrector: two pressure solves per step.
+    #[default]
     EachStage,
     /// After the corrector only: the predictor keeps the pressure of the step's start and is
     /// not projected, one pressure solve per step (the incremental pressure-correction form of
@@ -147,7 +148,7 @@ pub struct FluidParams {
     /// Upper bound of dt (s).
     pub dt_max_s: f64,
     pub limiter: Limiter,
-    #[serde(default = "default_projection")]
+    #[serde(default)]
     pub projection: Projection,
     pub pressure: PoissonParams,
     /// Pressure solve also stops when ||r||_2 <= this * max|u_f| * sqrt(cells) (the residual is
@@ -171,10 +172,6 @@ impl Default for FluidParams {
             pressure_absolute_tolerance_relative_to_speed: 1e-12,
         }
     }
-}
-
-fn default_projection() -> Projection {
-    Projection::EachStage
 }
 
 impl FluidParams {
