@@ -1552,6 +1552,12 @@ fn bench_pisofoam_peer_cavity() {
     let dt: f64 = var("CAVITY_DT", "0.005").parse().expect("CAVITY_DT");
     let steps: usize = var("CAVITY_STEPS", "100").parse().expect("CAVITY_STEPS");
     let tol: f64 = var("CAVITY_TOL", "1e-6").parse().expect("CAVITY_TOL");
+    let sweeps: usize = var("CAVITY_SWEEPS", "2").parse().expect("CAVITY_SWEEPS");
+    let projection = match var("CAVITY_PROJECTION", "each_stage").as_str() {
+        "each_stage" => Projection::EachStage,
+        "final" => Projection::Final,
+        other => panic!("CAVITY_PROJECTION must be each_stage or final, not {other:?}"),
+    };
     assert!(steps >= 2, "CAVITY_STEPS must be at least 2 (the first step is the warm-up)");
     let h = 1.0 / n as f64;
     let mut d = FluidDomain::new_box([n, n, nz], h, Vec3::zeros());
@@ -1562,7 +1568,8 @@ fn bench_pisofoam_peer_cavity() {
     d.set_side(Side::YMax, lid);
     let params = FluidParams {
         dt_max_s: dt,
-        pressure: PoissonParams { relative_tolerance: tol, max_iterations: 1000, ..Default::default() },
+        pressure: PoissonParams { relative_tolerance: tol, max_iterations: 1000, smoothing_sweeps: sweeps, ..Default::default() },
+        projection,
         ..params_nu(1.0 / re)
     };
     let mut solver = FluidSolver::new(&d).unwrap();
@@ -1586,7 +1593,7 @@ fn bench_pisofoam_peer_cavity() {
     let cells = (n * n * nz) as f64;
     let timed = (steps - 1) as f64;
     println!(
-        "DPISIM cavity {n}x{n}x{nz} Re {re} dt {dt} steps {steps} t_end {:.6} threads {} timed_steps {} wall_s {wall:.3} cpu_s {cpu:.3} \
+        "DPISIM cavity {n}x{n}x{nz} Re {re} dt {dt} steps {steps} t_end {:.6} projection {projection:?} sweeps {sweeps} threads {} timed_steps {} wall_s {wall:.3} cpu_s {cpu:.3} \
          cell_steps_per_s_wall {:.4e} cell_steps_per_s_cpu {:.4e} pressure_its_per_step {:.2} worst_rel_residual {worst_residual:.2e} max_courant {max_courant:.3}",
         state.time_s,
         rayon::current_num_threads(),

@@ -8,6 +8,7 @@
 #                                     cargo build --release && cargo test --release --test integration --no-run)
 # Environment (defaults in brackets):
 #   PARTS ["cavity3d cavity2d rig"], THREADS [1] (dpisim's RAYON_NUM_THREADS; pisoFoam runs serial)
+#   PROJECTION [final] (dpisim's fluid.projection: final = one pressure solve per step, each_stage = two)
 #   CAVITY_N [64] CAVITY_RE [400] CAVITY_DT [0.005] CAVITY_STEPS [100] CAVITY_TOL [1e-6]
 #   CAV2D_N [64] CAV2D_RE [400] CAV2D_DT [0.005] CAV2D_STEPS [8000]
 #   RIG_CASE [cases/rig_steady_60lpm.toml] RIG_DT [2e-6] RIG_STEPS [100] RIG_TOL [1e-6] RIG_STL_MM [0.375]
@@ -19,6 +20,7 @@ ROOT=$(cd "$HERE/../.." && pwd)
 PY="python3 $HERE/foam.py"
 PARTS=${PARTS:-"cavity3d cavity2d rig"}
 THREADS=${THREADS:-1}
+PROJECTION=${PROJECTION:-final}
 DPISIM_BIN=${DPISIM_BIN:-$ROOT/target/release/dpisim}
 DPISIM_TEST_BIN=${DPISIM_TEST_BIN:-$(ls -t "$ROOT"/target/release/deps/integration-* 2>/dev/null | grep -v '\.d$' | head -1)}
 [ -x "$DPISIM_BIN" ] || { echo "no dpisim binary at $DPISIM_BIN (cargo build --release)"; exit 2; }
@@ -31,7 +33,7 @@ mkdir -p "$OUT"
 OUT=$(cd "$OUT" && pwd)
 TABLE=$OUT/table.txt
 load() { cut -d' ' -f1 /proc/loadavg; }
-echo "# $(date -u '+%F %T') UTC, $(nproc) cores, dpisim $(git -C "$ROOT" rev-parse --short HEAD), OpenFOAM $(dpkg-query -W -f='${Version}' openfoam 2>/dev/null || echo '(version unknown)')" > "$TABLE"
+echo "# $(date -u '+%F %T') UTC, $(nproc) cores, dpisim $(git -C "$ROOT" rev-parse --short HEAD), OpenFOAM $(dpkg-query -W -f='${Version}' openfoam 2>/dev/null || echo '(version unknown)'), dpisim fluid.projection $PROJECTION" > "$TABLE"
 
 cavity() { # name n nz re dt steps tol ghia|noghia
   local name=$1 n=$2 nz=$3 re=$4 dt=$5 steps=$6 tol=$7 ghia=$8 d=$OUT/$1
@@ -45,7 +47,7 @@ cavity() { # name n nz re dt steps tol ghia|noghia
   local tend; tend=$(foamListTimes -case "$d/foam" -latestTime 2>/dev/null | tail -1)
   $PY profiles "$d/foam" "$n" "$nz" "$tend" "$d"
   CAVITY_N=$n CAVITY_NZ=$nz CAVITY_RE=$re CAVITY_DT=$dt CAVITY_STEPS=$steps CAVITY_TOL=$tol CAVITY_OUT=$d \
-    RAYON_NUM_THREADS=$THREADS "$DPISIM_TEST_BIN" --ignored --exact fluid::bench_pisofoam_peer_cavity --nocapture \
+    CAVITY_PROJECTION=$PROJECTION RAYON_NUM_THREADS=$THREADS "$DPISIM_TEST_BIN" --ignored --exact fluid::bench_pisofoam_peer_cavity --nocapture \
     > "$d/log.dpisim" 2>&1 || { tail -20 "$d/log.dpisim"; exit 1; }
   local dp; dp=$(grep '^DPISIM' "$d/log.dpisim")
   local l2; l2=$(load)
@@ -65,7 +67,7 @@ rig() {
   # one output row at the end (sections only there).
   local l0; l0=$(load)
   RAYON_NUM_THREADS=$THREADS /usr/bin/time -f 'TIME wall %e user %U sys %S' "$DPISIM_BIN" run "$case" \
-    --set fluid.fidelity=transient --set fluid.projection=each_stage --set fluid.dt_max_s="$dt" --set fluid.pressure_tolerance="$tol" \
+    --set fluid.fidelity=transient --set fluid.projection="$PROJECTION" --set fluid.dt_max_s="$dt" --set fluid.pressure_tolerance="$tol" \
     --set case.end_time_s="$tend" --set output.interval_s="$tend" --set output.section_interval_s="$tend" \
     --out "$d/dpisim" > "$d/log.dpisim" 2>&1 || { tail -20 "$d/log.dpisim"; exit 1; }
   local l1; l1=$(load)

@@ -72,6 +72,15 @@ struct Level {
     /// Diagonal of K (1 on cells that are not unknowns).
     diag: Vec<f64>,
     unknown: Vec<bool>,
+    /// Unknowns away from the box sides whose six faces all carry `full` (whole open faces): the
+    /// kernels take their stencil from `full` and `full_diag`, not from `coef` and `diag` (the
+    /// same products summed in the same order, so bitwise the same result, with 7 fewer loads a
+    /// cell). Every interior cell of a cavity; most of the inside of a device.
+    plain: Vec<bool>,
+    /// Per axis, the largest face coefficient on the level (a whole open face).
+    full: [f64; 3],
+    /// The diagonal of a cell with six `full` faces, summed in `for_each_face` order.
+    full_diag: f64,
     /// Per row (j, k): the range `lo..hi` of i that holds every unknown of the row (empty when
     /// none). The kernels skip the rest: on a device in its bounding box most rows are mostly
     /// solid.
@@ -163,6 +172,9 @@ impl Level {
             coef,
             diag: vec![0.0; cells],
             unknown: vec![false; cells],
+            plain: vec![false; cells],
+            full: [0.0; 3],
+            full_diag: 0.0,
             span: vec![[0, 0]; n[1] * n[2]],
             x: vec![0.0; cells],
             b: vec![0.0; cells],
@@ -210,7 +222,52 @@ impl Level {
                 *span = [lo, hi + 1];
             }
         }
+        l.mark_plain();
         l
+    }
+
+    /// Sets `full`, `full_diag` and `plain` (the cells where `plain_sum` equals `InteriorRow::sum`).
+    fn mark_plain(&mut self) {
+        let [nx, ny, nz] = self.n;
+        if nx < 3 || ny < 3 || nz < 3 {
+            return; // no InteriorRow on this level
+        }
+        for a in 0..3 {
+            self.full[a] = self.coef[a].iter().copied().fold(0.0, f64::max);
+        }
+        if self.full.iter().any(|c| !(*c > 0.0)) {
+            return;
+        }
+        let [cx, cy, cz] = self.full;
+        self.full_diag = 0.0 + cx + cx + cy + cy + cz + cz;
+        for k in 1..nz - 1 {
+            for j in 1..ny - 1 {
+                for i in 1..nx - 1 {
+                    let c = i + nx * (j + ny * k);
+                    let fx = i + (nx + 1) * (j + ny * k);
+                    let fy = i + nx * (j + (ny + 1) * k);
+                    let whole = self.coef[0][fx] == cx
+                        && self.coef[0][fx + 1] == cx
+                        && self.coef[1][fy] == cy
+                        && self.coef[1][fy + nx] == cy
+                        && self.coef[2][c] == cz
+                        && self.coef[2][c + nx * ny] == cz;
+                    self.plain[c] = self.unknown[c] && whole && self.diag[c] == self.full_diag;
+                }
+            }
+        }
+    }
+
+    /// The neighbour sum of a `plain` cell c.
+    #[inline(always)]
+    fn plain_sum(&self, x: &[f64], c: usize) -> f64 {
+        let [cx, cy, cz] = self.full;
+        let (sy, sz) = (self.n[0], self.n[0] * self.n[1]);
+        let mut s = 0.0;
+        s += cx * x[c - 1] + cx * x[c + 1];
+        s += cy * x[c - sy] + cy * x[c + sy];
+        s += cz * x[c - sz] + cz * x[c + sz];
+        s
     }
 
     fn cells(&self) -> usize {
@@ -357,7 +414,13 @@ impl Level {
             let stencil = self.row_stencil(j, k);
             for i in lo..hi {
                 let c = i + nx * row;
-                o[i] = if self.unknown[c] { self.diag[c] * x[c] - stencil.sum(x, i) } else { x[c] };
+                o[i] = if self.plain[c] {
+                    self.full_diag * x[c] - self.plain_sum(x, c)
+                } else if self.unknown[c] {
+                    self.diag[c] * x[c] - stencil.sum(x, i)
+                } else {
+                    x[c]
+                };
             }
         });
     }
@@ -393,11 +456,11 @@ impl Level {
             let stencil = this.row_stencil(j, k);
             for i in (start..hi).step_by(2) {
                 let c = i + nx * row;
-                if !this.unknown[c] {
-                    continue;
+                if this.plain[c] {
+                    xs[c] = (this.b[c] + this.plain_sum(xs, c)) / this.full_diag;
+                } else if this.unknown[c] {
+                    xs[c] = (this.b[c] + stencil.sum(xs, i)) / this.diag[c];
                 }
-                let s = this.b[c] + stencil.sum(xs, i);
-                xs[c] = s / this.diag[c];
             }
         };
         if super::par::serial(this.cells()) {

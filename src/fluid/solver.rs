@@ -830,6 +830,8 @@ impl FluidSolver {
         };
         for_rows(out, nx_f, |row, o| {
             let (j, k) = (row % ny_f, row / ny_f);
+            // (face i, flux through its upper x edge) of the last face done along this row
+            let mut carry: Option<(usize, f64)> = None;
             for (i, oi) in o.iter_mut().enumerate() {
                 let f = i + nx_f * row;
                 if !comp.active[f] {
@@ -878,9 +880,21 @@ impl FluidSolver {
                                 m += 1.0;
                             }
                         }
-                        (lo / m, hi / m)
+                        // x / 2 and x * 0.5 are the same correctly rounded value (m is 1 or 2)
+                        let s = if m == 2.0 { 0.5 } else { 1.0 / m };
+                        (lo * s, hi * s)
                     };
-                    div += flux(adv_hi, q[1], q[2], q[3], q[4]) - flux(adv_lo, q[0], q[1], q[2], q[3]);
+                    let hi = flux(adv_hi, q[1], q[2], q[3], q[4]);
+                    // Along x the lower edge of face i is the upper edge of face i - 1, whose
+                    // flux is the same function of the same values: carried over, not redone.
+                    let lo = match carry {
+                        Some((prev, v)) if dd == 0 && prev + 1 == i => v,
+                        _ => flux(adv_lo, q[0], q[1], q[2], q[3]),
+                    };
+                    if dd == 0 {
+                        carry = Some((i, hi));
+                    }
+                    div += hi - lo;
                 }
                 let mut lap = 0.0;
                 if eddy {
