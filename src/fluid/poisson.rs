@@ -751,3 +751,61 @@ impl PoissonSolver {
         Err(FluidError::NoConvergence { residual: rel(r_norm), iterations: params.max_iterations })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 9 x 8 x 7 level with whole faces (coefficient 1 along x, 0.5 along y and z, as on a
+    /// coarse level coarsened along some axes only), a cut face and a closed cell inside.
+    fn level() -> Level {
+        let n = [9, 8, 7];
+        let mut coef: [Vec<f64>; 3] = Default::default();
+        for (a, value) in [1.0, 0.5, 0.5].into_iter().enumerate() {
+            let mut d = n;
+            d[a] += 1;
+            coef[a] = vec![value; d[0] * d[1] * d[2]];
+        }
+        coef[0][face_index(n, 0, [4, 3, 3])] = 0.3; // a cut face
+        for a in 0..3 {
+            // cell (6, 5, 4) closed on all six faces
+            let mut hi = [6, 5, 4];
+            hi[a] += 1;
+            coef[a][face_index(n, a, [6, 5, 4])] = 0.0;
+            coef[a][face_index(n, a, hi)] = 0.0;
+        }
+        Level::new(n, [false; 3], coef)
+    }
+
+    /// Law: the plain-cell stencil (constant coefficients) is the general stencil on the cells it
+    /// marks: `apply` and a red-black sweep give bitwise the same values with and without the
+    /// marks. Tolerance: none (the same products, summed in the same order). Also: only interior
+    /// cells with six whole faces are marked.
+    #[test]
+    fn plain_cells_give_bitwise_the_general_stencil() {
+        let mut plain = level();
+        let n = plain.n;
+        let cell = |i: usize, j: usize, k: usize| i + n[0] * (j + n[1] * k);
+        assert!(plain.plain[cell(2, 2, 2)]);
+        assert!(!plain.plain[cell(0, 2, 2)], "a cell on a box side");
+        assert!(!plain.plain[cell(3, 3, 3)] && !plain.plain[cell(4, 3, 3)], "the two cells of the cut face");
+        assert!(!plain.plain[cell(6, 5, 4)] && !plain.unknown[cell(6, 5, 4)], "the closed cell");
+        assert!(!plain.plain[cell(5, 5, 4)], "a neighbour of the closed cell");
+        let marked = plain.plain.iter().filter(|p| **p).count();
+        assert_eq!(marked, 7 * 6 * 5 - 2 - 7, "interior cells less the cut face's two and the closed cell's seven");
+        let mut general = level();
+        general.plain.iter_mut().for_each(|p| *p = false);
+        let x: Vec<f64> = (0..plain.cells()).map(|c| ((c * 7919) % 1000) as f64 / 997.0 - 0.4).collect();
+        let (mut a, mut b) = (vec![0.0; x.len()], vec![0.0; x.len()]);
+        plain.apply(&x, &mut a);
+        general.apply(&x, &mut b);
+        assert!(a.iter().zip(&b).all(|(p, q)| p.to_bits() == q.to_bits()), "apply differs");
+        for l in [&mut plain, &mut general] {
+            l.b.copy_from_slice(&x);
+            l.x.iter_mut().enumerate().for_each(|(c, v)| *v = (c % 13) as f64 * 0.1);
+            l.half_sweep(0);
+            l.half_sweep(1);
+        }
+        assert!(plain.x.iter().zip(&general.x).all(|(p, q)| p.to_bits() == q.to_bits()), "sweep differs");
+    }
+}
