@@ -75,7 +75,8 @@ struct Level {
     /// Unknowns away from the box sides whose six faces all carry `full` (whole open faces): the
     /// kernels take their stencil from `full` and `full_diag`, not from `coef` and `diag` (the
     /// same products summed in the same order, so bitwise the same result, with 7 fewer loads a
-    /// cell). Every interior cell of a cavity; most of the inside of a device.
+    /// cell). Every interior cell of a cavity; on a device only the cells with no cut face or
+    /// closed face around them.
     plain: Vec<bool>,
     /// Per axis, the largest face coefficient on the level (a whole open face).
     full: [f64; 3],
