@@ -1526,8 +1526,8 @@ fn sst_turbulent_pipe_study() {
 //   CAVITY_N (64), CAVITY_NZ (= N; 1 = 2D), CAVITY_RE (400), CAVITY_DT (0.005), CAVITY_STEPS
 //   (100), CAVITY_TOL (1e-6: each pressure solve stops at ||r||_2 <= tol ||b||_2),
 //   CAVITY_PROJECTION (each_stage; or final: one pressure solve per step), CAVITY_SWEEPS (2:
-//   red-black sweeps before and after each coarse correction), CAVITY_OUT (a directory: writes dpisim_u.csv (y, u on x = z = 1/2) and dpisim_v.csv
-//   (x, v on y = z = 1/2)).
+//   red-black sweeps before and after each coarse correction), CAVITY_OUT (a directory: writes
+//   dpisim_u.csv (y, u on x = z = 1/2) and dpisim_v.csv (x, v on y = z = 1/2)).
 // The step's own dt limits (Courant 0.5, half the explicit viscous limit) must allow CAVITY_DT:
 // the test fails, naming the limit, if any step took a smaller dt. Prints one `DPISIM ...` line:
 // the wall and CPU seconds (user + sys of the process, all threads, /proc/self/stat) of the

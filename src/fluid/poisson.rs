@@ -245,14 +245,13 @@ impl Level {
             for j in 1..ny - 1 {
                 for i in 1..nx - 1 {
                     let c = i + nx * (j + ny * k);
-                    let fx = i + (nx + 1) * (j + ny * k);
-                    let fy = i + nx * (j + (ny + 1) * k);
-                    let whole = self.coef[0][fx] == cx
-                        && self.coef[0][fx + 1] == cx
-                        && self.coef[1][fy] == cy
-                        && self.coef[1][fy + nx] == cy
-                        && self.coef[2][c] == cz
-                        && self.coef[2][c + nx * ny] == cz;
+                    // the lower and upper face of the cell along each axis are whole
+                    let whole = (0..3).all(|a| {
+                        let mut up = [i, j, k];
+                        up[a] += 1;
+                        let coef = &self.coef[a];
+                        coef[face_index(self.n, a, [i, j, k])] == self.full[a] && coef[face_index(self.n, a, up)] == self.full[a]
+                    });
                     self.plain[c] = self.unknown[c] && whole && self.diag[c] == self.full_diag;
                 }
             }
