@@ -125,7 +125,7 @@ fn override_is_validated_like_the_file() {
     assert_refused(&check("fluid.density_kg_m3=-1"), "fluid.density_kg_m3");
     assert_refused(&check("stream.zenoh.close_linger_s=-1"), "stream.zenoh.close_linger_s");
     assert_refused(&check("fluid.initial_perturbation_m_s=-0.1"), "fluid.initial_perturbation_m_s");
-    assert_refused(&check("fluid.limiter=superbee"), "fluid.limiter: unknown variant `superbee`, expected `van_leer` or `koren`");
+    assert_refused(&check("fluid.limiter=superbee"), "fluid.limiter: unknown variant `superbee`, expected one of `van_leer`, `koren`, `quick`");
     accepted("carriers.particle_wall.restitution=0.3", "restitution = 0.3\n");
     accepted("fluid.limiter=koren", "limiter = \"koren\"\n");
     assert_refused(&check("fluid.projection=never"), "fluid.projection: unknown variant `never`, expected `each_stage` or `final`");

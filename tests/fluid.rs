@@ -1061,6 +1061,46 @@ fn tvd_advection_keeps_a_top_hat_bounded() {
     }
 }
 
+/// Law: the modified equation of QUICK advection on the MAC grid. The inviscid shear wave
+/// v = sin(k (x - U t)), k = 2 pi, with u = U = 1 uniform is an exact Euler solution; carried once
+/// around the periodic unit box, QUICK's face values (the parabola through three face-centred
+/// point values, error -h^3 v'''/16) leave, after the flux difference over h, a phase error
+/// k^3 h^2 U t / 24 (that of the central difference of face values: second order, as for every
+/// reconstruction from point values) and an amplitude loss k^4 h^3 U t / 16. The L2 error of v
+/// relative to the wave is then sqrt(phase^2 + loss^2). Tolerance: within 5% of that at 32 and
+/// 64 cells (the next terms are O((k h)^2) relative, 4% at 32; Heun's error at the fixed Courant
+/// number 0.05 is below 1% of it). Measured: 1.061e-2 and 2.538e-3 against 1.052e-2 and
+/// 2.551e-3. Van Leer, printed for comparison: 5.16e-2 and 1.56e-2 (its limiter clips the
+/// crests). Fails with a reconstruction of another leading error (central or linear-upwind face
+/// values).
+#[test]
+fn quick_shear_wave_error_follows_its_modified_equation() {
+    let k = 2.0 * std::f64::consts::PI;
+    let error = |n: usize, limiter: Limiter| {
+        let h = 1.0 / n as f64;
+        let mut d = FluidDomain::new_box([n, 2, 1], h, Vec3::zeros());
+        d.periodic = [true, true, true];
+        let mut solver = FluidSolver::new(&d).unwrap();
+        let mut state = FluidState::at_rest(&d);
+        state.u_face_x.iter_mut().for_each(|u| *u = 1.0);
+        let wave = |f: usize| (k * ((f % n) as f64 + 0.5) * h).sin();
+        for (f, v) in state.v_face_y.iter_mut().enumerate() {
+            *v = wave(f);
+        }
+        let params = FluidParams { limiter, dt_max_s: 0.05 * h, ..params_nu(0.0) };
+        run_until(&mut solver, &mut state, &params, 1.0);
+        let (num, den) = state.v_face_y.iter().enumerate().fold((0.0, 0.0), |(a, b), (f, v)| (a + (v - wave(f)).powi(2), b + wave(f).powi(2)));
+        (num / den).sqrt()
+    };
+    for n in [32, 64] {
+        let h = 1.0 / n as f64;
+        let predicted = (k.powi(3) * h * h / 24.0).hypot(k.powi(4) * h.powi(3) / 16.0);
+        let (quick, van_leer) = (error(n, Limiter::Quick), error(n, Limiter::VanLeer));
+        println!("shear wave at {n} cells: QUICK L2 error {quick:.3e} (modified equation {predicted:.3e}), van Leer {van_leer:.3e}");
+        assert!((quick / predicted - 1.0).abs() < 0.05, "QUICK error {quick} against {predicted} at {n} cells");
+    }
+}
+
 /// Law: hydrostatic balance. Fluid under gravity in a closed container, here with a tilted
 /// embedded wall cutting the cells, started at rest with p = 0: the first projection finds the
 /// hydrostatic pressure, the fluid stays at rest, and the pressure difference between the bottom

@@ -103,8 +103,9 @@ pub struct FluidConfig {
     pub courant_max: f64,
     /// Cap on the fluid step, s. Default 2e-6 (the paper's dt_CFD).
     pub dt_max_s: f64,
-    /// TVD limiter of the advection: `van_leer` (default) | `koren` (third order where smooth,
-    /// less diffusive at a vortex's core on a coarse grid; `fluid::Limiter`).
+    /// Face reconstruction of the momentum advection: `van_leer` (default) | `koren` (bounded,
+    /// third order where smooth) | `quick` (unbounded: it keeps its order at a vortex's core,
+    /// where the bounded ones fall to first order; Courant number below 0.8; `fluid::Limiter`).
     pub limiter: Limiter,
     /// Where Heun's step projects: `each_stage` (default; two pressure solves per step) |
     /// `final` (after the corrector only, one solve: the same steady state for less work, a

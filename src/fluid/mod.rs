@@ -8,7 +8,7 @@
 //!   face naming a [`PatchBc`] (wall, prescribed pressure, prescribed velocity); periodic axes.
 //! - [`solver`]: the state ([`FluidState`], plain data) apart from the workspace ([`FluidSolver`]),
 //!   and the step: Heun (RK2) with a projection per stage (or after the corrector only), van
-//!   Leer / Koren TVD advection,
+//!   Leer / Koren TVD or QUICK advection,
 //!   explicit interior viscosity, Crank-Nicolson wall shear from the wall distance, adaptive dt
 //!   (CFL, viscous limit, cap); an eddy-viscosity field and per-face momentum sources with an
 //!   implicit drag part (hooks for the turbulence model and the particle coupling); a steady mode (the same step as pseudo-time, stopped on a relative
@@ -24,7 +24,7 @@
 //! |---|---|---|
 //! | continuity, pressure | aperture-weighted cut-cell finite volume (Kirkpatrick et al. 2003) | exact discrete div = 0 |
 //! | wall shear in cut cells | linear extrapolation through the wall at `theta h` from the SDF (Gibou et al. 2002) | 2 in the solution |
-//! | advection | conservative MAC fluxes, van Leer or Koren limiter | 2 where smooth, 1 at extrema |
+//! | advection | conservative MAC fluxes, van Leer or Koren limiter, or QUICK (unbounded) | 2 where smooth, 1 at extrema (limiters); 2 (QUICK) |
 //! | time | Heun for explicit terms, Crank-Nicolson for wall shear, projection per stage | 2 (velocity) |
 //! | Poisson | MG-preconditioned CG, symmetric red-black GS, aperture coarsening | to tolerance |
 //!

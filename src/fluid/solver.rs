@@ -51,7 +51,9 @@
 //! - *Advection* (`div(u u)`): conservative fluxes on the faces of each velocity control volume;
 //!   advecting velocity the mean of the two neighbouring normal velocities, transported velocity
 //!   reconstructed from the upwind side with a TVD limiter (van Leer 1974 or Koren 1993), so the
-//!   scheme is second order where the field is smooth and bounded at extrema. Outside the box the
+//!   scheme is second order where the field is smooth and bounded at extrema, or by QUICK
+//!   (Leonard 1979; the upwind-biased parabola, unbounded, second order at extrema too: a face
+//!   value from point values is third order, its flux difference second). Outside the box the
 //!   transported value has zero gradient (only the limiter sees it; the flux through a wall is
 //!   zero because its normal velocity is).
 //!
@@ -108,7 +110,9 @@ pub const THETA_MIN: f64 = 0.01;
 
 const NONE: u32 = u32::MAX;
 
-/// Flux limiter of the TVD advection (case file: `fluid.limiter = "van_leer" | "koren"`).
+/// Face reconstruction of the momentum advection (case file: `fluid.limiter = "van_leer" |
+/// "koren" | "quick"`). The first two are bounded (TVD) and fall to first order at an extremum,
+/// e.g. the peak of a vortex's tangential velocity; QUICK is unbounded and keeps its order there.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Limiter {
@@ -116,6 +120,10 @@ pub enum Limiter {
     VanLeer,
     /// psi(r) = max(0, min(2r, (1 + 2r)/3, 2)) (Koren 1993): third-order where smooth.
     Koren,
+    /// psi(r) = (3 + r) / 4, q_f = (3 q_d + 6 q_c - q_u) / 8 (Leonard 1979): third-order upwind.
+    /// With Heun's step it is linearly stable up to a 1D Courant number of 0.8 (amplification
+    /// factor of the pure advection), against 0.5 for the unlimited second-order upwind.
+    Quick,
 }
 
 /// Where Heun's step projects onto divergence-free fields (case file: `fluid.projection =
@@ -750,6 +758,7 @@ impl FluidSolver {
         match params.limiter {
             Limiter::VanLeer => self.explicit_terms_with::<VanLeer>(state, a, params, out),
             Limiter::Koren => self.explicit_terms_with::<Koren>(state, a, params, out),
+            Limiter::Quick => self.explicit_terms_with::<Quick>(state, a, params, out),
         }
     }
 
@@ -1447,6 +1456,14 @@ impl LimiterFn for Koren {
     }
 }
 
+struct Quick;
+impl LimiterFn for Quick {
+    #[inline]
+    fn face_value(qu: f64, qc: f64, qd: f64) -> f64 {
+        qc + 0.125 * (3.0 * (qd - qc) + (qc - qu))
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1470,6 +1487,26 @@ mod tests {
     /// it stays within its amplitude and leaves boundary faces and faces that are not unknowns at rest. Tolerance: the
     /// odd part is at least 20 % of the field (L2 norm; measured 53-97 %), so a phase that puts a
     /// mirror plane on the box's middle fails.
+    /// Each reconstruction is exact for the polynomials of its order: QUICK for parabolas (the
+    /// parabola through the three upwind-biased values, at the face) and the bounded limiters for
+    /// lines where smooth. Cells at
+    /// x = -1, 0, 1 and the face at x = 1/2; exact to round-off (1e-12 of values of order 1).
+    #[test]
+    fn face_reconstructions_are_exact_for_polynomials_of_their_order() {
+        let at = |f: &dyn Fn(f64) -> f64, rec: fn(f64, f64, f64) -> f64| rec(f(-1.0), f(0.0), f(1.0));
+        let line = |x: f64| 0.3 + 1.7 * x;
+        let parabola = |x: f64| 0.3 + 1.7 * x - 0.9 * x * x;
+        let close = |a: f64, b: f64| (a - b).abs() < 1e-12;
+        assert!(close(at(&parabola, Quick::face_value), parabola(0.5)));
+        assert!(close(at(&line, VanLeer::face_value), line(0.5)));
+        assert!(close(at(&line, Koren::face_value), line(0.5)));
+        // through an extremum QUICK keeps the parabola, the bounded ones fall to the cell value
+        let peak = |x: f64| 1.0 - x * x;
+        assert!(close(at(&peak, Quick::face_value), peak(0.5)));
+        assert!(close(at(&peak, VanLeer::face_value), peak(0.0)));
+        assert!(close(at(&peak, Koren::face_value), peak(0.0)));
+    }
+
     #[test]
     fn seed_perturbation_breaks_every_mirror_symmetry_of_the_box() {
         let n = [12, 10, 8];
