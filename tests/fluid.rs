@@ -1031,6 +1031,16 @@ fn steady_mode_reports_a_decaying_flow_as_not_steady() {
     }
 }
 
+/// A periodic unit box of n x 2 x 1 cells with u = 1 everywhere, for the shear waves v(x - t).
+fn uniform_stream_x(n: usize) -> (FluidSolver, FluidState) {
+    let mut d = FluidDomain::new_box([n, 2, 1], 1.0 / n as f64, Vec3::zeros());
+    d.periodic = [true, true, true];
+    let solver = FluidSolver::new(&d).unwrap();
+    let mut state = FluidState::at_rest(&d);
+    state.u_face_x.iter_mut().for_each(|u| *u = 1.0);
+    (solver, state)
+}
+
 /// Law: bounded (TVD) advection. An inviscid shear wave v(x - U t) with u = U uniform is an exact
 /// solution of the Euler equations; with a top-hat v in [0, 1] advected once around a periodic
 /// box at Courant 0.5, a TVD scheme keeps v in [0, 1] (to round-off) while smearing the edges.
@@ -1040,12 +1050,7 @@ fn steady_mode_reports_a_decaying_flow_as_not_steady() {
 fn tvd_advection_keeps_a_top_hat_bounded() {
     for limiter in [Limiter::VanLeer, Limiter::Koren] {
         let n = 64;
-        let h = 1.0 / n as f64;
-        let mut d = FluidDomain::new_box([n, 2, 1], h, Vec3::zeros());
-        d.periodic = [true, true, true];
-        let mut solver = FluidSolver::new(&d).unwrap();
-        let mut state = FluidState::at_rest(&d);
-        state.u_face_x.iter_mut().for_each(|u| *u = 1.0);
+        let (mut solver, mut state) = uniform_stream_x(n);
         for (f, v) in state.v_face_y.iter_mut().enumerate() {
             let i = f % n;
             *v = if (16..32).contains(&i) { 1.0 } else { 0.0 };
@@ -1078,11 +1083,7 @@ fn quick_shear_wave_error_follows_its_modified_equation() {
     let k = 2.0 * std::f64::consts::PI;
     let error = |n: usize, limiter: Limiter| {
         let h = 1.0 / n as f64;
-        let mut d = FluidDomain::new_box([n, 2, 1], h, Vec3::zeros());
-        d.periodic = [true, true, true];
-        let mut solver = FluidSolver::new(&d).unwrap();
-        let mut state = FluidState::at_rest(&d);
-        state.u_face_x.iter_mut().for_each(|u| *u = 1.0);
+        let (mut solver, mut state) = uniform_stream_x(n);
         let wave = |f: usize| (k * ((f % n) as f64 + 0.5) * h).sin();
         for (f, v) in state.v_face_y.iter_mut().enumerate() {
             *v = wave(f);
