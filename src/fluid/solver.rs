@@ -120,9 +120,10 @@ pub enum Limiter {
     VanLeer,
     /// psi(r) = max(0, min(2r, (1 + 2r)/3, 2)) (Koren 1993): third-order where smooth.
     Koren,
-    /// psi(r) = (3 + r) / 4, q_f = (3 q_d + 6 q_c - q_u) / 8 (Leonard 1979): third-order upwind.
-    /// With Heun's step it is linearly stable up to a 1D Courant number of 0.8 (amplification
-    /// factor of the pure advection), against 0.5 for the unlimited second-order upwind.
+    /// psi(r) = (3 + r) / 4, q_f = (3 q_d + 6 q_c - q_u) / 8 (Leonard 1979): the face value is
+    /// third order, the flux difference second (point values on the MAC grid). With Heun's step
+    /// it is linearly stable up to a 1D Courant number of 0.8 (amplification factor of the pure
+    /// advection), against 0.5 for the unlimited second-order upwind.
     Quick,
 }
 
@@ -1481,16 +1482,10 @@ mod tests {
         with.iter().zip(&without).map(|(w, o)| w - o).collect()
     }
 
-    /// Law: the seed of `FluidSolver::add_perturbation` has a part that is odd under each mirror of the box
-    /// and each composition of mirrors (the 180-degree rotations about the axes, the inversion),
-    /// so it seeds any mode that breaks a symmetry of a device placed symmetrically in the box;
-    /// it stays within its amplitude and leaves boundary faces and faces that are not unknowns at rest. Tolerance: the
-    /// odd part is at least 20 % of the field (L2 norm; measured 53-97 %), so a phase that puts a
-    /// mirror plane on the box's middle fails.
-    /// Each reconstruction is exact for the polynomials of its order: QUICK for parabolas (the
+    /// Law: each reconstruction is exact for the polynomials of its order: QUICK for parabolas (the
     /// parabola through the three upwind-biased values, at the face) and the bounded limiters for
-    /// lines where smooth. Cells at
-    /// x = -1, 0, 1 and the face at x = 1/2; exact to round-off (1e-12 of values of order 1).
+    /// lines where smooth. Cells at x = -1, 0, 1 and the face at x = 1/2; exact to round-off
+    /// (1e-12 of values of order 1).
     #[test]
     fn face_reconstructions_are_exact_for_polynomials_of_their_order() {
         let at = |f: &dyn Fn(f64) -> f64, rec: fn(f64, f64, f64) -> f64| rec(f(-1.0), f(0.0), f(1.0));
@@ -1507,6 +1502,12 @@ mod tests {
         assert!(close(at(&peak, Koren::face_value), peak(0.0)));
     }
 
+    /// Law: the seed of `FluidSolver::add_perturbation` has a part that is odd under each mirror of the box
+    /// and each composition of mirrors (the 180-degree rotations about the axes, the inversion),
+    /// so it seeds any mode that breaks a symmetry of a device placed symmetrically in the box;
+    /// it stays within its amplitude and leaves boundary faces and faces that are not unknowns at rest. Tolerance: the
+    /// odd part is at least 20 % of the field (L2 norm; measured 53-97 %), so a phase that puts a
+    /// mirror plane on the box's middle fails.
     #[test]
     fn seed_perturbation_breaks_every_mirror_symmetry_of_the_box() {
         let n = [12, 10, 8];
