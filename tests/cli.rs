@@ -130,6 +130,9 @@ fn override_is_validated_like_the_file() {
     accepted("fluid.limiter=koren", "limiter = \"koren\"\n");
     assert_refused(&check("fluid.projection=never"), "fluid.projection: unknown variant `never`, expected `each_stage` or `final`");
     accepted("fluid.projection=final", "projection = \"final\"\n");
+    let sudden = cases_dir().join("rig_sudden_dp_60lpm.toml");
+    let o = dpisim(&["check", sudden.to_str().unwrap(), "--set", "fluid.fidelity=steady", "--set", "fluid.steady_pressure_drop_window_s=0.01"]);
+    assert_refused(&o, "fluid.steady_pressure_drop_window_s: expected 0 under drive.mode = \"pressure\"");
 }
 
 #[test]

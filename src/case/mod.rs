@@ -119,6 +119,16 @@ impl Case {
                 "\"cup\"",
             );
         }
+        // Under a pressure drive the measured drop is the prescribed one: a window of it is
+        // steady from the start, whatever the flow does.
+        let f = &self.fluid;
+        if f.enabled && f.fidelity == Fidelity::Steady && f.steady_pressure_drop_window_s > 0.0 && self.drive.mode == crate::profile::DriveMode::Pressure {
+            p.push(
+                "fluid.steady_pressure_drop_window_s",
+                "0 under drive.mode = \"pressure\" (the drop is prescribed there, so its window is steady at once; the run stops on fluid.steady_tolerance_per_s)",
+                f.steady_pressure_drop_window_s,
+            );
+        }
         p
     }
 

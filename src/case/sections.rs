@@ -130,7 +130,8 @@ pub struct FluidConfig {
     /// the last `steady_pressure_drop_window_s` of pseudo-time (sampled at each output row);
     /// the reported steady drop is then the window's mean. For flows with a slowly wandering
     /// vortex whose max-norm residual stalls above `steady_tolerance_per_s` while the drop has
-    /// settled. Default 0 (off: the residual criterion alone).
+    /// settled. Default 0 (off: the residual criterion alone). Flow driving only: under a
+    /// pressure drive the drop is prescribed, so the case is refused.
     pub steady_pressure_drop_window_s: f64,
     /// Relative spread of the pressure drop over the window (`spread`), or relative difference of
     /// two consecutive window means (`window_means`), that counts as steady. Default 0.01.
