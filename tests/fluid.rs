@@ -1074,10 +1074,10 @@ fn tvd_advection_keeps_a_top_hat_bounded() {
 /// reconstruction from point values) and an amplitude loss k^4 h^3 U t / 16. The L2 error of v
 /// relative to the wave is then sqrt(phase^2 + loss^2). Tolerance: within 5% of that at 32 and
 /// 64 cells (the next terms are O((k h)^2) relative, 4% at 32; Heun's phase error at the fixed
-/// Courant number 0.05, (k U dt)^2 k U t / 6, is about 1% of it). Measured: 1.061e-2 and 2.538e-3 against 1.052e-2 and
-/// 2.551e-3. Van Leer, printed for comparison: 5.16e-2 and 1.56e-2 (its limiter clips the
-/// crests). Fails with a reconstruction of another leading error (central or linear-upwind face
-/// values).
+/// Courant number 0.05, (k U dt)^2 k U t / 6, is about 1% of it). Measured: 1.061e-2 and
+/// 2.538e-3 against 1.052e-2 and 2.551e-3. Van Leer, printed for comparison: 5.16e-2 and
+/// 1.56e-2 (its limiter clips the crests). Fails with a reconstruction of another leading error
+/// (central or linear-upwind face values).
 #[test]
 fn quick_shear_wave_error_follows_its_modified_equation() {
     let k = 2.0 * std::f64::consts::PI;
