@@ -69,8 +69,10 @@ struct Level {
     periodic: [bool; 3],
     /// Face coefficients per axis on the face grids (n[a] + 1 along a).
     coef: [Vec<f64>; 3],
-    /// Diagonal of K (1 on cells that are not unknowns).
+    /// Diagonal of K (1 on cells that are not unknowns), and its reciprocal for the smoother
+    /// (a product instead of a division per cell update).
     diag: Vec<f64>,
+    inv_diag: Vec<f64>,
     unknown: Vec<bool>,
     /// Unknowns away from the box sides whose six faces all carry `full` (whole open faces): the
     /// kernels take their stencil from `full` and `full_diag`, not from `coef` and `diag` (the
@@ -86,6 +88,12 @@ struct Level {
     /// none). The kernels skip the rest: on a device in its bounding box most rows are mostly
     /// solid.
     span: Vec<[usize; 2]>,
+    /// The neighbours of the unknowns at the box sides, where `neighbour_sum` cannot take its
+    /// interior branch: (neighbour, coefficient) in `for_each_face` order, zero coefficients
+    /// and a cell's own periodic image left out, those of cell c at `side_start[c]..side_start[c
+    /// + 1]`. A list read in order instead of six face indices recomputed and tested per sum.
+    side_links: Vec<(u32, f64)>,
+    side_start: Vec<u32>,
     x: Vec<f64>,
     b: Vec<f64>,
     r: Vec<f64>,
@@ -172,11 +180,14 @@ impl Level {
             periodic,
             coef,
             diag: vec![0.0; cells],
+            inv_diag: Vec::new(),
             unknown: vec![false; cells],
             plain: vec![false; cells],
             full: [0.0; 3],
             full_diag: 0.0,
             span: vec![[0, 0]; n[1] * n[2]],
+            side_links: Vec::new(),
+            side_start: vec![0; cells + 1],
             x: vec![0.0; cells],
             b: vec![0.0; cells],
             r: vec![0.0; cells],
@@ -214,6 +225,16 @@ impl Level {
                     });
                     l.unknown[c] = d > 0.0;
                     l.diag[c] = if d > 0.0 { d } else { 1.0 };
+                    if l.unknown[c] && !l.interior_branch(i, j, k) {
+                        let mut links = Vec::new();
+                        l.for_each_face([i, j, k], |coef, nb| {
+                            if let Some(nb) = nb.filter(|nb| *nb != c) {
+                                links.push((nb as u32, coef));
+                            }
+                        });
+                        l.side_links.extend(links);
+                    }
+                    l.side_start[c + 1] = l.side_links.len() as u32;
                 }
             }
         }
@@ -223,6 +244,7 @@ impl Level {
                 *span = [lo, hi + 1];
             }
         }
+        l.inv_diag = l.diag.iter().map(|d| 1.0 / d).collect();
         l.mark_plain();
         l
     }
@@ -368,7 +390,7 @@ impl Level {
     #[inline]
     fn neighbour_sum(&self, x: &[f64], i: usize, j: usize, k: usize, c: usize, off: &[isize; 6], row_interior: bool) -> f64 {
         let [nx, ny, nz] = self.n;
-        if row_interior && (nx == 1 || (i >= 1 && i + 1 < nx)) {
+        if row_interior && Self::interior_x(i, nx) {
             // faces of the cell on the three face grids, read where they lie (no wrap needed)
             let mut s = 0.0;
             if nx > 1 {
@@ -387,15 +409,21 @@ impl Level {
             s
         } else {
             let mut s = 0.0;
-            self.for_each_face([i, j, k], |coef, nb| {
-                if let Some(nb) = nb {
-                    if nb != c {
-                        s += coef * x[nb];
-                    }
-                }
-            });
+            for (nb, coef) in &self.side_links[self.side_start[c] as usize..self.side_start[c + 1] as usize] {
+                s += coef * x[*nb as usize];
+            }
             s
         }
+    }
+
+    /// True when `neighbour_sum` takes its interior branch at cell (i, j, k).
+    fn interior_branch(&self, i: usize, j: usize, k: usize) -> bool {
+        self.row_interior(j, k) && Self::interior_x(i, self.n[0])
+    }
+
+    #[inline]
+    fn interior_x(i: usize, nx: usize) -> bool {
+        nx == 1 || (i >= 1 && i + 1 < nx)
     }
 
     /// out = K x.
@@ -441,6 +469,7 @@ impl Level {
         let x = SharedMut(self.x.as_mut_ptr(), self.x.len());
         let this = &*self;
         let rows = this.n[1] * this.n[2];
+        let inv_full_diag = 1.0 / this.full_diag;
         let body = |row: usize| {
             let (j, k) = (row % ny, row / ny);
             // SAFETY: this task writes only cells of `colour` in row `row` and reads only cells of
@@ -457,9 +486,9 @@ impl Level {
             for i in (start..hi).step_by(2) {
                 let c = i + nx * row;
                 if this.plain[c] {
-                    xs[c] = (this.b[c] + this.plain_sum(xs, c)) / this.full_diag;
+                    xs[c] = (this.b[c] + this.plain_sum(xs, c)) * inv_full_diag;
                 } else if this.unknown[c] {
-                    xs[c] = (this.b[c] + stencil.sum(xs, i)) / this.diag[c];
+                    xs[c] = (this.b[c] + stencil.sum(xs, i)) * this.inv_diag[c];
                 }
             }
         };

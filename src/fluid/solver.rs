@@ -307,6 +307,14 @@ struct Component {
     aperture: Vec<f64>,
     /// Regular neighbours (unknowns) in -x, +x, -y, +y, -z, +z for the interior Laplacian.
     lap_nbr: Vec<[u32; 6]>,
+    /// Active faces whose advection stencil along x needs no wrap or clamp (two faces either
+    /// side) and which have cells on both sides along their own axis: runs of them along x take
+    /// the strided path of `explicit_terms_with` (`PlainRuns`), whose offsets along y and z are
+    /// the same for the whole row.
+    plain: Vec<bool>,
+    /// Faces whose six Laplacian neighbours (along the non-uniform axes) are all unknowns at
+    /// the plain offsets: no wall link to leave out.
+    lap_regular: Vec<bool>,
     /// sum 1/theta over wall links.
     wall_coef: Vec<f64>,
     /// sum u_w/theta over wall links (m/s), from `wall_links`.
@@ -600,6 +608,8 @@ impl FluidSolver {
             mirror_faces: Vec::new(),
             aperture,
             lap_nbr: vec![[NONE; 6]; size],
+            plain: vec![false; size],
+            lap_regular: vec![false; size],
             wall_coef: vec![0.0; size],
             wall_src: vec![0.0; size],
             wall_links: Vec::new(),
@@ -723,6 +733,16 @@ impl FluidSolver {
                 }
             }
         }
+        let strides = [1, dims[0], dims[0] * dims[1]];
+        for f in 0..size {
+            let c = comp.coords(f);
+            let uniform_x = n[0] == 1 && per[0];
+            comp.plain[f] = comp.active[f] && c[a] >= 1 && c[a] < n[a] && (uniform_x || (c[0] >= 2 && c[0] + 2 < n[0]));
+            comp.lap_regular[f] = (0..3).all(|dd| {
+                let nb = &comp.lap_nbr[f][2 * dd..2 * dd + 2];
+                (n[dd] == 1 && per[dd]) || (nb[0] as usize == f.wrapping_sub(strides[dd]) && nb[1] as usize == f + strides[dd])
+            });
+        }
         comp
     }
 
@@ -768,6 +788,8 @@ impl FluidSolver {
         let n = self.domain.n_cells;
         let per = self.domain.periodic;
         let h = self.domain.cell_size_m;
+        // Products with the reciprocals: a division per term would cost more than the stencils.
+        let (inv_h, inv_h2) = (1.0 / h, 1.0 / (h * h));
         let nu = params.kinematic_viscosity_m2_s();
         let g = params.body_acceleration_m_s2[a];
         let dims_of = |b: usize| {
@@ -829,100 +851,138 @@ impl FluidSolver {
             t
         };
         // The upwind-biased flux of u_a through an edge with advecting velocity `adv`.
-        let flux = |adv: f64, l2: f64, l1: f64, r1: f64, r2: f64| {
-            adv * if adv >= 0.0 { L::face_value(l2, l1, r1) } else { L::face_value(r2, r1, l1) }
-        };
+        let flux = upwind_flux::<L>;
         // True when the advection stencil of face c needs no wrap or clamp: two faces either side
         // along every axis, and the cells on both sides along a (the transverse advecting
         // velocities).
         let away_from_sides = |c: [usize; 3]| {
             c[a] >= 1 && c[a] < n[a] && (0..3).all(|dd| (n[dd] == 1 && per[dd]) || (c[dd] >= 2 && c[dd] + 2 < n[dd]))
         };
+        // The explicit terms of any active face f at c. `carry` is (face, flux through its upper
+        // x edge) of the face done last along this row.
+        let general = |f: usize, c: [usize; 3], carry: &mut Option<(usize, f64)>| -> f64 {
+            let mut div = 0.0;
+            // Away from the sides every offset is in range: the same sums without wrap or clamp.
+            let fast = away_from_sides(c);
+            for dd in 0..3 {
+                if n[dd] == 1 && per[dd] {
+                    continue; // uniform along this axis
+                }
+                // u_a along dd at offsets -2..=2 (wrapped, or clamped: zero-gradient ghost)
+                let q = if fast {
+                    let s = stride_a[dd] as usize;
+                    [ua[f - 2 * s], ua[f - s], ua[f], ua[f + s], ua[f + 2 * s]]
+                } else {
+                    let x0 = c[dd] as isize;
+                    let line = |off: isize| -> f64 {
+                        let x = wrap_clamp(x0 + off, da[dd], n[dd], per[dd]) as isize;
+                        ua[(f as isize + (x - x0) * stride_a[dd]) as usize]
+                    };
+                    [line(-2), line(-1), ua[f], line(1), line(2)]
+                };
+                // advecting velocities at the lower (e = c[dd]) and upper (e = c[dd] + 1) edges:
+                // the means of the dd-velocities on the two cells across face f along a
+                let (adv_lo, adv_hi) = if dd == a {
+                    (0.5 * (q[1] + q[2]), 0.5 * (q[2] + q[3]))
+                } else {
+                    let dg = dims_all[dd];
+                    let ud = vel[dd];
+                    let sg = [1, dg[0], dg[0] * dg[1]];
+                    let mut lo = 0.0;
+                    let mut hi = 0.0;
+                    let mut m = 0.0;
+                    for xa in [c[a] as isize - 1, c[a] as isize] {
+                        let xa = if fast { Some(xa as usize) } else { wrap(xa, n[a], n[a], per[a]) };
+                        if let Some(xa) = xa {
+                            let mut q2 = c;
+                            q2[a] = xa;
+                            let base = q2[0] + dg[0] * (q2[1] + dg[1] * q2[2]);
+                            lo += ud[base];
+                            hi += ud[base + sg[dd]];
+                            m += 1.0;
+                        }
+                    }
+                    // x / 2 and x * 0.5 are the same correctly rounded value (m is 1 or 2)
+                    let s = if m == 2.0 { 0.5 } else { 1.0 / m };
+                    (lo * s, hi * s)
+                };
+                let hi = flux(adv_hi, q[1], q[2], q[3], q[4]);
+                // Along x the lower edge of face i is the upper edge of face i - 1, whose
+                // flux is the same function of the same values: carried over, not redone.
+                let lo = match *carry {
+                    Some((prev, v)) if dd == 0 && prev + 1 == c[0] => v,
+                    _ => flux(adv_lo, q[0], q[1], q[2], q[3]),
+                };
+                if dd == 0 {
+                    *carry = Some((c[0], hi));
+                }
+                div += hi - lo;
+            }
+            let mut lap = 0.0;
+            if eddy {
+                for (nb, link) in comp.lap_nbr[f].iter().zip(&links[f]) {
+                    if *nb != NONE {
+                        lap += (nu + link) * (ua[*nb as usize] - ua[f]);
+                    }
+                }
+                lap += eddy_transpose(f, c);
+            } else {
+                for nb in comp.lap_nbr[f] {
+                    if nb != NONE {
+                        lap += ua[nb as usize] - ua[f];
+                    }
+                }
+                lap *= nu;
+            }
+            -div * inv_h + lap * inv_h2 + g
+        };
+        let kernel = PlainRuns {
+            a,
+            n,
+            per,
+            stride: stride_a.map(|x| x as usize),
+            dims_all,
+            vel,
+            links,
+            lap_nbr: &comp.lap_nbr,
+            lap_regular: &comp.lap_regular,
+            eddy,
+            nu,
+            inv_h,
+            inv_h2,
+            g,
+        };
         for_rows(out, nx_f, |row, o| {
             let (j, k) = (row % ny_f, row / ny_f);
-            // (face i, flux through its upper x edge) of the last face done along this row
+            // The stencil offsets -2, -1, 1, 2 along each axis for this row's faces: wrapped or
+            // clamped as in `general` along y and z (the same for the whole row), plain along x.
+            let mut offsets = [[0isize; 4]; 3];
+            for (dd, o) in offsets.iter_mut().enumerate() {
+                let x0 = [0, j, k][dd] as isize;
+                for (slot, off) in o.iter_mut().zip([-2, -1, 1, 2]) {
+                    *slot = if dd == 0 {
+                        off
+                    } else {
+                        wrap_clamp(x0 + off, da[dd], n[dd], per[dd]) as isize - x0
+                    } * stride_a[dd];
+                }
+            }
             let mut carry: Option<(usize, f64)> = None;
-            for (i, oi) in o.iter_mut().enumerate() {
+            let mut i = 0;
+            while i < o.len() {
                 let f = i + nx_f * row;
-                if !comp.active[f] {
-                    *oi = 0.0;
-                    continue;
-                }
-                let c = [i, j, k];
-                let mut div = 0.0;
-                // Away from the sides every offset is in range: the same sums without wrap or clamp.
-                let fast = away_from_sides(c);
-                for dd in 0..3 {
-                    if n[dd] == 1 && per[dd] {
-                        continue; // uniform along this axis
+                if comp.plain[f] {
+                    let mut end = i + 1;
+                    while end < o.len() && comp.plain[end + nx_f * row] {
+                        end += 1;
                     }
-                    // u_a along dd at offsets -2..=2 (wrapped, or clamped: zero-gradient ghost)
-                    let q = if fast {
-                        let s = stride_a[dd] as usize;
-                        [ua[f - 2 * s], ua[f - s], ua[f], ua[f + s], ua[f + 2 * s]]
-                    } else {
-                        let x0 = c[dd] as isize;
-                        let line = |off: isize| -> f64 {
-                            let x = wrap_clamp(x0 + off, da[dd], n[dd], per[dd]) as isize;
-                            ua[(f as isize + (x - x0) * stride_a[dd]) as usize]
-                        };
-                        [line(-2), line(-1), ua[f], line(1), line(2)]
-                    };
-                    // advecting velocities at the lower (e = c[dd]) and upper (e = c[dd] + 1) edges:
-                    // the means of the dd-velocities on the two cells across face f along a
-                    let (adv_lo, adv_hi) = if dd == a {
-                        (0.5 * (q[1] + q[2]), 0.5 * (q[2] + q[3]))
-                    } else {
-                        let dg = dims_all[dd];
-                        let ud = vel[dd];
-                        let sg = [1, dg[0], dg[0] * dg[1]];
-                        let mut lo = 0.0;
-                        let mut hi = 0.0;
-                        let mut m = 0.0;
-                        for xa in [c[a] as isize - 1, c[a] as isize] {
-                            let xa = if fast { Some(xa as usize) } else { wrap(xa, n[a], n[a], per[a]) };
-                            if let Some(xa) = xa {
-                                let mut q2 = c;
-                                q2[a] = xa;
-                                let base = q2[0] + dg[0] * (q2[1] + dg[1] * q2[2]);
-                                lo += ud[base];
-                                hi += ud[base + sg[dd]];
-                                m += 1.0;
-                            }
-                        }
-                        // x / 2 and x * 0.5 are the same correctly rounded value (m is 1 or 2)
-                        let s = if m == 2.0 { 0.5 } else { 1.0 / m };
-                        (lo * s, hi * s)
-                    };
-                    let hi = flux(adv_hi, q[1], q[2], q[3], q[4]);
-                    // Along x the lower edge of face i is the upper edge of face i - 1, whose
-                    // flux is the same function of the same values: carried over, not redone.
-                    let lo = match carry {
-                        Some((prev, v)) if dd == 0 && prev + 1 == i => v,
-                        _ => flux(adv_lo, q[0], q[1], q[2], q[3]),
-                    };
-                    if dd == 0 {
-                        carry = Some((i, hi));
-                    }
-                    div += hi - lo;
-                }
-                let mut lap = 0.0;
-                if eddy {
-                    for (nb, link) in comp.lap_nbr[f].iter().zip(&links[f]) {
-                        if *nb != NONE {
-                            lap += (nu + link) * (ua[*nb as usize] - ua[f]);
-                        }
-                    }
-                    lap += eddy_transpose(f, c);
+                    kernel.run::<L, _>(&eddy_transpose, &offsets, f, [i, j, k], &mut o[i..end]);
+                    carry = None;
+                    i = end;
                 } else {
-                    for nb in comp.lap_nbr[f] {
-                        if nb != NONE {
-                            lap += ua[nb as usize] - ua[f];
-                        }
-                    }
-                    lap *= nu;
+                    o[i] = if comp.active[f] { general(f, [i, j, k], &mut carry) } else { 0.0 };
+                    i += 1;
                 }
-                *oi = -div / h + lap / (h * h) + g;
             }
         });
     }
@@ -1425,6 +1485,139 @@ fn max_abs(v: &[f64]) -> f64 {
     v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
 }
 
+/// What the explicit terms of a run of plain faces (`Component::plain`) along x read.
+struct PlainRuns<'a> {
+    a: usize,
+    n: [usize; 3],
+    per: [bool; 3],
+    /// Strides of component a's face grid.
+    stride: [usize; 3],
+    dims_all: [[usize; 3]; 3],
+    vel: [&'a [f64]; 3],
+    links: &'a [[f64; 6]],
+    lap_nbr: &'a [[u32; 6]],
+    lap_regular: &'a [bool],
+    eddy: bool,
+    nu: f64,
+    inv_h: f64,
+    inv_h2: f64,
+    g: f64,
+}
+
+impl PlainRuns<'_> {
+    /// The explicit terms of the run `o` of plain faces along x from face f0 at c0, with the
+    /// eddy-viscosity transpose term `transpose(f, c)`: the same operations in the same order as
+    /// the general path of `explicit_terms_with`, with every stencil a fixed offset along the
+    /// run, one axis at a time (the divergence summed in `o`, then the Laplacian), so that the
+    /// loops vectorise.
+    fn run<L: LimiterFn, T: Fn(usize, [usize; 3]) -> f64>(
+        &self,
+        transpose: &T,
+        offsets: &[[isize; 4]; 3],
+        f0: usize,
+        c0: [usize; 3],
+        o: &mut [f64],
+    ) {
+        let PlainRuns { a, n, per, stride, dims_all, vel, links, lap_nbr, lap_regular, eddy, nu, inv_h, inv_h2, g } = *self;
+        let flux = upwind_flux::<L>;
+        let ua = vel[a];
+        let len = o.len();
+        let mut first = true;
+        for dd in 0..3 {
+            if n[dd] == 1 && per[dd] {
+                continue;
+            }
+            // Along x the stencils of the run's len + 1 edges, along y and z of its len faces.
+            let m = if dd == 0 { len + 1 } else { len };
+            // u_a at offset -2, -1, 0, 1, 2 (k = 0..5) along dd from each face of the run
+            let q = |k: usize| {
+                let off = if k == 2 { 0 } else { offsets[dd][if k < 2 { k } else { k - 1 }] };
+                &ua[(f0 as isize + off) as usize..][..m]
+            };
+            // The advecting velocity on the lower edge along dd of each face is the mean of
+            // (lo_a, lo_b); on the upper edge of (hi_a, hi_b).
+            let (lo_a, lo_b, hi_a, hi_b) = if dd == a {
+                (q(1), q(2), q(2), q(3))
+            } else {
+                let dg = dims_all[dd];
+                let sg = [1, dg[0], dg[0] * dg[1]];
+                let b0 = c0[0] + dg[0] * (c0[1] + dg[1] * c0[2]);
+                let ud = vel[dd];
+                let at = |i: usize| &ud[i..][..m];
+                (at(b0 - sg[a]), at(b0), at(b0 - sg[a] + sg[dd]), at(b0 + sg[dd]))
+            };
+            let (q_2, q_1, q0, q1) = (q(0), q(1), q(2), q(3));
+            let mut acc = |t: usize, d: f64| {
+                if first { o[t] = d } else { o[t] += d }
+            };
+            if dd == 0 {
+                // Each x edge once: the upper edge of face t is the lower edge of face t + 1.
+                let mut lo = flux(0.5 * (lo_a[0] + lo_b[0]), q_2[0], q_1[0], q0[0], q1[0]);
+                for t in 0..len {
+                    let hi = flux(0.5 * (lo_a[t + 1] + lo_b[t + 1]), q_2[t + 1], q_1[t + 1], q0[t + 1], q1[t + 1]);
+                    acc(t, hi - lo);
+                    lo = hi;
+                }
+            } else {
+                let q2 = q(4);
+                for t in 0..len {
+                    let hi = flux(0.5 * (hi_a[t] + hi_b[t]), q_1[t], q0[t], q1[t], q2[t]);
+                    let lo = flux(0.5 * (lo_a[t] + lo_b[t]), q_2[t], q_1[t], q0[t], q1[t]);
+                    acc(t, hi - lo);
+                }
+            }
+            first = false;
+        }
+        if first {
+            o.fill(0.0); // uniform along every axis: no advection
+        }
+        let u0 = &ua[f0..][..len];
+        for (t, ot) in o.iter_mut().enumerate() {
+            let f = f0 + t;
+            let mut lap = 0.0;
+            if lap_regular[f] {
+                for dd in 0..3 {
+                    if n[dd] == 1 && per[dd] {
+                        continue;
+                    }
+                    let s = stride[dd];
+                    if eddy {
+                        lap += (nu + links[f][2 * dd]) * (ua[f - s] - u0[t]);
+                        lap += (nu + links[f][2 * dd + 1]) * (ua[f + s] - u0[t]);
+                    } else {
+                        lap += ua[f - s] - u0[t];
+                        lap += ua[f + s] - u0[t];
+                    }
+                }
+            } else {
+                // the same sum with the wall links left out
+                for (dir, nb) in lap_nbr[f].iter().enumerate() {
+                    if *nb != NONE {
+                        let d = ua[*nb as usize] - u0[t];
+                        lap += if eddy { (nu + links[f][dir]) * d } else { d };
+                    }
+                }
+            }
+            if eddy {
+                let mut c = c0;
+                c[0] += t;
+                lap += transpose(f, c);
+            } else {
+                lap *= nu;
+            }
+            *ot = -*ot * inv_h + lap * inv_h2 + g;
+        }
+    }
+}
+
+/// The flux `adv q_f` of an upwind-biased face value: from (l2, l1, r1) for `adv >= 0`, else
+/// from (r2, r1, l1), the values two and one faces to the left and right of the edge.
+#[inline(always)]
+fn upwind_flux<L: LimiterFn>(adv: f64, l2: f64, l1: f64, r1: f64, r2: f64) -> f64 {
+    let (u, c, d) = if adv >= 0.0 { (l2, l1, r1) } else { (r2, r1, l1) };
+    adv * L::face_value(u, c, d)
+}
+
 /// Limited face value from upwind-upwind `qu`, upwind `qc`, downwind `qd`:
 /// q_f = q_c + psi(r) (q_d - q_c) / 2, r = (q_c - q_u) / (q_d - q_c).
 trait LimiterFn: Sync {
@@ -1437,7 +1630,11 @@ impl LimiterFn for VanLeer {
     fn face_value(qu: f64, qc: f64, qd: f64) -> f64 {
         let up = qc - qu;
         let dn = qd - qc;
-        if up * dn <= 0.0 { qc } else { qc + up * dn / (up + dn) }
+        // Both branches computed and one selected: no data-dependent jump, so the loops over a
+        // run vectorise (an unused quotient of 0/0 is discarded, not trapped).
+        let r = up * dn;
+        let limited = r / (up + dn);
+        qc + if r > 0.0 { limited } else { 0.0 }
     }
 }
 
@@ -1480,6 +1677,46 @@ mod tests {
         solver.set_eddy_viscosity(&vec![0.0; nu_t.len()]).unwrap();
         solver.explicit_terms(state, a, &params, &mut without);
         with.iter().zip(&without).map(|(w, o)| w - o).collect()
+    }
+
+    /// The strided path (`PlainRuns`, runs of `Component::plain` faces) computes what the
+    /// general per-face path computes, to the bit: every face of a walled box with a periodic
+    /// axis, closed faces inside (wall links) and an uneven eddy viscosity, for every limiter,
+    /// laminar and with the eddy terms. Bitwise, because both are meant to do the
+    /// same operations in the same order; any reordering would show as round-off here.
+    #[test]
+    fn strided_runs_give_bitwise_the_general_stencil() {
+        let n = [14, 11, 9];
+        let mut d = FluidDomain::new_box(n, 1e-3, Vec3::zeros());
+        d.periodic[2] = true;
+        for f in [6 + 15 * (5 + 11 * 4), 7 + 15 * (5 + 11 * 4), 3 + 15 * (8 + 11 * 2)] {
+            d.aperture_face_x[f] = 0.0;
+        }
+        let mut solver = FluidSolver::new(&d).unwrap();
+        let mut state = FluidState::at_rest(&d);
+        solver.add_perturbation(&mut state, 1.0);
+        let plain: usize = solver.comps.iter().map(|c| c.plain.iter().filter(|p| **p).count()).sum();
+        let active: usize = solver.comps.iter().map(|c| c.active.iter().filter(|p| **p).count()).sum();
+        assert!(plain > active / 2, "{plain} plain faces of {active}: the test would not exercise the strided path");
+        let nu_t: Vec<f64> = (0..d.n_cells_total()).map(|c| 1e-5 * (1.0 + (c as f64 * 0.7).sin())).collect();
+        let laminar = vec![0.0; nu_t.len()];
+        for limiter in [Limiter::VanLeer, Limiter::Koren, Limiter::Quick] {
+            let params = FluidParams { limiter, ..FluidParams::default() };
+            for eddy in [false, true] {
+                solver.set_eddy_viscosity(if eddy { &nu_t } else { &laminar }).unwrap();
+                for a in 0..3 {
+                    let mut strided = vec![0.0; state.velocity(a).len()];
+                    solver.explicit_terms(&state, a, &params, &mut strided);
+                    let kept = std::mem::replace(&mut solver.comps[a].plain, vec![false; strided.len()]);
+                    let mut general = vec![0.0; strided.len()];
+                    solver.explicit_terms(&state, a, &params, &mut general);
+                    solver.comps[a].plain = kept;
+                    for (f, (x, y)) in strided.iter().zip(&general).enumerate() {
+                        assert!(x.to_bits() == y.to_bits() || x == y, "{limiter:?} eddy {eddy} axis {a} face {f}: {x:e} vs {y:e}");
+                    }
+                }
+            }
+        }
     }
 
     /// Law: each reconstruction is exact for the polynomials of its order: QUICK for parabolas (the
