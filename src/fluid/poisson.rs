@@ -743,18 +743,30 @@ impl PoissonSolver {
         self.r.copy_from_slice(b);
         self.remove_mean(0);
         b.copy_from_slice(&self.r);
-        x.iter_mut().for_each(|v| *v = 0.0);
         let b_norm = Self::dot(&mut self.partial, nx, &self.r, &self.r).sqrt();
         let target = (params.relative_tolerance * b_norm).max(params.absolute_tolerance);
         let rel = |rn: f64| if b_norm > 0.0 { rn / b_norm } else { 0.0 };
-        if b_norm <= target {
-            return Ok(PoissonReport { iterations: 0, relative_residual: rel(b_norm), absolute_residual: b_norm });
+        // Warm start from the x passed in (the last solve's solution, for the step's pressure
+        // correction): r = b - K x. The stopping test stays against ||b||, so the warm start
+        // changes the work, not the tolerance.
+        let unknown = &self.levels[0].unknown;
+        for_each(x, |c, v| {
+            if !unknown[c] || !v.is_finite() {
+                *v = 0.0;
+            }
+        });
+        self.levels[0].apply(x, &mut self.q);
+        let q = &self.q;
+        for_each(&mut self.r, |c, r| *r -= q[c]);
+        self.remove_mean(0);
+        let mut r_norm = Self::dot(&mut self.partial, nx, &self.r, &self.r).sqrt();
+        if r_norm <= target {
+            return Ok(PoissonReport { iterations: 0, relative_residual: rel(r_norm), absolute_residual: r_norm });
         }
         self.precondition(params.smoothing_sweeps);
         self.remove_mean(1);
         self.p.copy_from_slice(&self.z);
         let mut rz = Self::dot(&mut self.partial, nx, &self.r, &self.z);
-        let mut r_norm = b_norm;
         for it in 1..=params.max_iterations {
             self.levels[0].apply(&self.p, &mut self.q);
             let pq = Self::dot(&mut self.partial, nx, &self.p, &self.q);

@@ -200,6 +200,11 @@ pub struct FluidState {
     pub w_face_z: Vec<f64>,
     /// Pressure at cell centres (Pa, relative to ambient).
     pub p_cell_pa: Vec<f64>,
+    /// The last projection's correction potential psi per cell (m/s times a cell, the step's
+    /// pressure increment times dt / (rho h)): the next projection's Poisson solve starts from
+    /// it. Empty (a checkpoint written before it existed) starts from zero.
+    #[serde(default)]
+    pub pressure_correction: Vec<f64>,
     pub time_s: f64,
 }
 
@@ -212,6 +217,7 @@ impl FluidState {
             v_face_y: vec![0.0; size(1)],
             w_face_z: vec![0.0; size(2)],
             p_cell_pa: vec![0.0; domain.n_cells_total()],
+            pressure_correction: vec![0.0; domain.n_cells_total()],
             time_s: 0.0,
         }
     }
@@ -347,7 +353,6 @@ struct Work {
     f_n: [Vec<f64>; 3],
     f_1: [Vec<f64>; 3],
     rhs: Vec<f64>,
-    psi: Vec<f64>,
 }
 
 /// Workspace of the fluid step: geometry-derived tables and scratch, sized once in `new`.
@@ -408,7 +413,6 @@ impl FluidSolver {
             f_n: sizes.map(|s| vec![0.0; s]),
             f_1: sizes.map(|s| vec![0.0; s]),
             rhs: vec![0.0; cells],
-            psi: vec![0.0; cells],
         };
         let mut s = FluidSolver {
             domain: domain.clone(),
@@ -1235,14 +1239,16 @@ impl FluidSolver {
         let cells = self.domain.n_cells_total() as f64;
         pp.absolute_tolerance =
             pp.absolute_tolerance.max(params.pressure_absolute_tolerance_relative_to_speed * umax * cells.sqrt());
-        let report = match self.poisson.solve(&mut self.work.rhs, &mut self.work.psi, &pp) {
+        let mut psi = std::mem::take(&mut state.pressure_correction);
+        psi.resize(self.domain.n_cells_total(), 0.0);
+        let report = match self.poisson.solve(&mut self.work.rhs, &mut psi, &pp) {
             Ok(r) => r,
             Err(e) => {
+                state.pressure_correction = psi;
                 self.check_finite(state)?;
                 return Err(e);
             }
         };
-        let psi = &self.work.psi;
         for a in 0..3 {
             let comp = &self.comps[a];
             let u = state.velocity_mut(a);
@@ -1263,6 +1269,7 @@ impl FluidSolver {
         }
         let scale = rho * h / dt;
         for_each(&mut state.p_cell_pa, |c, p| *p += scale * psi[c]);
+        state.pressure_correction = psi;
         Ok((report.iterations, report.relative_residual))
     }
 
@@ -1306,6 +1313,9 @@ impl FluidSolver {
         }
         if s.p_cell_pa.len() != self.domain.n_cells_total() {
             return Err(FluidError::InvalidDomain("state pressure has the wrong size".into()));
+        }
+        if !s.pressure_correction.is_empty() && s.pressure_correction.len() != self.domain.n_cells_total() {
+            return Err(FluidError::InvalidDomain("state pressure correction has the wrong size".into()));
         }
         Ok(())
     }
