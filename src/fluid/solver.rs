@@ -370,6 +370,10 @@ pub struct FluidSolver {
     /// component (m^2/s), from `eddy_viscosity_cell_m2_s` by `link_eddy_viscosity`: filled by
     /// `set_eddy_viscosity`, read by both stages' explicit terms. Empty until then.
     link_eddy_m2_s: [Vec<[f64; 6]>; 3],
+    /// Per face of each component, bit 2 d + up: the edge along d (below the face, or above it
+    /// for up = 1) of the eddy-viscosity transpose term has both its d-faces unknowns (active or
+    /// periodic mirrors). From the geometry, once.
+    transpose_known: [Vec<u8>; 3],
     /// Momentum source per face (m/s^2), explicit part; empty until set.
     source_face_m_s2: [Vec<f64>; 3],
     /// Momentum source per face, implicit coefficient beta (1/s): the source is -beta u.
@@ -406,6 +410,7 @@ impl FluidSolver {
             (0..c.active.len()).map(|f| if c.active[f] { c.aperture[f] } else { 0.0 }).collect::<Vec<_>>()
         });
         let poisson = PoissonSolver::new(n, domain.periodic, coef);
+        let transpose_known = [0, 1, 2].map(|a| Self::transpose_known(&comps, domain, a));
         let cells = domain.n_cells_total();
         let sizes = [0, 1, 2].map(|a| comps[a].active.len());
         let work = Work {
@@ -424,6 +429,7 @@ impl FluidSolver {
             eddy_viscosity_cell_m2_s: vec![0.0; cells],
             eddy_viscosity_max_m2_s: 0.0,
             link_eddy_m2_s: Default::default(),
+            transpose_known,
             source_face_m_s2: Default::default(),
             drag_face_per_s: Default::default(),
         };
@@ -750,6 +756,38 @@ impl FluidSolver {
         comp
     }
 
+    /// `FluidSolver::transpose_known` of component a.
+    fn transpose_known(comps: &[Component; 3], d: &FluidDomain, a: usize) -> Vec<u8> {
+        let (n, per) = (d.n_cells, d.periodic);
+        let comp = &comps[a];
+        (0..comp.active.len())
+            .map(|f| {
+                let c = comp.coords(f);
+                let (Some(xl), Some(xh)) = (wrap(c[a] as isize - 1, n[a], n[a], per[a]), wrap(c[a] as isize, n[a], n[a], per[a])) else {
+                    return 0;
+                };
+                let mut bits = 0u8;
+                for dd in (0..3).filter(|dd| *dd != a) {
+                    let cd = &comps[dd];
+                    let dg = cd.dims;
+                    let base = |xa: usize| {
+                        let mut q = c;
+                        q[a] = xa;
+                        q[0] + dg[0] * (q[1] + dg[1] * q[2])
+                    };
+                    let sd = [1, dg[0], dg[0] * dg[1]][dd];
+                    let known = |g: usize| cd.active[g] || cd.mirror[g];
+                    for (up, off) in [(0, 0), (1, sd)] {
+                        if known(base(xl) + off) && known(base(xh) + off) {
+                            bits |= 1 << (2 * dd + up);
+                        }
+                    }
+                }
+                bits
+            })
+            .collect()
+    }
+
     /// Inactive faces get their fixed values, periodic mirrors the value of face 0.
     fn apply_fixed(comps: &[Component; 3], state: &mut FluidState) {
         for a in 0..3 {
@@ -815,6 +853,7 @@ impl FluidSolver {
         // sum_d D_d(nu_t D_a u_d), nu_t d_a u_a at the two cell centres for d = a, nu_t d_a u_d on
         // the two edges along d (the links of the Laplacian) otherwise. An edge whose d-faces are
         // not both unknowns (a wall or a patch beside it) is left out, as are uniform axes.
+        let known = &self.transpose_known[a];
         let eddy_transpose = |f: usize, c: [usize; 3]| -> f64 {
             if n[a] == 1 && per[a] {
                 return 0.0; // d_a of anything vanishes along a uniform axis
@@ -842,11 +881,10 @@ impl FluidSolver {
                     q[0] + dg[0] * (q[1] + dg[1] * q[2])
                 };
                 let sd = [1, dg[0], dg[0] * dg[1]][dd];
-                let (ud, cd) = (vel[dd], &self.comps[dd]);
-                let known = |g: usize| cd.active[g] || cd.mirror[g];
+                let ud = vel[dd];
                 for (up, off) in [(false, 0), (true, sd)] {
                     let (gl, gh) = (base(xl) + off, base(xh) + off);
-                    if known(gl) && known(gh) {
+                    if known[f] & (1 << (2 * dd + up as usize)) != 0 {
                         let term = links[f][2 * dd + up as usize] * (ud[gh] - ud[gl]);
                         t += if up { term } else { -term };
                     }
@@ -951,6 +989,10 @@ impl FluidSolver {
             lap_nbr: &comp.lap_nbr,
             lap_regular: &comp.lap_regular,
             eddy,
+            nu_t,
+            cell_lo: &comp.cell_lo,
+            cell_hi: &comp.cell_hi,
+            known,
             nu,
             inv_h,
             inv_h2,
@@ -980,7 +1022,7 @@ impl FluidSolver {
                     while end < o.len() && comp.plain[end + nx_f * row] {
                         end += 1;
                     }
-                    kernel.run::<L, _>(&eddy_transpose, &offsets, f, [i, j, k], &mut o[i..end]);
+                    kernel.run::<L>(&offsets, f, [i, j, k], &mut o[i..end]);
                     carry = None;
                     i = end;
                 } else {
@@ -1508,6 +1550,10 @@ struct PlainRuns<'a> {
     lap_nbr: &'a [[u32; 6]],
     lap_regular: &'a [bool],
     eddy: bool,
+    nu_t: &'a [f64],
+    cell_lo: &'a [u32],
+    cell_hi: &'a [u32],
+    known: &'a [u8],
     nu: f64,
     inv_h: f64,
     inv_h2: f64,
@@ -1516,19 +1562,13 @@ struct PlainRuns<'a> {
 
 impl PlainRuns<'_> {
     /// The explicit terms of the run `o` of plain faces along x from face f0 at c0, with the
-    /// eddy-viscosity transpose term `transpose(f, c)`: the same operations in the same order as
+    /// stencil offsets of its row: the same operations in the same order as
     /// the general path of `explicit_terms_with`, with every stencil a fixed offset along the
     /// run, one axis at a time (the divergence summed in `o`, then the Laplacian), so that the
     /// loops vectorise.
-    fn run<L: LimiterFn, T: Fn(usize, [usize; 3]) -> f64>(
-        &self,
-        transpose: &T,
-        offsets: &[[isize; 4]; 3],
-        f0: usize,
-        c0: [usize; 3],
-        o: &mut [f64],
-    ) {
-        let PlainRuns { a, n, per, stride, dims_all, vel, links, lap_nbr, lap_regular, eddy, nu, inv_h, inv_h2, g } = *self;
+    fn run<L: LimiterFn>(&self, offsets: &[[isize; 4]; 3], f0: usize, c0: [usize; 3], o: &mut [f64]) {
+        let PlainRuns { a, n, per, stride, dims_all, vel, links, lap_nbr, lap_regular, eddy, nu_t, cell_lo, cell_hi, known, nu, inv_h, inv_h2, g } =
+            *self;
         let flux = upwind_flux::<L>;
         let ua = vel[a];
         let len = o.len();
@@ -1609,9 +1649,28 @@ impl PlainRuns<'_> {
                 }
             }
             if eddy {
-                let mut c = c0;
-                c[0] += t;
-                lap += transpose(f, c);
+                // the eddy-viscosity transpose term of `explicit_terms_with`: both cells along a
+                // exist and need no wrap (a plain face), the edges' faces are linear in t
+                let sa = stride[a];
+                let mut tr = 0.0;
+                tr += nu_t[cell_hi[f] as usize] * (ua[f + sa] - u0[t]) - nu_t[cell_lo[f] as usize] * (u0[t] - ua[f - sa]);
+                for dd in 0..3 {
+                    if dd == a || (n[dd] == 1 && per[dd]) {
+                        continue;
+                    }
+                    let dg = dims_all[dd];
+                    let sg = [1, dg[0], dg[0] * dg[1]];
+                    let gh = c0[0] + t + dg[0] * (c0[1] + dg[1] * c0[2]);
+                    let gl = gh - sg[a];
+                    let ud = vel[dd];
+                    for (up, off) in [(0, 0), (1, sg[dd])] {
+                        if known[f] & (1 << (2 * dd + up)) != 0 {
+                            let term = links[f][2 * dd + up] * (ud[gh + off] - ud[gl + off]);
+                            tr += if up == 1 { term } else { -term };
+                        }
+                    }
+                }
+                lap += tr;
             } else {
                 lap *= nu;
             }
