@@ -213,6 +213,7 @@ impl Level {
                 }
             }
         }
+        let mut side_links = Vec::new();
         for k in 0..n[2] {
             for j in 0..n[1] {
                 for i in 0..n[0] {
@@ -226,18 +227,17 @@ impl Level {
                     l.unknown[c] = d > 0.0;
                     l.diag[c] = if d > 0.0 { d } else { 1.0 };
                     if l.unknown[c] && !l.interior_branch(i, j, k) {
-                        let mut links = Vec::new();
                         l.for_each_face([i, j, k], |coef, nb| {
                             if let Some(nb) = nb.filter(|nb| *nb != c) {
-                                links.push((nb as u32, coef));
+                                side_links.push((nb as u32, coef));
                             }
                         });
-                        l.side_links.extend(links);
                     }
-                    l.side_start[c + 1] = l.side_links.len() as u32;
+                    l.side_start[c + 1] = side_links.len() as u32;
                 }
             }
         }
+        l.side_links = side_links;
         for (row, span) in l.span.iter_mut().enumerate() {
             let u = &l.unknown[row * n[0]..(row + 1) * n[0]];
             if let (Some(lo), Some(hi)) = (u.iter().position(|x| *x), u.iter().rposition(|x| *x)) {
@@ -732,7 +732,8 @@ impl PoissonSolver {
     }
 
     /// Solves `K x = b`; `b` is modified (projected onto the range when K is singular, zeroed on
-    /// cells that are not unknowns). `x` is overwritten (the initial guess is zero).
+    /// cells that are not unknowns). `x` is the initial guess (set to zero on cells that are not
+    /// unknowns and where not finite) and is overwritten with the solution.
     pub fn solve(&mut self, b: &mut [f64], x: &mut [f64], params: &PoissonParams) -> Result<PoissonReport, FluidError> {
         let nx = self.levels[0].n[0];
         for (c, bi) in b.iter_mut().enumerate() {
