@@ -1546,13 +1546,16 @@ struct PlainRuns<'a> {
     stride: [usize; 3],
     dims_all: [[usize; 3]; 3],
     vel: [&'a [f64]; 3],
+    /// `FluidSolver::link_eddy_m2_s[a]` (empty when laminar).
     links: &'a [[f64; 6]],
     lap_nbr: &'a [[u32; 6]],
     lap_regular: &'a [bool],
     eddy: bool,
+    /// Eddy viscosity per cell.
     nu_t: &'a [f64],
     cell_lo: &'a [u32],
     cell_hi: &'a [u32],
+    /// `FluidSolver::transpose_known[a]`.
     known: &'a [u8],
     nu: f64,
     inv_h: f64,
@@ -1562,10 +1565,10 @@ struct PlainRuns<'a> {
 
 impl PlainRuns<'_> {
     /// The explicit terms of the run `o` of plain faces along x from face f0 at c0, with the
-    /// stencil offsets of its row: the same operations in the same order as
-    /// the general path of `explicit_terms_with`, with every stencil a fixed offset along the
-    /// run, one axis at a time (the divergence summed in `o`, then the Laplacian), so that the
-    /// loops vectorise.
+    /// stencil offsets (-2, -1, 1, 2) of its row along each axis: the same operations in the
+    /// same order as the general path of `explicit_terms_with`, every stencil a fixed offset
+    /// along the run, one axis at a time (the divergence summed in `o`, then the Laplacian), so
+    /// that the compiler can vectorise the loops.
     fn run<L: LimiterFn>(&self, offsets: &[[isize; 4]; 3], f0: usize, c0: [usize; 3], o: &mut [f64]) {
         let PlainRuns { a, n, per, stride, dims_all, vel, links, lap_nbr, lap_regular, eddy, nu_t, cell_lo, cell_hi, known, nu, inv_h, inv_h2, g } =
             *self;
