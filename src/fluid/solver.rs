@@ -744,9 +744,9 @@ impl FluidSolver {
             }
         }
         let strides = [1, dims[0], dims[0] * dims[1]];
+        let uniform_x = n[0] == 1 && per[0];
         for f in 0..size {
             let c = comp.coords(f);
-            let uniform_x = n[0] == 1 && per[0];
             comp.plain[f] = comp.active[f] && c[a] >= 1 && c[a] < n[a] && (uniform_x || (c[0] >= 2 && c[0] + 2 < n[0]));
             comp.lap_regular[f] = (0..3).all(|dd| {
                 let nb = &comp.lap_nbr[f][2 * dd..2 * dd + 2];
@@ -894,34 +894,42 @@ impl FluidSolver {
         };
         // The upwind-biased flux of u_a through an edge with advecting velocity `adv`.
         let flux = upwind_flux::<L>;
-        // True when the advection stencil of face c needs no wrap or clamp: two faces either side
-        // along every axis, and the cells on both sides along a (the transverse advecting
-        // velocities).
-        let away_from_sides = |c: [usize; 3]| {
-            c[a] >= 1 && c[a] < n[a] && (0..3).all(|dd| (n[dd] == 1 && per[dd]) || (c[dd] >= 2 && c[dd] + 2 < n[dd]))
+        let kernel = PlainRuns {
+            a,
+            n,
+            per,
+            stride: stride_a.map(|x| x as usize),
+            dims_all,
+            vel,
+            links,
+            lap_nbr: &comp.lap_nbr,
+            lap_regular: &comp.lap_regular,
+            eddy,
+            nu_t,
+            cell_lo: &comp.cell_lo,
+            cell_hi: &comp.cell_hi,
+            known,
+            nu,
+            inv_h,
+            inv_h2,
+            g,
         };
-        // The explicit terms of any active face f at c. `carry` is (face, flux through its upper
-        // x edge) of the face done last along this row.
+        // The explicit terms of any active face f at c: the faces that are not `plain` (within
+        // two faces of an x side, or on a side along a), and the reference of `PlainRuns::run`.
+        // `carry` is (face, flux through its upper x edge) of the face done last along this row.
         let general = |f: usize, c: [usize; 3], carry: &mut Option<(usize, f64)>| -> f64 {
             let mut div = 0.0;
-            // Away from the sides every offset is in range: the same sums without wrap or clamp.
-            let fast = away_from_sides(c);
             for dd in 0..3 {
                 if n[dd] == 1 && per[dd] {
                     continue; // uniform along this axis
                 }
                 // u_a along dd at offsets -2..=2 (wrapped, or clamped: zero-gradient ghost)
-                let q = if fast {
-                    let s = stride_a[dd] as usize;
-                    [ua[f - 2 * s], ua[f - s], ua[f], ua[f + s], ua[f + 2 * s]]
-                } else {
-                    let x0 = c[dd] as isize;
-                    let line = |off: isize| -> f64 {
-                        let x = wrap_clamp(x0 + off, da[dd], n[dd], per[dd]) as isize;
-                        ua[(f as isize + (x - x0) * stride_a[dd]) as usize]
-                    };
-                    [line(-2), line(-1), ua[f], line(1), line(2)]
+                let x0 = c[dd] as isize;
+                let line = |off: isize| -> f64 {
+                    let x = wrap_clamp(x0 + off, da[dd], n[dd], per[dd]) as isize;
+                    ua[(f as isize + (x - x0) * stride_a[dd]) as usize]
                 };
+                let q = [line(-2), line(-1), ua[f], line(1), line(2)];
                 // advecting velocities at the lower (e = c[dd]) and upper (e = c[dd] + 1) edges:
                 // the means of the dd-velocities on the two cells across face f along a
                 let (adv_lo, adv_hi) = if dd == a {
@@ -934,8 +942,7 @@ impl FluidSolver {
                     let mut hi = 0.0;
                     let mut m = 0.0;
                     for xa in [c[a] as isize - 1, c[a] as isize] {
-                        let xa = if fast { Some(xa as usize) } else { wrap(xa, n[a], n[a], per[a]) };
-                        if let Some(xa) = xa {
+                        if let Some(xa) = wrap(xa, n[a], n[a], per[a]) {
                             let mut q2 = c;
                             q2[a] = xa;
                             let base = q2[0] + dg[0] * (q2[1] + dg[1] * q2[2]);
@@ -960,43 +967,13 @@ impl FluidSolver {
                 }
                 div += hi - lo;
             }
-            let mut lap = 0.0;
+            let mut lap = kernel.linked_laplacian(f);
             if eddy {
-                for (nb, link) in comp.lap_nbr[f].iter().zip(&links[f]) {
-                    if *nb != NONE {
-                        lap += (nu + link) * (ua[*nb as usize] - ua[f]);
-                    }
-                }
                 lap += eddy_transpose(f, c);
             } else {
-                for nb in comp.lap_nbr[f] {
-                    if nb != NONE {
-                        lap += ua[nb as usize] - ua[f];
-                    }
-                }
                 lap *= nu;
             }
             -div * inv_h + lap * inv_h2 + g
-        };
-        let kernel = PlainRuns {
-            a,
-            n,
-            per,
-            stride: stride_a.map(|x| x as usize),
-            dims_all,
-            vel,
-            links,
-            lap_nbr: &comp.lap_nbr,
-            lap_regular: &comp.lap_regular,
-            eddy,
-            nu_t,
-            cell_lo: &comp.cell_lo,
-            cell_hi: &comp.cell_hi,
-            known,
-            nu,
-            inv_h,
-            inv_h2,
-            g,
         };
         for_rows(out, nx_f, |row, o| {
             let (j, k) = (row % ny_f, row / ny_f);
@@ -1564,13 +1541,29 @@ struct PlainRuns<'a> {
 }
 
 impl PlainRuns<'_> {
+    /// The Laplacian sum of face f over its unknown neighbours (`lap_nbr`, the wall links left
+    /// out, their order -x, +x, -y, ...): weighted by nu + nu_t on each link when `eddy`, the
+    /// plain differences otherwise (the caller multiplies by nu).
+    #[inline]
+    fn linked_laplacian(&self, f: usize) -> f64 {
+        let ua = self.vel[self.a];
+        let mut lap = 0.0;
+        for (dir, nb) in self.lap_nbr[f].iter().enumerate() {
+            if *nb != NONE {
+                let d = ua[*nb as usize] - ua[f];
+                lap += if self.eddy { (self.nu + self.links[f][dir]) * d } else { d };
+            }
+        }
+        lap
+    }
+
     /// The explicit terms of the run `o` of plain faces along x from face f0 at c0, with the
     /// stencil offsets (-2, -1, 1, 2) of its row along each axis: the same operations in the
     /// same order as the general path of `explicit_terms_with`, every stencil a fixed offset
     /// along the run, one axis at a time (the divergence summed in `o`, then the Laplacian), so
     /// that the compiler can vectorise the loops.
     fn run<L: LimiterFn>(&self, offsets: &[[isize; 4]; 3], f0: usize, c0: [usize; 3], o: &mut [f64]) {
-        let PlainRuns { a, n, per, stride, dims_all, vel, links, lap_nbr, lap_regular, eddy, nu_t, cell_lo, cell_hi, known, nu, inv_h, inv_h2, g } =
+        let PlainRuns { a, n, per, stride, dims_all, vel, links, lap_nbr: _, lap_regular, eddy, nu_t, cell_lo, cell_hi, known, nu, inv_h, inv_h2, g } =
             *self;
         let flux = upwind_flux::<L>;
         let ua = vel[a];
@@ -1643,13 +1636,7 @@ impl PlainRuns<'_> {
                     }
                 }
             } else {
-                // the same sum with the wall links left out
-                for (dir, nb) in lap_nbr[f].iter().enumerate() {
-                    if *nb != NONE {
-                        let d = ua[*nb as usize] - u0[t];
-                        lap += if eddy { (nu + links[f][dir]) * d } else { d };
-                    }
-                }
+                lap = self.linked_laplacian(f);
             }
             if eddy {
                 // the eddy-viscosity transpose term of `explicit_terms_with`: both cells along a
