@@ -19,9 +19,10 @@ pub(crate) fn serial(len: usize) -> bool {
 }
 
 /// Calls `f(row, slice)` for each consecutive row of `row_len` elements of `out`.
-pub(crate) fn for_rows<F>(out: &mut [f64], row_len: usize, f: F)
+pub(crate) fn for_rows<T, F>(out: &mut [T], row_len: usize, f: F)
 where
-    F: Fn(usize, &mut [f64]) + Sync + Send,
+    T: Send,
+    F: Fn(usize, &mut [T]) + Sync + Send,
 {
     if serial(out.len()) {
         out.chunks_mut(row_len).enumerate().for_each(|(r, o)| f(r, o));

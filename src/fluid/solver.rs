@@ -367,8 +367,8 @@ pub struct FluidSolver {
     eddy_viscosity_cell_m2_s: Vec<f64>,
     eddy_viscosity_max_m2_s: f64,
     /// Eddy viscosity on the six Laplacian links (-x, +x, -y, ...) of each active face of each
-    /// component (m^2/s), from `eddy_viscosity_cell_m2_s` by `link_eddy_viscosity`: filled by
-    /// `set_eddy_viscosity`, read by both stages' explicit terms. Empty until then.
+    /// component (m^2/s), from `eddy_viscosity_cell_m2_s`: filled by `set_eddy_viscosity`, read
+    /// by both stages' explicit terms. Empty until then.
     link_eddy_m2_s: [Vec<[f64; 6]>; 3],
     /// Per face of each component, bit 2 d + up: the edge along d (below the face, or above it
     /// for up = 1) of the eddy-viscosity transpose term has both its d-faces unknowns (active or
@@ -479,44 +479,58 @@ impl FluidSolver {
         self.eddy_viscosity_cell_m2_s.copy_from_slice(nu_t_cell_m2_s);
         self.eddy_viscosity_max_m2_s = nu_t_cell_m2_s.iter().fold(0.0, |m: f64, v| m.max(*v));
         let (n, per) = (self.domain.n_cells, self.domain.periodic);
+        let stride = [1, n[0] as isize, (n[0] * n[1]) as isize];
+        // offset of the cell index from coordinate x to x - 1 (up: x + 1) along axis dd, wrapped
+        // or 0 where clamped (a face on the box side sees its own cell there)
+        let shift = |dd: usize, x: usize, up: bool| -> isize {
+            match wrap(x as isize + if up { 1 } else { -1 }, n[dd], n[dd], per[dd]) {
+                Some(xn) => (xn as isize - x as isize) * stride[dd],
+                None => 0,
+            }
+        };
         for (comp, links) in self.comps.iter().zip(&mut self.link_eddy_m2_s) {
             links.resize(comp.active.len(), [0.0; 6]);
             let nu_t = &self.eddy_viscosity_cell_m2_s;
-            for_each(links, |f, l| {
-                if comp.active[f] {
-                    let c = comp.coords(f);
-                    *l = std::array::from_fn(|dir| Self::link_eddy_viscosity(comp, n, per, nu_t, f, c, dir));
+            for_rows(links, comp.dims[0], |row, out| {
+                // across the component's own axis the face grid's coordinates are the cells'
+                let c = [0, row % comp.dims[1], row / comp.dims[1]];
+                let row_shift = [1, 2].map(|dd| [shift(dd, c[dd], false), shift(dd, c[dd], true)]);
+                for (i, l) in out.iter_mut().enumerate() {
+                    let f = i + comp.dims[0] * row;
+                    if !comp.active[f] {
+                        continue;
+                    }
+                    for (dir, l) in l.iter_mut().enumerate() {
+                        let (dd, up) = (dir / 2, dir % 2 == 1);
+                        *l = if dd == comp.axis {
+                            let cell = if up { comp.cell_hi[f] } else { comp.cell_lo[f] };
+                            if cell != NONE { nu_t[cell as usize] } else { Self::face_eddy_viscosity(comp, nu_t, f) }
+                        } else {
+                            let sh = if dd == 0 { shift(0, i, up) } else { row_shift[dd - 1][usize::from(up)] };
+                            Self::edge_eddy_viscosity(comp, nu_t, f, sh)
+                        };
+                    }
                 }
             });
         }
         Ok(())
     }
 
-    /// Eddy viscosity on the link from face f (at `c`) of `comp` in direction `dir` (-x, +x,
-    /// -y, ...): at the cell centre crossed along the component's own axis, else the mean of the
-    /// four cells around the edge crossed.
-    fn link_eddy_viscosity(comp: &Component, n: [usize; 3], per: [bool; 3], nu_t: &[f64], f: usize, c: [usize; 3], dir: usize) -> f64 {
-        let dd = dir / 2;
-        let up = dir % 2 == 1;
-        if dd == comp.axis {
-            let cell = if up { comp.cell_hi[f] } else { comp.cell_lo[f] };
-            return if cell != NONE { nu_t[cell as usize] } else { Self::face_eddy_viscosity(comp, nu_t, f) };
-        }
-        let cell_stride = [1usize, n[0], n[0] * n[1]];
-        let x = c[dd] as isize + if up { 1 } else { -1 };
-        let shift: isize = match wrap(x, n[dd], n[dd], per[dd]) {
-            Some(xn) => (xn as isize - c[dd] as isize) * cell_stride[dd] as isize,
-            None => 0,
-        };
+    /// Eddy viscosity on the link from face f of `comp` across an edge, to the face whose cells
+    /// are `shift` further in the cell index: the mean of the (two or four) cells around the
+    /// edge. (Along the component's own axis a link crosses a cell centre and takes its value.)
+    #[inline]
+    fn edge_eddy_viscosity(comp: &Component, nu_t: &[f64], f: usize, shift: isize) -> f64 {
         let mut s = 0.0;
-        let mut m = 0.0;
+        let mut m = 0;
         for cell in [comp.cell_lo[f], comp.cell_hi[f]] {
             if cell != NONE {
                 s += nu_t[cell as usize] + nu_t[(cell as isize + shift) as usize];
-                m += 2.0;
+                m += 2;
             }
         }
-        s / m
+        // the mean of 2 or 4 values: 1/2 and 1/4 are exact, so this is s / m to the bit
+        s * if m == 4 { 0.25 } else { 0.5 }
     }
 
     /// Sets a momentum source on the faces of component `axis` (a particle drag, a porous

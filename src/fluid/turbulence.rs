@@ -191,6 +191,8 @@ pub struct KOmegaSst {
     /// Scratch of the parallel passes.
     derived: Vec<Derived>,
     kw_new: Vec<[f64; 2]>,
+    /// The neighbours of each coordinate along each axis.
+    neighbours: [Vec<AxisNeighbours>; 3],
     constants: SstConstants,
 }
 
@@ -219,6 +221,7 @@ impl KOmegaSst {
             (0..cells).map(|c| domain.fluid_fraction_cell[c] > 0.0 && domain.wall_distance_cell_m[c] > 0.0).collect();
         let wall_cell: Vec<bool> = (0..cells).map(|c| fluid[c] && domain.wall_distance_cell_m[c] < h).collect();
         let wall_distance_m = domain.wall_distance_cell_m.iter().map(|y| y.max(0.05 * h)).collect();
+        let grid = Grid { n, periodic: domain.periodic };
         Ok(KOmegaSst {
             n,
             h,
@@ -238,6 +241,7 @@ impl KOmegaSst {
             wall_values: vec![WallValues::default(); cells],
             derived: vec![Derived::default(); cells],
             kw_new: vec![[0.0; 2]; cells],
+            neighbours: [0, 1, 2].map(|a| grid.axis_neighbours(a, h)),
             constants,
         })
     }
@@ -261,33 +265,55 @@ struct Grid {
     periodic: [bool; 3],
 }
 
-impl Grid {
-    fn cell(&self, c: [usize; 3]) -> usize {
-        c[0] + self.n[0] * (c[1] + self.n[1] * c[2])
-    }
+/// The two neighbours of a cell along one axis, as offsets of the cell index (wrapped, or 0
+/// where the neighbour is clamped to the cell itself), and the distance between their centres.
+#[derive(Clone, Copy)]
+struct AxisNeighbours {
+    lo: isize,
+    hi: isize,
+    span_m: f64,
+}
 
+impl Grid {
     fn coords(&self, ci: usize) -> [usize; 3] {
         [ci % self.n[0], (ci / self.n[0]) % self.n[1], ci / (self.n[0] * self.n[1])]
     }
 
-    /// Neighbour of cell c along axis a in direction s (+1/-1): wrapped, or clamped to c.
-    fn nb(&self, c: [usize; 3], a: usize, s: isize) -> [usize; 3] {
-        let mut q = c;
-        let x = c[a] as isize + s;
-        q[a] = if x >= 0 && (x as usize) < self.n[a] {
-            x as usize
+    /// Neighbour coordinate of x along axis a in direction s (+1/-1): wrapped, or clamped to x.
+    fn nb(&self, x: usize, a: usize, s: isize) -> usize {
+        let y = x as isize + s;
+        if y >= 0 && (y as usize) < self.n[a] {
+            y as usize
         } else if self.periodic[a] {
-            x.rem_euclid(self.n[a] as isize) as usize
+            y.rem_euclid(self.n[a] as isize) as usize
         } else {
-            c[a]
-        };
-        q
+            x
+        }
+    }
+
+    /// The neighbours of each coordinate along axis a (h: the cell size), for the central
+    /// differences: their span is 2h, or h where one of them is clamped.
+    fn axis_neighbours(&self, a: usize, h: f64) -> Vec<AxisNeighbours> {
+        let stride = [1, self.n[0], self.n[0] * self.n[1]][a] as isize;
+        (0..self.n[a])
+            .map(|x| {
+                let (m, p) = (self.nb(x, a, -1), self.nb(x, a, 1));
+                let span = (p as f64 - m as f64).rem_euclid(self.n[a] as f64).max(1.0) * h;
+                let span_m = if self.periodic[a] && self.n[a] == 2 { 2.0 * h } else { span };
+                AxisNeighbours { lo: (m as isize - x as isize) * stride, hi: (p as isize - x as isize) * stride, span_m }
+            })
+            .collect()
     }
 
     fn face(&self, a: usize, c: [usize; 3]) -> usize {
         let mut d = self.n;
         d[a] += 1;
         c[0] + d[0] * (c[1] + d[1] * c[2])
+    }
+
+    /// Index offset between face a of a cell and the face above it along a.
+    fn face_up(&self, a: usize) -> usize {
+        self.face(a, [usize::from(a == 0), usize::from(a == 1), usize::from(a == 2)])
     }
 }
 
@@ -319,11 +345,13 @@ impl KOmegaSst {
         let cells = n[0] * n[1] * n[2];
         let grid = Grid { n, periodic: self.periodic };
         let cs = self.constants.clone();
+        // index offset from face a of a cell to the face above it along a
+        let face_up = [0, 1, 2].map(|a| grid.face_up(a));
         // cell-centre velocities
         for a in 0..3 {
             let v = fluid.velocity(a);
             // face a of cell (i, j, k) and the one above it along a, row by row (no index division)
-            let up = grid.face(a, [usize::from(a == 0), usize::from(a == 1), usize::from(a == 2)]);
+            let up = face_up[a];
             for_rows(&mut self.u_cell[a], n[0], |row, out| {
                 let lo0 = grid.face(a, [0, row % n[1], row / n[1]]);
                 for (i, o) in out.iter_mut().enumerate() {
@@ -334,54 +362,61 @@ impl KOmegaSst {
         // strain rate S^2 = 2 S_ij S_ij, cross-diffusion grad k . grad omega / omega, F1, nu_t
         let (kf, wf) = (&turb.k_cell_m2_s2, &turb.omega_cell_per_s);
         {
-            let (u_cell, is_fluid, wall_distance) = (&self.u_cell, &self.fluid, &self.wall_distance_m);
-            for_each(&mut self.derived, |ci, out| {
-                if !is_fluid[ci] {
-                    *out = Derived { nu_t: 0.0, ..*out };
-                    return;
-                }
-                let c = grid.coords(ci);
-                let mut grad = [[0.0; 3]; 3]; // grad[a][b] = d u_a / d x_b
-                let mut gk = [0.0; 3];
-                let mut gw = [0.0; 3];
-                for b in 0..3 {
-                    if n[b] == 1 {
+            let (u_cell, is_fluid, wall_distance, nbs) = (&self.u_cell, &self.fluid, &self.wall_distance_m, &self.neighbours);
+            let v = [fluid.velocity(0), fluid.velocity(1), fluid.velocity(2)];
+            for_rows(&mut self.derived, n[0], |row, out| {
+                let (j, k) = (row % n[1], row / n[1]);
+                let face0 = [0, 1, 2].map(|a| grid.face(a, [0, j, k]));
+                for (i, out) in out.iter_mut().enumerate() {
+                    let ci = i + n[0] * row;
+                    if !is_fluid[ci] {
+                        *out = Derived { nu_t: 0.0, ..*out };
                         continue;
                     }
-                    let (m, p) = (grid.nb(c, b, -1), grid.nb(c, b, 1));
-                    let span = (p[b] as f64 - m[b] as f64).rem_euclid(n[b] as f64).max(1.0) * h;
-                    let span = if grid.periodic[b] && n[b] == 2 { 2.0 * h } else { span };
-                    let (mi, pi) = (grid.cell(m), grid.cell(p));
-                    for a in 0..3 {
-                        grad[a][b] = if a == b {
-                            let v = fluid.velocity(a);
-                            let mut q = c;
-                            let lo = grid.face(a, q);
-                            q[a] += 1;
-                            (v[grid.face(a, q)] - v[lo]) / h
-                        } else {
-                            (u_cell[a][pi] - u_cell[a][mi]) / span
-                        };
-                    }
-                    gk[b] = (kf[pi] - kf[mi]) / span;
-                    gw[b] = (wf[pi] - wf[mi]) / span;
-                }
-                let mut s2 = 0.0;
-                for a in 0..3 {
+                    let c = [i, j, k];
+                    let mut grad = [[0.0; 3]; 3]; // grad[a][b] = d u_a / d x_b
+                    let mut gk = [0.0; 3];
+                    let mut gw = [0.0; 3];
                     for b in 0..3 {
-                        let sab = 0.5 * (grad[a][b] + grad[b][a]);
-                        s2 += 2.0 * sab * sab;
+                        if n[b] == 1 {
+                            continue;
+                        }
+                        let nb = nbs[b][c[b]];
+                        let span = nb.span_m;
+                        let (mi, pi) = ((ci as isize + nb.lo) as usize, (ci as isize + nb.hi) as usize);
+                        for a in 0..3 {
+                            grad[a][b] = if a == b {
+                                let lo = face0[a] + i;
+                                (v[a][lo + face_up[a]] - v[a][lo]) / h
+                            } else {
+                                (u_cell[a][pi] - u_cell[a][mi]) / span
+                            };
+                        }
+                        gk[b] = (kf[pi] - kf[mi]) / span;
+                        gw[b] = (wf[pi] - wf[mi]) / span;
                     }
+                    let mut s2 = 0.0;
+                    for a in 0..3 {
+                        for b in 0..3 {
+                            let sab = 0.5 * (grad[a][b] + grad[b][a]);
+                            s2 += 2.0 * sab * sab;
+                        }
+                    }
+                    let (kk, ww) = (kf[ci].max(K_MIN), wf[ci].max(OMEGA_MIN));
+                    let dot = gk[0] * gw[0] + gk[1] * gw[1] + gk[2] * gw[2];
+                    let y = wall_distance[ci];
+                    let cd = (2.0 * cs.sigma_omega2 * dot / ww).max(1e-10);
+                    let a1 = ((kk.sqrt() / (cs.beta_star * ww * y)).max(500.0 * nu / (y * y * ww)))
+                        .min(4.0 * cs.sigma_omega2 * kk / (cd * y * y));
+                    let a2 = (2.0 * kk.sqrt() / (cs.beta_star * ww * y)).max(500.0 * nu / (y * y * ww));
+                    let f2 = (a2 * a2).tanh();
+                    *out = Derived {
+                        strain2: s2,
+                        cross: dot / ww,
+                        f1: (a1.powi(4)).tanh(),
+                        nu_t: cs.a1 * kk / (cs.a1 * ww).max(s2.sqrt() * f2),
+                    };
                 }
-                let (kk, ww) = (kf[ci].max(K_MIN), wf[ci].max(OMEGA_MIN));
-                let dot = gk[0] * gw[0] + gk[1] * gw[1] + gk[2] * gw[2];
-                let y = wall_distance[ci];
-                let cd = (2.0 * cs.sigma_omega2 * dot / ww).max(1e-10);
-                let a1 = ((kk.sqrt() / (cs.beta_star * ww * y)).max(500.0 * nu / (y * y * ww)))
-                    .min(4.0 * cs.sigma_omega2 * kk / (cd * y * y));
-                let a2 = (2.0 * kk.sqrt() / (cs.beta_star * ww * y)).max(500.0 * nu / (y * y * ww));
-                let f2 = (a2 * a2).tanh();
-                *out = Derived { strain2: s2, cross: dot / ww, f1: (a1.powi(4)).tanh(), nu_t: cs.a1 * kk / (cs.a1 * ww).max(s2.sqrt() * f2) };
             });
         }
         for (ci, d) in self.derived.iter().enumerate() {
@@ -419,59 +454,60 @@ impl KOmegaSst {
         // transport and sources
         let blend = |f1: f64, p1: f64, p2: f64| f1 * p1 + (1.0 - f1) * p2;
         {
-            let (is_fluid, open, f1, nu_t, strain2, cross, wall_cell, wall_values) =
-                (&self.fluid, &self.open, &self.f1, &self.nu_t, &self.strain2, &self.cross, &self.wall_cell, &self.wall_values);
-            for_each(&mut self.kw_new, |ci, out| {
-                if !is_fluid[ci] {
-                    *out = [kf[ci], wf[ci]];
-                    return;
-                }
-                let c = grid.coords(ci);
-                let mut tk = 0.0;
-                let mut tw = 0.0;
-                let f1c = f1[ci];
-                for a in 0..3 {
-                    if n[a] == 1 && grid.periodic[a] {
+            let (is_fluid, open, f1, nu_t, strain2, cross, wall_cell, wall_values, nbs) =
+                (&self.fluid, &self.open, &self.f1, &self.nu_t, &self.strain2, &self.cross, &self.wall_cell, &self.wall_values, &self.neighbours);
+            for_rows(&mut self.kw_new, n[0], |row, out| {
+                let (j, k) = (row % n[1], row / n[1]);
+                let face0 = [0, 1, 2].map(|a| grid.face(a, [0, j, k]));
+                for (i, out) in out.iter_mut().enumerate() {
+                    let ci = i + n[0] * row;
+                    if !is_fluid[ci] {
+                        *out = [kf[ci], wf[ci]];
                         continue;
                     }
-                    for s in [-1isize, 1] {
-                        let mut q = c;
-                        if s > 0 {
-                            q[a] += 1;
-                        }
-                        let f = grid.face(a, q);
-                        let ap = open[a][f];
-                        if ap == 0.0 {
+                    let c = [i, j, k];
+                    let mut tk = 0.0;
+                    let mut tw = 0.0;
+                    let f1c = f1[ci];
+                    for a in 0..3 {
+                        if n[a] == 1 && grid.periodic[a] {
                             continue;
                         }
-                        let nbc = grid.nb(c, a, s);
-                        let ni = grid.cell(nbc);
-                        if !is_fluid[ni] || ni == ci {
-                            continue;
+                        let nb = nbs[a][c[a]];
+                        for s in [-1isize, 1] {
+                            let f = face0[a] + i + if s > 0 { face_up[a] } else { 0 };
+                            let ap = open[a][f];
+                            if ap == 0.0 {
+                                continue;
+                            }
+                            let ni = (ci as isize + if s > 0 { nb.hi } else { nb.lo }) as usize;
+                            if !is_fluid[ni] || ni == ci {
+                                continue;
+                            }
+                            // outward velocity and upwind values
+                            let un = fluid.velocity(a)[f] * s as f64;
+                            let (k_up, w_up) = if un > 0.0 { (kf[ci], wf[ci]) } else { (kf[ni], wf[ni]) };
+                            let f1f = 0.5 * (f1c + f1[ni]);
+                            let ntf = 0.5 * (nu_t[ci] + nu_t[ni]);
+                            let gk = nu + blend(f1f, cs.sigma_k1, cs.sigma_k2) * ntf;
+                            let gw = nu + blend(f1f, cs.sigma_omega1, cs.sigma_omega2) * ntf;
+                            tk += ap * (-un * k_up + gk * (kf[ni] - kf[ci]) / h) / h;
+                            tw += ap * (-un * w_up + gw * (wf[ni] - wf[ci]) / h) / h;
                         }
-                        // outward velocity and upwind values
-                        let un = fluid.velocity(a)[f] * s as f64;
-                        let (k_up, w_up) = if un > 0.0 { (kf[ci], wf[ci]) } else { (kf[ni], wf[ni]) };
-                        let f1f = 0.5 * (f1c + f1[ni]);
-                        let ntf = 0.5 * (nu_t[ci] + nu_t[ni]);
-                        let gk = nu + blend(f1f, cs.sigma_k1, cs.sigma_k2) * ntf;
-                        let gw = nu + blend(f1f, cs.sigma_omega1, cs.sigma_omega2) * ntf;
-                        tk += ap * (-un * k_up + gk * (kf[ni] - kf[ci]) / h) / h;
-                        tw += ap * (-un * w_up + gw * (wf[ni] - wf[ci]) / h) / h;
                     }
+                    let (kk, ww) = (kf[ci].max(K_MIN), wf[ci].max(OMEGA_MIN));
+                    let nut = nu_t[ci];
+                    let s2 = strain2[ci];
+                    let prod = if wall_cell[ci] { wall_values[ci].production } else { (nut * s2).min(10.0 * cs.beta_star * kk * ww) };
+                    let gamma = blend(f1c, cs.gamma1(), cs.gamma2());
+                    let beta = blend(f1c, cs.beta1, cs.beta2);
+                    let prod_w = if nut > 0.0 { gamma * prod / nut } else { gamma * s2 };
+                    let cdw = 2.0 * (1.0 - f1c) * cs.sigma_omega2 * cross[ci];
+                    let k_new = ((kf[ci] + dt * (tk + prod)) / (1.0 + dt * cs.beta_star * ww)).max(K_MIN);
+                    let (src, sink) = if cdw >= 0.0 { (cdw, 0.0) } else { (0.0, -cdw / ww) };
+                    let omega_new = ((wf[ci] + dt * (tw + prod_w + src)) / (1.0 + dt * (beta * ww + sink))).max(OMEGA_MIN);
+                    *out = [k_new, omega_new];
                 }
-                let (kk, ww) = (kf[ci].max(K_MIN), wf[ci].max(OMEGA_MIN));
-                let nut = nu_t[ci];
-                let s2 = strain2[ci];
-                let prod = if wall_cell[ci] { wall_values[ci].production } else { (nut * s2).min(10.0 * cs.beta_star * kk * ww) };
-                let gamma = blend(f1c, cs.gamma1(), cs.gamma2());
-                let beta = blend(f1c, cs.beta1, cs.beta2);
-                let prod_w = if nut > 0.0 { gamma * prod / nut } else { gamma * s2 };
-                let cdw = 2.0 * (1.0 - f1c) * cs.sigma_omega2 * cross[ci];
-                let k_new = ((kf[ci] + dt * (tk + prod)) / (1.0 + dt * cs.beta_star * ww)).max(K_MIN);
-                let (src, sink) = if cdw >= 0.0 { (cdw, 0.0) } else { (0.0, -cdw / ww) };
-                let omega_new = ((wf[ci] + dt * (tw + prod_w + src)) / (1.0 + dt * (beta * ww + sink))).max(OMEGA_MIN);
-                *out = [k_new, omega_new];
             });
         }
         for ci in 0..cells {
