@@ -337,8 +337,8 @@ struct WallValues {
 impl KOmegaSst {
     /// Advances k and omega by `dt` (s) in the velocity field of `fluid`, with molecular
     /// kinematic viscosity `nu` (m^2/s), and updates the eddy viscosity. Each pass writes one
-    /// result per cell from read-only inputs (rayon over cells, `par::for_each`), so the
-    /// result does not depend on the thread count.
+    /// result per cell from read-only inputs (rayon over rows or cells, `par::for_rows` and
+    /// `for_each`), so the result does not depend on the thread count.
     pub fn update(&mut self, fluid: &FluidState, turb: &mut TurbulenceState, dt: f64, nu: f64) -> Result<(), FluidError> {
         let n = self.n;
         let h = self.h;
