@@ -532,3 +532,38 @@ impl KOmegaSst {
         Ok(())
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Law: a central difference along an axis spans the two neighbours' centres. Inside the
+    /// grid they are x - 1 and x + 1 (2h apart); a periodic axis wraps them (2h, also on a
+    /// periodic axis of 2 cells, where both are the other cell); a closed side clamps the missing
+    /// one to the cell itself (h). Exact: offsets are integers, spans h or 2h.
+    #[test]
+    fn axis_neighbours_wrap_or_clamp_for_central_differences() {
+        let h = 0.5;
+        let grid = Grid { n: [4, 2, 3], periodic: [true, true, false] };
+        let stride = [1isize, 4, 8];
+        // (axis, x): (lower neighbour, upper neighbour, span in h)
+        let expect: [(usize, usize, usize, usize, f64); 9] = [
+            (0, 0, 3, 1, 2.0),
+            (0, 1, 0, 2, 2.0),
+            (0, 2, 1, 3, 2.0),
+            (0, 3, 2, 0, 2.0),
+            (1, 0, 1, 1, 2.0),
+            (1, 1, 0, 0, 2.0),
+            (2, 0, 0, 1, 1.0),
+            (2, 1, 0, 2, 2.0),
+            (2, 2, 1, 2, 1.0),
+        ];
+        let nbs = [0, 1, 2].map(|a| grid.axis_neighbours(a, h));
+        for (a, x, lo, hi, span_h) in expect {
+            let nb = nbs[a][x];
+            assert_eq!(nb.lo, (lo as isize - x as isize) * stride[a], "axis {a}, x {x}: lower");
+            assert_eq!(nb.hi, (hi as isize - x as isize) * stride[a], "axis {a}, x {x}: upper");
+            assert_eq!(nb.span_m, span_h * h, "axis {a}, x {x}: span");
+        }
+    }
+}
