@@ -392,6 +392,27 @@ fn wrap(x: isize, dim: usize, n: usize, periodic: bool) -> Option<usize> {
     }
 }
 
+/// Coordinates along an axis of n cells of the two cells either side of the face at x on that
+/// axis's face grid (wrapped when periodic); None at a non-periodic side, where one is missing.
+#[inline]
+fn cells_along(x: usize, n: usize, periodic: bool) -> Option<(usize, usize)> {
+    Some((wrap(x as isize - 1, n, n, periodic)?, wrap(x as isize, n, n, periodic)?))
+}
+
+/// The eddy-viscosity transpose term of the face at c of component a, on its edge along dd
+/// below it (up = false) or above it: the two dd-faces (on component dd's face grid `dg`) that
+/// bound that edge along a, in the cells at xs = (lower, upper) along a (`cells_along`).
+#[inline]
+fn transpose_edge_faces(c: [usize; 3], a: usize, xs: (usize, usize), dg: [usize; 3], dd: usize, up: bool) -> (usize, usize) {
+    let base = |xa: usize| {
+        let mut q = c;
+        q[a] = xa;
+        q[0] + dg[0] * (q[1] + dg[1] * q[2])
+    };
+    let off = if up { [1, dg[0], dg[0] * dg[1]][dd] } else { 0 };
+    (base(xs.0) + off, base(xs.1) + off)
+}
+
 /// Wraps (periodic) or clamps (zero-gradient ghost).
 #[inline]
 fn wrap_clamp(x: isize, dim: usize, n: usize, periodic: bool) -> usize {
@@ -777,23 +798,17 @@ impl FluidSolver {
         (0..comp.active.len())
             .map(|f| {
                 let c = comp.coords(f);
-                let (Some(xl), Some(xh)) = (wrap(c[a] as isize - 1, n[a], n[a], per[a]), wrap(c[a] as isize, n[a], n[a], per[a])) else {
+                let Some(xs) = cells_along(c[a], n[a], per[a]) else {
                     return 0;
                 };
                 let mut bits = 0u8;
                 for dd in (0..3).filter(|dd| *dd != a) {
                     let cd = &comps[dd];
-                    let dg = cd.dims;
-                    let base = |xa: usize| {
-                        let mut q = c;
-                        q[a] = xa;
-                        q[0] + dg[0] * (q[1] + dg[1] * q[2])
-                    };
-                    let sd = [1, dg[0], dg[0] * dg[1]][dd];
                     let known = |g: usize| cd.active[g] || cd.mirror[g];
-                    for (up, off) in [(0, 0), (1, sd)] {
-                        if known(base(xl) + off) && known(base(xh) + off) {
-                            bits |= 1 << (2 * dd + up);
+                    for up in [false, true] {
+                        let (gl, gh) = transpose_edge_faces(c, a, xs, cd.dims, dd, up);
+                        if known(gl) && known(gh) {
+                            bits |= 1 << (2 * dd + usize::from(up));
                         }
                     }
                 }
@@ -881,25 +896,19 @@ impl FluidSolver {
                 };
                 t += nu_t[hi as usize] * (along(1) - ua[f]) - nu_t[lo as usize] * (ua[f] - along(-1));
             }
-            let (Some(xl), Some(xh)) = (wrap(c[a] as isize - 1, n[a], n[a], per[a]), wrap(c[a] as isize, n[a], n[a], per[a])) else {
+            let Some(xs) = cells_along(c[a], n[a], per[a]) else {
                 return t;
             };
             for dd in 0..3 {
                 if dd == a || (n[dd] == 1 && per[dd]) {
                     continue;
                 }
-                let dg = dims_all[dd];
-                let base = |xa: usize| {
-                    let mut q = c;
-                    q[a] = xa;
-                    q[0] + dg[0] * (q[1] + dg[1] * q[2])
-                };
-                let sd = [1, dg[0], dg[0] * dg[1]][dd];
                 let ud = vel[dd];
-                for (up, off) in [(false, 0), (true, sd)] {
-                    let (gl, gh) = (base(xl) + off, base(xh) + off);
-                    if known[f] & (1 << (2 * dd + up as usize)) != 0 {
-                        let term = links[f][2 * dd + up as usize] * (ud[gh] - ud[gl]);
+                for up in [false, true] {
+                    let bit = 2 * dd + usize::from(up);
+                    if known[f] & (1 << bit) != 0 {
+                        let (gl, gh) = transpose_edge_faces(c, a, xs, dims_all[dd], dd, up);
+                        let term = links[f][bit] * (ud[gh] - ud[gl]);
                         t += if up { term } else { -term };
                     }
                 }
