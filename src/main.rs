@@ -42,6 +42,10 @@ enum Command {
         /// Output folder (default: output.dir, or out/<case name>).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Continue the run from the output folder's checkpoint.bin (written with
+        /// output.checkpoint_interval_s > 0): the same case; case.end_time_s may be later.
+        #[arg(long)]
+        resume: bool,
     },
     /// Export, voxelise and picture the case's device geometry.
     Geometry {
@@ -224,7 +228,7 @@ fn dispatch(command: Command) -> Result<ExitCode> {
             println!("\n# ok: {} is valid; stages: {}", loaded.path.display(), names.join(", "));
             Ok(ExitCode::SUCCESS)
         }
-        Command::Run { case, out } => run(&load(&case)?, out.as_deref()),
+        Command::Run { case, out, resume } => run(&load(&case)?, out.as_deref(), resume),
         Command::Geometry { case, stl, stl_resolution_mm, stl_binary, report, png } => {
             let stl = stl.map(|path| StlExport { path, resolution_mm: stl_resolution_mm, binary: stl_binary });
             geometry(&load(&case)?, stl.as_ref(), report, png.as_deref())
@@ -443,7 +447,7 @@ fn load(args: &CaseArgs) -> Result<LoadedCase> {
 }
 
 /// Runs a case, or refuses naming every stage the case needs that this build lacks.
-fn run(loaded: &LoadedCase, out: Option<&Path>) -> Result<ExitCode> {
+fn run(loaded: &LoadedCase, out: Option<&Path>, resume: bool) -> Result<ExitCode> {
     let mut sim = match Simulation::new(&loaded.case, &loaded.base_dir) {
         Err(SimError::MissingStages(missing)) => {
             eprintln!("dpisim run: cannot run {}: this build lacks stages the case needs:", loaded.path.display());
@@ -459,6 +463,10 @@ fn run(loaded: &LoadedCase, out: Option<&Path>) -> Result<ExitCode> {
     let out = OutputDir::create(&dir)?;
     let names: Vec<_> = sim.schedule().stages.iter().map(|s| s.name()).collect();
     eprintln!("dpisim run: {} (stages: {}) -> {}", loaded.case.case.name, names.join(", "), dir.display());
+    if resume {
+        sim.resume(&out)?;
+        eprintln!("dpisim run: resumed from {} at t = {} s", out.file(dpisim::sim::checkpoint::FILE).display(), sim.clock.time_s);
+    }
     let summary = sim.run(&out)?;
     println!("{}", serde_json::to_string_pretty(&summary)?);
     Ok(ExitCode::SUCCESS)

@@ -119,6 +119,14 @@ impl Case {
                 "\"cup\"",
             );
         }
+        // A checkpoint holds the drive and fluid state only (sim::checkpoint).
+        let checkpoints = self.output.checkpoint_interval_s;
+        if checkpoints > 0.0 && self.carriers.enabled {
+            p.push("output.checkpoint_interval_s", "0 for a case with carriers (the DEM state is not checkpointed)", checkpoints);
+        }
+        if checkpoints > 0.0 && matches!(self.drive.profile, crate::profile::ProfileConfig::Live(_)) {
+            p.push("output.checkpoint_interval_s", "0 for a live drive (its input cannot be replayed on resuming)", checkpoints);
+        }
         // Under a pressure drive the measured drop is the prescribed one: a window of it is
         // steady from the start, whatever the flow does.
         let f = &self.fluid;

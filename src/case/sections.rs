@@ -352,6 +352,11 @@ pub struct OutputConfig {
     /// `probe_spectra.csv` (sim::fluid_probes). Each must lie in the domain box and in the fluid,
     /// not in a wall. Default [] (no probes, neither file written).
     pub probes_mm: Vec<[f64; 3]>,
+    /// Interval of the checkpoints, s of simulated time, rounded to whole `interval_s`:
+    /// `checkpoint.bin` in the output folder, replaced at each one, at the end and at a stop, from
+    /// which `dpisim run --resume` continues the run bitwise as if it had not stopped
+    /// (`sim::checkpoint`). Drive-only and fluid-only scenes. 0 disables them. Default 0.
+    pub checkpoint_interval_s: f64,
     /// `[output.rerun]`: the rerun recording `run.rrd` (off by default).
     pub rerun: super::rerun::RerunConfig,
     pub mcap: McapConfig,
@@ -364,6 +369,7 @@ impl Default for OutputConfig {
             interval_s: 1e-3,
             section_interval_s: 5e-3,
             probes_mm: Vec::new(),
+            checkpoint_interval_s: 0.0,
             rerun: Default::default(),
             mcap: McapConfig::default(),
         }
@@ -386,6 +392,10 @@ impl OutputConfig {
             p.push(join(at, "interval_s"), format!("a value <= case.end_time_s = {end_time_s}"), self.interval_s);
         }
         p.non_negative(at, "section_interval_s", self.section_interval_s);
+        p.non_negative(at, "checkpoint_interval_s", self.checkpoint_interval_s);
+        if self.checkpoint_interval_s > 0.0 && self.checkpoint_interval_s < self.interval_s {
+            p.push(join(at, "checkpoint_interval_s"), format!("0 (off) or at least output.interval_s = {}", self.interval_s), self.checkpoint_interval_s);
+        }
         for (i, probe) in self.probes_mm.iter().enumerate() {
             if probe.iter().any(|v| !v.is_finite()) {
                 p.push(format!("{}[{i}]", join(at, "probes_mm")), "a point [x, y, z] of finite values (mm)", format!("{probe:?}"));

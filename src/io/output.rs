@@ -21,6 +21,8 @@ pub enum OutputError {
     RowLength { path: PathBuf, expected: usize, found: usize },
     #[error("{path}: column '{column}' is {value} at time_s = {time_s}; non-finite values are never written")]
     NonFinite { path: PathBuf, column: String, value: f64, time_s: f64 },
+    #[error("{path}: cannot continue it from the checkpoint: {message}")]
+    Resume { path: PathBuf, message: String },
 }
 
 /// A run's output folder.
@@ -102,6 +104,42 @@ impl SeriesWriter {
         writer.write_record(columns).map_err(|source| OutputError::Csv { path: path.into(), source })?;
         writer.flush().map_err(|source| OutputError::Io { path: path.into(), source })?;
         Ok(Self { path: path.into(), columns: columns.iter().map(|c| c.to_string()).collect(), writer })
+    }
+
+    /// Continues a file written by a run resumed from a checkpoint: keeps its header, which must
+    /// be `columns`, and its first `rows` rows byte for byte (those of the checkpoint's time and
+    /// before), drops the rest (rows the run wrote after it, which the resumed run writes again)
+    /// and appends from there. A missing file is created when no row is to be kept.
+    pub fn resume(path: &Path, columns: &[&str], rows: usize) -> Result<Self, OutputError> {
+        let io = |source| OutputError::Io { path: path.into(), source };
+        let text = match std::fs::read_to_string(path) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound && rows == 0 => return Self::create(path, columns),
+            other => other.map_err(io)?,
+        };
+        let mut lines = text.split_inclusive('\n');
+        let header = lines.next().unwrap_or("");
+        let expected = columns.join(",");
+        if header.trim_end_matches(['\r', '\n']) != expected {
+            return Err(OutputError::Resume {
+                path: path.into(),
+                message: format!("its header is not this case's columns ({expected})"),
+            });
+        }
+        let kept: Vec<&str> = lines.take(rows).collect();
+        if kept.len() < rows || kept.last().is_some_and(|l| !l.ends_with('\n')) {
+            return Err(OutputError::Resume {
+                path: path.into(),
+                message: format!("it holds {} whole rows; the checkpoint was taken after row {rows}", kept.len().min(rows)),
+            });
+        }
+        let mut file = File::create(path).map_err(io)?;
+        use std::io::Write;
+        file.write_all(header.as_bytes()).map_err(io)?;
+        for line in kept {
+            file.write_all(line.as_bytes()).map_err(io)?;
+        }
+        file.flush().map_err(io)?;
+        Ok(Self { path: path.into(), columns: columns.iter().map(|c| c.to_string()).collect(), writer: csv::Writer::from_writer(file) })
     }
 
     pub fn columns(&self) -> &[String] {

@@ -153,6 +153,16 @@ pub struct ProbeDominant {
     pub amplitude_m_s: f64,
 }
 
+/// The samples of a probe set in a checkpoint (`sim::checkpoint`): the times, the velocities
+/// (sample-major, as in [`ProbeSet`]) and how many of them probes.csv holds.
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+pub(crate) struct ProbeSamples {
+    probes: usize,
+    times_s: Vec<f64>,
+    velocities_m_s: Vec<[f64; 3]>,
+    written: usize,
+}
+
 /// The probes of a fluid scene and their samples.
 #[derive(Default)]
 pub struct ProbeSet {
@@ -164,6 +174,8 @@ pub struct ProbeSet {
     /// `probes.csv`, opened at the first flush; the samples already written.
     writer: Option<SeriesWriter>,
     written: usize,
+    /// A resumed run: the first flush keeps the file's first `written` rows and appends.
+    resumed: bool,
     /// Set by [`ProbeSet::finish`]: the dominant frequency of each probe's speed.
     pub dominant: Vec<Option<ProbeDominant>>,
     /// The uniform step and sample count of the spectra (set by `finish`).
@@ -195,6 +207,36 @@ impl ProbeSet {
         }
     }
 
+    /// The samples so far, for a checkpoint.
+    pub(crate) fn samples(&self) -> ProbeSamples {
+        ProbeSamples {
+            probes: self.positions_m.len(),
+            times_s: self.times_s.clone(),
+            velocities_m_s: self.velocities_m_s.iter().map(|u| [u.x, u.y, u.z]).collect(),
+            written: self.written,
+        }
+    }
+
+    /// Takes up the samples of a checkpoint; probes.csv is then continued after its first
+    /// `written` rows at the next flush.
+    pub(crate) fn restore(&mut self, s: ProbeSamples) -> Result<(), String> {
+        let n = self.positions_m.len();
+        if s.probes != n || s.velocities_m_s.len() != s.times_s.len() * n || s.written > s.times_s.len() {
+            return Err(format!(
+                "it holds {} samples of {} probes ({} velocities), this case has {n} probes",
+                s.times_s.len(),
+                s.probes,
+                s.velocities_m_s.len()
+            ));
+        }
+        self.times_s = s.times_s;
+        self.velocities_m_s = s.velocities_m_s.iter().map(|u| Vec3::new(u[0], u[1], u[2])).collect();
+        self.written = s.written;
+        self.writer = None;
+        self.resumed = true;
+        Ok(())
+    }
+
     fn columns(&self, first: &str, suffix: &str) -> Vec<String> {
         let mut c = vec![first.to_string()];
         for i in 0..self.positions_m.len() {
@@ -212,7 +254,12 @@ impl ProbeSet {
         if self.writer.is_none() {
             let columns = self.columns("time_s", "_m_s");
             let names: Vec<&str> = columns.iter().map(String::as_str).collect();
-            self.writer = Some(SeriesWriter::create(&out.file("probes.csv"), &names)?);
+            let path = out.file("probes.csv");
+            self.writer = Some(if self.resumed {
+                SeriesWriter::resume(&path, &names, self.written)?
+            } else {
+                SeriesWriter::create(&path, &names)?
+            });
         }
         let n = self.positions_m.len();
         let writer = self.writer.as_mut().expect("opened above");

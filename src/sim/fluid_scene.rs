@@ -101,7 +101,7 @@ pub struct SstModel {
 }
 
 /// What the observe stage measured on the fluid at one output time.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct FluidObservation {
     pub time_s: f64,
     /// Area-averaged inlet minus outlet pressure, Pa.
@@ -181,6 +181,34 @@ pub struct FluidScene {
     pub peak_mach_number: f64,
     /// First time the Mach number exceeded `MACH_WARNING`.
     pub mach_warning_at_s: Option<f64>,
+}
+
+/// What a fluid scene carries from one step to the next beyond its set-up (`sim::checkpoint`):
+/// the fields, the eddy viscosity the solver holds, and the diagnostics that accumulate.
+#[derive(serde::Serialize, serde::Deserialize)]
+pub(crate) struct FluidCheckpoint {
+    state: FluidState,
+    /// k and omega, and the eddy viscosity of the last SST update (the next step's momentum
+    /// terms take it from the solver; the update recomputes it from k, omega and the velocity).
+    turbulence: Option<(TurbulenceState, Vec<f64>)>,
+    dp_history: Vec<(f64, f64)>,
+    converged_by: Option<String>,
+    dp_window_stats_pa: Option<(f64, f64, f64)>,
+    next_section_s: f64,
+    sections_written: Vec<PathBuf>,
+    sections_vtk_written: Vec<PathBuf>,
+    probes: super::fluid_probes::ProbeSamples,
+    steps: u64,
+    pressure_iterations: u64,
+    first_dt_s: Option<f64>,
+    last_step: Option<StepInfo>,
+    last_residual_per_s: f64,
+    converged_at_s: Option<f64>,
+    step_wall_time_s: f64,
+    last: FluidObservation,
+    peak_max_velocity_m_s: f64,
+    peak_mach_number: f64,
+    mach_warning_at_s: Option<f64>,
 }
 
 fn fluid_error(e: FluidError, step: u64) -> SimError {
@@ -395,6 +423,92 @@ impl FluidScene {
         scene.set_outlet_flow(0.0)?;
         scene.setup_wall_time_s = setup.elapsed().as_secs_f64();
         Ok(scene)
+    }
+
+    /// The scene's state for a checkpoint (after the output row of its time was written).
+    pub(crate) fn checkpoint(&self) -> FluidCheckpoint {
+        FluidCheckpoint {
+            state: self.state.clone(),
+            turbulence: self.turbulence.as_ref().map(|t| (t.state.clone(), t.model.eddy_viscosity().to_vec())),
+            dp_history: self.dp_history.iter().copied().collect(),
+            converged_by: self.converged_by.map(str::to_string),
+            dp_window_stats_pa: self.dp_window_stats_pa,
+            next_section_s: self.next_section_s,
+            sections_written: self.sections_written.clone(),
+            sections_vtk_written: self.sections_vtk_written.clone(),
+            probes: self.probes.samples(),
+            steps: self.steps,
+            pressure_iterations: self.pressure_iterations,
+            first_dt_s: self.first_dt_s,
+            last_step: self.last_step,
+            last_residual_per_s: self.last_residual_per_s,
+            converged_at_s: self.converged_at_s,
+            step_wall_time_s: self.step_wall_time_s,
+            last: self.last,
+            peak_max_velocity_m_s: self.peak_max_velocity_m_s,
+            peak_mach_number: self.peak_mach_number,
+            mach_warning_at_s: self.mach_warning_at_s,
+        }
+    }
+
+    /// Takes up a checkpoint of the same case: the fields must fit this scene's grid and model.
+    pub(crate) fn restore(&mut self, c: FluidCheckpoint) -> Result<(), SimError> {
+        let bad = |what: &str, found: usize, expected: usize| {
+            Err(SimError::Checkpoint(format!("the fluid's {what} has {found} values, this case's grid {expected}")))
+        };
+        let fields = [
+            ("u_face_x", c.state.u_face_x.len(), self.state.u_face_x.len()),
+            ("v_face_y", c.state.v_face_y.len(), self.state.v_face_y.len()),
+            ("w_face_z", c.state.w_face_z.len(), self.state.w_face_z.len()),
+            ("p_cell_pa", c.state.p_cell_pa.len(), self.state.p_cell_pa.len()),
+            ("pressure_correction", c.state.pressure_correction.len(), self.state.pressure_correction.len()),
+        ];
+        for (what, found, expected) in fields {
+            if found != expected {
+                return bad(what, found, expected);
+            }
+        }
+        match (&mut self.turbulence, c.turbulence) {
+            (None, None) => {}
+            (Some(t), Some((state, nu_t))) => {
+                let cells = t.state.k_cell_m2_s2.len();
+                for (what, found) in [("k", state.k_cell_m2_s2.len()), ("omega", state.omega_cell_per_s.len()), ("eddy viscosity", nu_t.len())] {
+                    if found != cells {
+                        return bad(what, found, cells);
+                    }
+                }
+                t.state = state;
+                self.solver.set_eddy_viscosity(&nu_t).map_err(|e| SimError::Checkpoint(e.to_string()))?;
+            }
+            (Some(_), None) => return Err(SimError::Checkpoint("it holds no k-omega SST state, and this case is turbulent".into())),
+            (None, Some(_)) => return Err(SimError::Checkpoint("it holds k-omega SST state, and this case is laminar".into())),
+        }
+        self.probes.restore(c.probes).map_err(SimError::Checkpoint)?;
+        self.state = c.state;
+        self.dp_history = c.dp_history.into();
+        // The two criteria's names (`converged_by` is a &'static str).
+        self.converged_by = match c.converged_by.as_deref() {
+            None => None,
+            Some("residual") => Some("residual"),
+            Some("pressure_drop_window") => Some("pressure_drop_window"),
+            Some(other) => return Err(SimError::Checkpoint(format!("unknown steady criterion \"{other}\""))),
+        };
+        self.dp_window_stats_pa = c.dp_window_stats_pa;
+        self.next_section_s = c.next_section_s;
+        self.sections_written = c.sections_written;
+        self.sections_vtk_written = c.sections_vtk_written;
+        self.steps = c.steps;
+        self.pressure_iterations = c.pressure_iterations;
+        self.first_dt_s = c.first_dt_s;
+        self.last_step = c.last_step;
+        self.last_residual_per_s = c.last_residual_per_s;
+        self.converged_at_s = c.converged_at_s;
+        self.step_wall_time_s = c.step_wall_time_s;
+        self.last = c.last;
+        self.peak_max_velocity_m_s = c.peak_max_velocity_m_s;
+        self.peak_mach_number = c.peak_mach_number;
+        self.mach_warning_at_s = c.mach_warning_at_s;
+        self.set_outlet_flow(self.state.time_s)
     }
 
     /// The drive's speed scale (m/s) at `t`: `sqrt(2 dp / rho)` under pressure driving,

@@ -5,6 +5,7 @@
 //! implemented yet, naming each missing stage: it never produces a partial result that looks like
 //! a whole one.
 
+pub mod checkpoint;
 pub mod dem_scene;
 pub mod dem_walls;
 pub mod fluid_scene;
@@ -19,7 +20,7 @@ pub use dem_walls::DeviceWalls;
 pub use fluid_scene::{FluidObservation, FluidScene};
 
 /// The stages of one step, in order.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
 pub enum Stage {
     /// Boundary value at t from the profile or the live input; dose-protector state.
     Drive,
@@ -128,7 +129,7 @@ impl Schedule {
 }
 
 /// Wall time spent in each stage, s (STYLE.md: each stage timed).
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct StageTimers {
     totals: Vec<(Stage, f64)>,
 }
@@ -147,7 +148,7 @@ impl StageTimers {
 }
 
 /// The simulated clock.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Clock {
     pub time_s: f64,
     pub step: u64,
@@ -174,6 +175,10 @@ pub enum SimError {
     Fluid(String),
     #[error(transparent)]
     Live(#[from] crate::io::live::LiveError),
+    /// A checkpoint that cannot be written, read or taken up (the message names the file and
+    /// what is wrong: damaged, another case, another grid).
+    #[error("checkpoint: {0}")]
+    Checkpoint(String),
     /// The run ended before its end time, cleanly (`reason`: input_timeout, control_stop); `run`
     /// turns it into `status = "stopped"` with every output written.
     #[error("the run stopped before its end time: {0}")]
@@ -181,7 +186,7 @@ pub enum SimError {
 }
 
 /// What the drive and observe stages know at the current time.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DriveState {
     pub pressure_drop_pa: f64,
     pub flow_rate_m3_s: f64,
@@ -191,7 +196,7 @@ pub struct DriveState {
 }
 
 /// Running diagnostics of the observe stage.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Observed {
     /// Volume of air drawn through the device so far, m^3 (trapezoidal in the step).
     pub inhaled_volume_m3: f64,
@@ -227,6 +232,12 @@ pub struct Simulation {
     pending_events: Vec<crate::io::sinks::Event>,
     /// Why the run ended early, if it did.
     stopped: Option<&'static str>,
+    /// series.csv rows written (by this run and, resumed, by the run before).
+    series_rows: u64,
+    /// The time of the checkpoint this run resumed from.
+    resumed_from_s: Option<f64>,
+    checkpoints_written: u64,
+    last_checkpoint_s: Option<f64>,
 }
 
 impl Simulation {
@@ -254,6 +265,10 @@ impl Simulation {
             control: crate::io::live::Control::none(),
             pending_events: Vec::new(),
             stopped: None,
+            series_rows: 0,
+            resumed_from_s: None,
+            checkpoints_written: 0,
+            last_checkpoint_s: None,
         };
         sim.drive_stage();
         sim.measure_fluid();
@@ -263,6 +278,59 @@ impl Simulation {
 
     pub fn schedule(&self) -> &Schedule {
         &self.schedule
+    }
+
+    /// Takes up the checkpoint in `out` (`sim::checkpoint`): `run` then continues from its time,
+    /// keeping series.csv and probes.csv up to it. Refused, before anything is written, for a
+    /// checkpoint of another case or grid, a damaged file, or a case that records run.rrd or
+    /// run.mcap (the recording would start again empty).
+    pub fn resume(&mut self, out: &crate::io::OutputDir) -> Result<(), SimError> {
+        let path = out.file(checkpoint::FILE);
+        let o = &self.case.output;
+        for (on, key) in [(o.rerun.enabled, "output.rerun.enabled"), (o.mcap.enabled, "output.mcap.enabled")] {
+            if on {
+                return Err(SimError::Checkpoint(format!("{key} = true: a resumed run would start its recording again empty; resume with it off")));
+            }
+        }
+        let c = checkpoint::Checkpoint::read(&path)?;
+        c.check_case(&self.case, &path)?;
+        let in_file = |e: SimError| SimError::Checkpoint(format!("{}: {e}", path.display()));
+        match (self.fluid.as_mut(), c.fluid) {
+            (Some(fluid), Some(f)) => fluid.restore(f).map_err(in_file)?,
+            (None, None) => {}
+            _ => return Err(in_file(SimError::Checkpoint("its scene (with or without a fluid) is not this case's".into()))),
+        }
+        self.clock = c.clock;
+        self.state = c.drive;
+        self.observed = c.observed;
+        self.timers = c.timers;
+        self.series_rows = c.series_rows;
+        self.resumed_from_s = Some(c.clock.time_s);
+        Ok(())
+    }
+
+    /// Writes `checkpoint.bin` of the current state (after its output row).
+    fn write_checkpoint(&mut self, out: &crate::io::OutputDir) -> Result<(), SimError> {
+        let c = checkpoint::Checkpoint {
+            dpisim_version: env!("CARGO_PKG_VERSION").to_string(),
+            case_json: checkpoint::comparable_case(&self.case).to_string(),
+            clock: self.clock,
+            drive: self.state,
+            observed: self.observed,
+            timers: self.timers.clone(),
+            series_rows: self.series_rows,
+            fluid: self.fluid.as_ref().map(FluidScene::checkpoint),
+        };
+        c.write(&out.file(checkpoint::FILE))?;
+        self.checkpoints_written += 1;
+        self.last_checkpoint_s = Some(self.clock.time_s);
+        Ok(())
+    }
+
+    /// Output rows between checkpoints; 0 when they are off.
+    fn checkpoint_rows(&self) -> u64 {
+        let every = self.case.output.checkpoint_interval_s;
+        if every > 0.0 { ((every / self.case.output.interval_s).round() as u64).max(1) } else { 0 }
     }
 
     /// Advances the clock by `dt_s`, running the scheduled stages in order, each timed. The DEM
@@ -448,6 +516,9 @@ impl Simulation {
             self.stopped = Some(reason);
             self.publish_stop(&mut sinks, wall, reason);
             stepped = self.write_end_state(out);
+            if stepped.is_ok() && self.checkpoint_rows() > 0 {
+                stepped = self.write_checkpoint(out);
+            }
         }
         // The probes' last rows and spectra: also of a stopped or failed run.
         if let Some(fluid) = self.fluid.as_mut() {
@@ -502,6 +573,10 @@ impl Simulation {
         if let Some(live) = &self.live {
             live.summarise(summary);
         }
+        let or_null = |t: Option<f64>| t.map_or(serde_json::Value::Null, Into::into);
+        summary.set("resumed_from_time_s", or_null(self.resumed_from_s));
+        summary.set("checkpoints_written", self.checkpoints_written);
+        summary.set("checkpoint_time_s", or_null(self.last_checkpoint_s));
         let mut steps = vec![("drive", self.clock.step)];
         if let Some(dem) = &self.dem {
             dem_summary(dem, summary);
@@ -531,23 +606,31 @@ impl Simulation {
             self.dem = Some(scene);
         }
         let columns = self.series_columns();
-        let mut series = crate::io::SeriesWriter::create(&out.file("series.csv"), &columns)?;
-        // A live drive needs its input at t = 0 before the first row.
-        if self.live.is_some() {
-            self.cover_input(0.0)?;
-            self.drive_stage();
-            self.observe_stage(0.0, self.state);
-        }
+        let path = out.file("series.csv");
         if let Some(fluid) = &self.fluid {
             fluid.check_finite()?;
         }
-        let first = self.series_row();
-        series.write_row(&first)?;
+        // Resumed: the rows up to the checkpoint's time are kept, the next one is row k.
+        let mut series = if self.resumed_from_s.is_some() {
+            crate::io::SeriesWriter::resume(&path, &columns, self.series_rows as usize)?
+        } else {
+            let mut series = crate::io::SeriesWriter::create(&path, &columns)?;
+            // A live drive needs its input at t = 0 before the first row.
+            if self.live.is_some() {
+                self.cover_input(0.0)?;
+                self.drive_stage();
+                self.observe_stage(0.0, self.state);
+            }
+            series.write_row(&self.series_row())?;
+            self.series_rows = 1;
+            series
+        };
         let mut protector_announced = false;
         self.publish(sinks, wall, &mut protector_announced, false, Vec::new());
         let interval = self.case.output.interval_s;
         let n = (self.case.case.end_time_s / interval).round().max(1.0) as u64;
-        for k in 1..=n {
+        let checkpoint_rows = self.checkpoint_rows();
+        for k in self.series_rows..=n {
             if self.control.between_steps(self.status_snapshot()) == crate::io::live::Flow::Stop {
                 return Err(SimError::Stopped("control_stop"));
             }
@@ -555,6 +638,7 @@ impl Simulation {
             self.step(t_next - self.clock.time_s)?;
             let row = self.series_row();
             series.write_row(&row)?;
+            self.series_rows += 1;
             if let Some(fluid) = self.fluid.as_mut() {
                 fluid.probes.flush(out)?;
             }
@@ -565,6 +649,9 @@ impl Simulation {
                 None => Vec::new(),
             };
             self.publish(sinks, wall, &mut protector_announced, last, sections);
+            if checkpoint_rows > 0 && (last || k % checkpoint_rows == 0) {
+                self.write_checkpoint(out)?;
+            }
             if last {
                 break;
             }
