@@ -467,9 +467,21 @@ fn run(loaded: &LoadedCase, out: Option<&Path>, resume: bool) -> Result<ExitCode
         sim.resume(&out)?;
         eprintln!("dpisim run: resumed from {} at t = {} s", out.file(dpisim::sim::checkpoint::FILE).display(), sim.clock.time_s);
     }
+    // Ctrl-C (or SIGTERM, SIGHUP): a clean stop at the next output row, with summary.json and a
+    // checkpoint when they are on; a second one ends the process at once.
+    let signalled = std::sync::atomic::AtomicBool::new(false);
+    ctrlc::set_handler(move || {
+        if signalled.swap(true, std::sync::atomic::Ordering::SeqCst) {
+            std::process::exit(130);
+        }
+        eprintln!("dpisim run: stopping at the next output row (signal again to quit at once)");
+        dpisim::sim::request_stop();
+    })?;
     let summary = sim.run(&out)?;
     println!("{}", serde_json::to_string_pretty(&summary)?);
-    Ok(ExitCode::SUCCESS)
+    // The shell's code for a run ended by a signal (128 + SIGINT), after a clean stop.
+    let by_signal = summary.get("stop_reason").is_some_and(|r| r == "signal");
+    Ok(if by_signal { ExitCode::from(130) } else { ExitCode::SUCCESS })
 }
 
 /// Prints the drive over time (both quantities, the other one through the device model), the

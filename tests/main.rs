@@ -1,5 +1,7 @@
 //! The one integration-test binary (each extra binary would relink the whole dependency tree).
 
+// Checkpoints and `dpisim run --resume`: bitwise the uninterrupted run.
+mod checkpoint;
 mod cli;
 mod common;
 mod dem;

@@ -52,3 +52,29 @@ fn summary_has_the_clock_keys_and_round_trips() {
     assert_eq!(v["pressure_drop_pa"], 4530.0);
     assert!(!dir.path().join("summary.json.tmp").exists());
 }
+
+/// `SeriesWriter::resume` keeps the header and the first N rows byte for byte and appends after
+/// them; a file with another header or fewer rows is refused, naming the file.
+#[test]
+fn series_resume_keeps_the_rows_up_to_the_checkpoint_and_appends() {
+    let dir = std::path::Path::new(env!("CARGO_TARGET_TMPDIR")).join("series_resume");
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("series.csv");
+    let mut w = dpisim::io::SeriesWriter::create(&path, &["time_s", "q"]).unwrap();
+    for k in 0..5 {
+        w.write_row(&[k as f64 * 0.1, 1.0 / 3.0 + k as f64]).unwrap();
+    }
+    drop(w);
+    let full = std::fs::read_to_string(&path).unwrap();
+    let mut w = dpisim::io::SeriesWriter::resume(&path, &["time_s", "q"], 3).unwrap();
+    for k in 3..5 {
+        w.write_row(&[k as f64 * 0.1, 1.0 / 3.0 + k as f64]).unwrap();
+    }
+    drop(w);
+    assert_eq!(std::fs::read_to_string(&path).unwrap(), full);
+    let err = dpisim::io::SeriesWriter::resume(&path, &["time_s", "p"], 3).err().expect("another header accepted").to_string();
+    assert!(err.contains("series.csv") && err.contains("header"), "{err}");
+    let err = dpisim::io::SeriesWriter::resume(&path, &["time_s", "q"], 9).err().expect("missing rows accepted").to_string();
+    assert!(err.contains("holds 5 whole rows"), "{err}");
+}

@@ -13,6 +13,7 @@ pub mod fluid_probes;
 pub(crate) mod fluid_sections;
 
 use std::fmt;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use crate::case::{Case, CouplingMode};
 pub use dem_scene::{DemInterval, DemScene, DemSetup};
@@ -183,6 +184,17 @@ pub enum SimError {
     /// turns it into `status = "stopped"` with every output written.
     #[error("the run stopped before its end time: {0}")]
     Stopped(&'static str),
+}
+
+/// Set by [`request_stop`].
+static STOP_REQUESTED: AtomicBool = AtomicBool::new(false);
+
+/// Asks every running [`Simulation::run`] of the process to stop before its next output
+/// interval, as a control stop does (reason "signal": summary.json, the probes' files and, with
+/// `output.checkpoint_interval_s`, a checkpoint written). The `dpisim` binary calls it on SIGINT,
+/// SIGTERM and SIGHUP.
+pub fn request_stop() {
+    STOP_REQUESTED.store(true, Ordering::SeqCst);
 }
 
 /// What the drive and observe stages know at the current time.
@@ -607,24 +619,26 @@ impl Simulation {
         }
         let columns = self.series_columns();
         let path = out.file("series.csv");
+        // Resumed: the rows up to the checkpoint's time are kept, the next one is row k.
+        let resumed = self.resumed_from_s.is_some();
+        let mut series = if resumed {
+            crate::io::SeriesWriter::resume(&path, &columns, self.series_rows as usize)?
+        } else {
+            crate::io::SeriesWriter::create(&path, &columns)?
+        };
+        // A live drive needs its input at t = 0 before the first row.
+        if self.live.is_some() && !resumed {
+            self.cover_input(0.0)?;
+            self.drive_stage();
+            self.observe_stage(0.0, self.state);
+        }
         if let Some(fluid) = &self.fluid {
             fluid.check_finite()?;
         }
-        // Resumed: the rows up to the checkpoint's time are kept, the next one is row k.
-        let mut series = if self.resumed_from_s.is_some() {
-            crate::io::SeriesWriter::resume(&path, &columns, self.series_rows as usize)?
-        } else {
-            let mut series = crate::io::SeriesWriter::create(&path, &columns)?;
-            // A live drive needs its input at t = 0 before the first row.
-            if self.live.is_some() {
-                self.cover_input(0.0)?;
-                self.drive_stage();
-                self.observe_stage(0.0, self.state);
-            }
+        if !resumed {
             series.write_row(&self.series_row())?;
             self.series_rows = 1;
-            series
-        };
+        }
         let mut protector_announced = false;
         self.publish(sinks, wall, &mut protector_announced, false, Vec::new());
         let interval = self.case.output.interval_s;
@@ -633,6 +647,9 @@ impl Simulation {
         for k in self.series_rows..=n {
             if self.control.between_steps(self.status_snapshot()) == crate::io::live::Flow::Stop {
                 return Err(SimError::Stopped("control_stop"));
+            }
+            if STOP_REQUESTED.load(Ordering::SeqCst) {
+                return Err(SimError::Stopped("signal"));
             }
             let t_next = (k as f64 * interval).min(self.case.case.end_time_s);
             self.step(t_next - self.clock.time_s)?;
