@@ -250,6 +250,8 @@ pub struct Simulation {
     resumed_from_s: Option<f64>,
     checkpoints_written: u64,
     last_checkpoint_s: Option<f64>,
+    /// Wall time spent writing checkpoints, s.
+    checkpoint_wall_time_s: f64,
 }
 
 impl Simulation {
@@ -281,6 +283,7 @@ impl Simulation {
             resumed_from_s: None,
             checkpoints_written: 0,
             last_checkpoint_s: None,
+            checkpoint_wall_time_s: 0.0,
         };
         sim.drive_stage();
         sim.measure_fluid();
@@ -323,6 +326,7 @@ impl Simulation {
 
     /// Writes `checkpoint.bin` of the current state (after its output row).
     fn write_checkpoint(&mut self, out: &crate::io::OutputDir) -> Result<(), SimError> {
+        let started = std::time::Instant::now();
         let c = checkpoint::Checkpoint {
             dpisim_version: env!("CARGO_PKG_VERSION").to_string(),
             case_json: checkpoint::comparable_case(&self.case).to_string(),
@@ -336,6 +340,7 @@ impl Simulation {
         c.write(&out.file(checkpoint::FILE))?;
         self.checkpoints_written += 1;
         self.last_checkpoint_s = Some(self.clock.time_s);
+        self.checkpoint_wall_time_s += started.elapsed().as_secs_f64();
         Ok(())
     }
 
@@ -589,6 +594,7 @@ impl Simulation {
         summary.set("resumed_from_time_s", or_null(self.resumed_from_s));
         summary.set("checkpoints_written", self.checkpoints_written);
         summary.set("checkpoint_time_s", or_null(self.last_checkpoint_s));
+        summary.set("checkpoint_wall_time_s", self.checkpoint_wall_time_s);
         let mut steps = vec![("drive", self.clock.step)];
         if let Some(dem) = &self.dem {
             dem_summary(dem, summary);
