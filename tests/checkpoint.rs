@@ -38,10 +38,16 @@ fn scratch(name: &str) -> PathBuf {
 
 /// `dpisim run` of the short rig with the SST 2 kPa settings and `extra`, into `out`.
 fn run(case: &Path, out: &Path, extra: &[&str]) -> Output {
-    let mut args = vec!["run", case.to_str().unwrap(), "--out", out.to_str().unwrap()];
-    args.extend_from_slice(&SHORT_SST_2KPA);
-    args.extend_from_slice(extra);
-    Command::new(env!("CARGO_BIN_EXE_dpisim")).args(&args).output().expect("the dpisim binary runs")
+    run_as_given(case, out, &[&SHORT_SST_2KPA[..], extra].concat())
+}
+
+/// `dpisim run` of the short rig with `args` only.
+fn run_as_given(case: &Path, out: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_dpisim"))
+        .args(["run", case.to_str().unwrap(), "--out", out.to_str().unwrap()])
+        .args(args)
+        .output()
+        .expect("the dpisim binary runs")
 }
 
 fn ok(o: &Output) {
@@ -145,6 +151,19 @@ fn resume_refuses_another_case_a_damaged_checkpoint_and_a_missing_one() {
     refused(&["--set", "case.end_time_s=0.001"], "not a dpisim checkpoint");
     std::fs::remove_file(out.join("checkpoint.bin")).expect("removed");
     refused(&["--set", "case.end_time_s=0.001"], "no checkpoint to resume from");
+
+    // A steady run holds the drive at its value at the end time: on a ramp a later end time
+    // would hold another value, so it is refused (the first run fails unconverged, its
+    // checkpoint kept: a constant drive could be extended from it).
+    let steady = dir.join("steady");
+    let ramp = ["--set", "drive.mode=flow", "--set", "drive.profile.kind=paper_flow_ramp", "--set", "fluid.fidelity=steady",
+        "--set", "geometry.cell_size_mm=1.0", "--set", "output.interval_s=0.0001", "--set", "output.section_interval_s=0",
+        "--set", "output.checkpoint_interval_s=0.0001"];
+    let first = run_as_given(&case, &steady, &[&ramp[..], &["--set", "case.end_time_s=0.0002"]].concat());
+    assert!(!first.status.success() && steady.join("checkpoint.bin").exists(), "{}", String::from_utf8_lossy(&first.stderr));
+    let o = run_as_given(&case, &steady, &[&ramp[..], &["--set", "case.end_time_s=0.0003", "--resume"]].concat());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("case.end_time_s: a steady run holds the drive"), "{err}");
 }
 
 /// Checkpoints hold the drive and fluid state only: a case with carriers (DEM contacts) or a live
@@ -194,12 +213,8 @@ fn interrupt_stops_cleanly_with_a_checkpoint_of_the_last_row() {
     let last_time: f64 = text.lines().last().and_then(|l| l.split(',').next()).and_then(|t| t.parse().ok()).expect("a last row");
     assert_eq!(s["checkpoint_time_s"].as_f64(), Some(last_time), "the checkpoint is not of the last row");
     assert!(last_time < 1.0, "the run was not stopped early");
-    let mut resume = vec!["run", case.to_str().unwrap(), "--out", out.to_str().unwrap(), "--resume"];
     let end = format!("case.end_time_s={}", last_time + 0.0003);
-    resume.extend_from_slice(&["--set", &end]);
-    resume.extend_from_slice(&args);
-    let o = Command::new(env!("CARGO_BIN_EXE_dpisim")).args(&resume).output().expect("dpisim runs");
-    ok(&o);
+    ok(&run_as_given(&case, &out, &[&args[..], &["--resume", "--set", &end]].concat()));
     let s = summary(&out);
     assert_eq!((s["status"].as_str(), s["resumed_from_time_s"].as_f64()), (Some("completed"), Some(last_time)), "{s:?}");
     assert_eq!(rows(), text.lines().count() - 1 + 3, "three more rows after the resumed checkpoint");

@@ -12,7 +12,9 @@
 //! bitwise the rows, probe samples and sections of the run that did not stop
 //! (tests/checkpoint.rs). A fluid scene's initial k and omega come from the drive's speed at
 //! `case.end_time_s`: a run extended past its first end time continues from its own state, but
-//! that state is not the one a run started with the later end time would have reached.
+//! that state is not the one a run started with the later end time would have reached. A steady
+//! run holds the drive at its value at the end time: a later end time that changes that value is
+//! refused, naming the key (a constant drive may be extended, e.g. a run that did not converge).
 //!
 //! The file: `checkpoint.bin` in the output folder, replaced atomically (temporary file, then
 //! rename) every `checkpoint_interval_s` of simulated time (rounded to whole output rows), at
@@ -36,7 +38,8 @@ use crate::case::Case;
 /// The checkpoint's file name in the output folder.
 pub const FILE: &str = "checkpoint.bin";
 const MAGIC: &[u8; 8] = b"DPISIMCK";
-const FORMAT: u32 = 1;
+/// 2: a fluid scene's held steady drive value added.
+const FORMAT: u32 = 2;
 
 /// The state of a run at an output row.
 #[derive(Serialize, Deserialize)]

@@ -209,6 +209,9 @@ pub(crate) struct FluidCheckpoint {
     peak_max_velocity_m_s: f64,
     peak_mach_number: f64,
     mach_warning_at_s: Option<f64>,
+    /// Steady mode: the drive value held (the profile's at `case.end_time_s`), which a resumed
+    /// run with another end time must hold too.
+    held_value: Option<f64>,
 }
 
 fn fluid_error(e: FluidError, step: u64) -> SimError {
@@ -448,11 +451,21 @@ impl FluidScene {
             peak_max_velocity_m_s: self.peak_max_velocity_m_s,
             peak_mach_number: self.peak_mach_number,
             mach_warning_at_s: self.mach_warning_at_s,
+            held_value: self.held_value,
         }
     }
 
     /// Takes up a checkpoint of the same case: the fields must fit this scene's grid and model.
     pub(crate) fn restore(&mut self, c: FluidCheckpoint) -> Result<(), SimError> {
+        if c.held_value != self.held_value {
+            let unit = if self.mode == DriveMode::Pressure { "Pa" } else { "m^3/s" };
+            let value = |v: Option<f64>| v.map_or("none (transient)".to_string(), |v| format!("{v:e} {unit}"));
+            return Err(SimError::Checkpoint(format!(
+                "case.end_time_s: a steady run holds the drive at its value at the end time: {} in the checkpoint, {} with this end time",
+                value(c.held_value),
+                value(self.held_value)
+            )));
+        }
         let bad = |what: &str, found: usize, expected: usize| {
             Err(SimError::Checkpoint(format!("the fluid's {what} has {found} values, this case's grid {expected}")))
         };

@@ -309,7 +309,10 @@ impl Simulation {
         }
         let c = checkpoint::Checkpoint::read(&path)?;
         c.check_case(&self.case, &path)?;
-        let in_file = |e: SimError| SimError::Checkpoint(format!("{}: {e}", path.display()));
+        let in_file = |e: SimError| match e {
+            SimError::Checkpoint(m) => SimError::Checkpoint(format!("{}: {m}", path.display())),
+            other => other,
+        };
         match (self.fluid.as_mut(), c.fluid) {
             (Some(fluid), Some(f)) => fluid.restore(f).map_err(in_file)?,
             (None, None) => {}
