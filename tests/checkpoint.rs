@@ -120,6 +120,15 @@ fn resumed_run_reproduces_the_uninterrupted_run_bitwise() {
     std::fs::write(again.join("checkpoint.bin"), &first_half).expect("checkpoint copied");
     ok(&run(&case, &again, &["--set", "case.end_time_s=0.002", "--resume"]));
     assert_same_outputs(&straight, &again);
+
+    // Format 1 (before the steady held value, the encoding's last field, a transient scene's
+    // None: one zero byte) is read too: the same checkpoint in format 1 resumes the same way.
+    assert_eq!((&first_half[8..12], first_half.last()), (&2u32.to_le_bytes()[..], Some(&0u8)), "format 2, ending in None");
+    let mut v1 = first_half[..first_half.len() - 1].to_vec();
+    v1[8..12].copy_from_slice(&1u32.to_le_bytes());
+    std::fs::write(again.join("checkpoint.bin"), &v1).expect("checkpoint written");
+    ok(&run(&case, &again, &["--set", "case.end_time_s=0.002", "--resume"]));
+    assert_same_outputs(&straight, &again);
 }
 
 /// Bad input: a checkpoint of another case (the differing key named), a damaged one, none at all.

@@ -20,7 +20,8 @@
 //! rename) every `checkpoint_interval_s` of simulated time (rounded to whole output rows), at
 //! the end of the run and at a stop; a failed run keeps the last one it took before failing.
 //! Format: the 8 bytes `DPISIMCK`, the format number (u32, little-endian), then the postcard
-//! encoding of [`Checkpoint`] (f64 as their 8 bytes: exact).
+//! encoding of [`Checkpoint`] (f64 as their 8 bytes: exact). Format 1 (without a steady scene's
+//! held drive value) is read too.
 //!
 //! Scenes: drive-only and fluid-only. The case validation refuses checkpoints with carriers (the
 //! DEM contact state is not in one) and with a live drive (its input cannot be replayed).
@@ -119,13 +120,22 @@ impl Checkpoint {
             return Err(err("not a dpisim checkpoint (it does not start with DPISIMCK)".into()));
         }
         let format = u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]);
-        if format != FORMAT {
-            return Err(err(format!("checkpoint format {format}; this dpisim reads format {FORMAT}")));
+        if format != FORMAT && format != 1 {
+            return Err(err(format!("checkpoint format {format}; this dpisim reads formats 1 and {FORMAT}")));
+        }
+        let mut body = bytes[12..].to_vec();
+        if format == 1 {
+            // Format 1 lacked `FluidCheckpoint::held_value`, the last field of the encoding: with
+            // a transient scene's `None` (one zero byte) appended it reads as format 2. A steady
+            // scene's then fails the held-value check of the restore, which names it.
+            body.push(0);
         }
         let (checkpoint, rest): (Checkpoint, &[u8]) =
-            postcard::take_from_bytes(&bytes[12..]).map_err(|e| err(format!("unreadable ({e}): truncated or damaged")))?;
-        if !rest.is_empty() {
-            return Err(err(format!("{} bytes after the checkpoint's end: damaged", rest.len())));
+            postcard::take_from_bytes(&body).map_err(|e| err(format!("unreadable ({e}): truncated or damaged")))?;
+        // A format-1 checkpoint without a fluid leaves the appended byte.
+        let spare = usize::from(format == 1 && checkpoint.fluid.is_none());
+        if rest.len() != spare {
+            return Err(err(format!("{} bytes after the checkpoint's end: damaged", rest.len().abs_diff(spare))));
         }
         Ok(checkpoint)
     }
