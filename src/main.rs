@@ -477,11 +477,65 @@ fn run(loaded: &LoadedCase, out: Option<&Path>, resume: bool) -> Result<ExitCode
         eprintln!("dpisim run: stopping at the next output row (signal again to quit at once)");
         dpisim::sim::request_stop();
     })?;
-    let summary = sim.run(&out)?;
+    let bar = progress(&mut sim);
+    let summary = sim.run(&out);
+    if let Some(bar) = bar {
+        bar.finish_and_clear();
+    }
+    let summary = summary?;
     println!("{}", serde_json::to_string_pretty(&summary)?);
     // The shell's code for a run ended by a signal (128 + SIGINT), after a clean stop.
     let by_signal = summary.get("stop_reason").is_some_and(|r| r == "signal");
     Ok(if by_signal { ExitCode::from(130) } else { ExitCode::SUCCESS })
+}
+
+/// The progress of `dpisim run` on stderr: a bar with the simulated time, flow rate, pressure drop
+/// and fluid steps on a terminal; otherwise (a log file) a line every `DPISIM_PROGRESS_S` seconds
+/// of wall time (default 60) with the same and an estimate of the time left at the run's mean
+/// pace so far (a fluid step shrinks as the flow speeds up, so the estimate is low on a ramp).
+fn progress(sim: &mut Simulation) -> Option<indicatif::ProgressBar> {
+    use std::io::IsTerminal;
+    let started = std::time::Instant::now();
+    let status = |p: &dpisim::sim::RowProgress| {
+        format!(
+            "t {:.4} of {} s, Q {:.2} L/min, dp {:.0} Pa, {} fluid steps",
+            p.time_s,
+            p.end_time_s,
+            dpisim::profile::m3_s_to_lpm(p.flow_rate_m3_s),
+            p.pressure_drop_pa,
+            p.fluid_steps
+        )
+    };
+    if std::io::stderr().is_terminal() {
+        let bar = indicatif::ProgressBar::new(1);
+        // ETA before the message, which is cut to the terminal's width.
+        let style = indicatif::ProgressStyle::with_template("{elapsed_precise} [{bar:20}] {percent:>3}% ETA {eta} {wide_msg}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> ");
+        bar.set_style(style);
+        let shown = bar.clone();
+        sim.on_row(Box::new(move |p| {
+            shown.set_length(p.last_row.max(1));
+            shown.set_position(p.row);
+            shown.set_message(status(p));
+        }));
+        Some(bar)
+    } else {
+        let every_s = std::env::var("DPISIM_PROGRESS_S").ok().and_then(|v| v.parse::<f64>().ok()).filter(|v| *v > 0.0).unwrap_or(60.0);
+        let mut next_line_s = every_s;
+        let mut first: Option<(f64, f64)> = None;
+        sim.on_row(Box::new(move |p| {
+            let wall = started.elapsed().as_secs_f64();
+            let (t0, w0) = *first.get_or_insert((p.time_s, wall));
+            if wall < next_line_s || p.row == p.last_row {
+                return;
+            }
+            next_line_s = wall + every_s;
+            let left = if p.time_s > t0 { (wall - w0) * (p.end_time_s - p.time_s) / (p.time_s - t0) } else { f64::NAN };
+            eprintln!("dpisim run: {} ({:.1} %), wall {:.0} s, about {:.0} s left at this pace", status(p), 100.0 * p.time_s / p.end_time_s, wall, left);
+        }));
+        None
+    }
 }
 
 /// Prints the drive over time (both quantities, the other one through the device model), the

@@ -197,6 +197,23 @@ pub fn request_stop() {
     STOP_REQUESTED.store(true, Ordering::SeqCst);
 }
 
+/// What [`Simulation::run`] reports after each series.csv row, for a progress display.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RowProgress {
+    pub time_s: f64,
+    pub end_time_s: f64,
+    /// The row just written (0 at t = 0) and the last row of the run.
+    pub row: u64,
+    pub last_row: u64,
+    /// Fluid steps so far (0 without a fluid).
+    pub fluid_steps: u64,
+    pub pressure_drop_pa: f64,
+    pub flow_rate_m3_s: f64,
+}
+
+/// The receiver of [`RowProgress`] (`Simulation::on_row`).
+pub type RowProgressFn = Box<dyn FnMut(&RowProgress) + Send>;
+
 /// What the drive and observe stages know at the current time.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DriveState {
@@ -252,6 +269,8 @@ pub struct Simulation {
     last_checkpoint_s: Option<f64>,
     /// Wall time spent writing checkpoints, s.
     checkpoint_wall_time_s: f64,
+    /// Called after each series.csv row (`on_row`).
+    on_row: Option<RowProgressFn>,
 }
 
 impl Simulation {
@@ -284,6 +303,7 @@ impl Simulation {
             checkpoints_written: 0,
             last_checkpoint_s: None,
             checkpoint_wall_time_s: 0.0,
+            on_row: None,
         };
         sim.drive_stage();
         sim.measure_fluid();
@@ -293,6 +313,28 @@ impl Simulation {
 
     pub fn schedule(&self) -> &Schedule {
         &self.schedule
+    }
+
+    /// Has `run` call `f` after each series.csv row it writes (the `dpisim` binary's progress
+    /// display).
+    pub fn on_row(&mut self, f: RowProgressFn) {
+        self.on_row = Some(f);
+    }
+
+    /// Reports the row just written to the `on_row` receiver.
+    fn report_row(&mut self, last_row: u64) {
+        let p = RowProgress {
+            time_s: self.clock.time_s,
+            end_time_s: self.case.case.end_time_s,
+            row: self.series_rows.saturating_sub(1),
+            last_row,
+            fluid_steps: self.fluid.as_ref().map_or(0, |f| f.steps),
+            pressure_drop_pa: self.state.pressure_drop_pa,
+            flow_rate_m3_s: self.state.flow_rate_m3_s,
+        };
+        if let Some(f) = self.on_row.as_mut() {
+            f(&p);
+        }
     }
 
     /// Takes up the checkpoint in `out` (`sim::checkpoint`): `run` then continues from its time,
@@ -652,6 +694,7 @@ impl Simulation {
         self.publish(sinks, wall, &mut protector_announced, false, Vec::new());
         let interval = self.case.output.interval_s;
         let n = (self.case.case.end_time_s / interval).round().max(1.0) as u64;
+        self.report_row(n);
         let checkpoint_rows = self.checkpoint_rows();
         for k in self.series_rows..=n {
             if self.control.between_steps(self.status_snapshot()) == crate::io::live::Flow::Stop {
@@ -665,6 +708,7 @@ impl Simulation {
             let row = self.series_row();
             series.write_row(&row)?;
             self.series_rows += 1;
+            self.report_row(n);
             if let Some(fluid) = self.fluid.as_mut() {
                 fluid.probes.flush(out)?;
             }
