@@ -497,13 +497,13 @@ fn progress(sim: &mut Simulation) -> Option<indicatif::ProgressBar> {
     use std::io::IsTerminal;
     let started = std::time::Instant::now();
     let status = |p: &dpisim::sim::RowProgress| {
+        let steps = if p.fluid_steps > 0 { format!(", {} fluid steps", p.fluid_steps) } else { String::new() };
         format!(
-            "t {:.4} of {} s, Q {:.2} L/min, dp {:.0} Pa, {} fluid steps",
+            "t {:.4} of {} s, Q {:.2} L/min, dp {:.0} Pa{steps}",
             p.time_s,
             p.end_time_s,
             dpisim::profile::m3_s_to_lpm(p.flow_rate_m3_s),
-            p.pressure_drop_pa,
-            p.fluid_steps
+            p.pressure_drop_pa
         )
     };
     if std::io::stderr().is_terminal() {
@@ -531,8 +531,12 @@ fn progress(sim: &mut Simulation) -> Option<indicatif::ProgressBar> {
                 return;
             }
             next_line_s = wall + every_s;
-            let left = if p.time_s > t0 { (wall - w0) * (p.end_time_s - p.time_s) / (p.time_s - t0) } else { f64::NAN };
-            eprintln!("dpisim run: {} ({:.1} %), wall {:.0} s, about {:.0} s left at this pace", status(p), 100.0 * p.time_s / p.end_time_s, wall, left);
+            let left = if p.time_s > t0 {
+                format!(", about {:.0} s left at this pace", (wall - w0) * (p.end_time_s - p.time_s) / (p.time_s - t0))
+            } else {
+                String::new()
+            };
+            eprintln!("dpisim run: {} ({:.1} %), wall {wall:.0} s{left}", status(p), 100.0 * p.time_s / p.end_time_s);
         }));
         None
     }

@@ -186,3 +186,24 @@ fn lumped_run_follows_the_output_contract() {
     let first_open = rows.iter().find(|r| r[4] == 1.0).unwrap()[0];
     assert!(first_open >= t_dp && first_open < t_dp + 1e-3, "{first_open}");
 }
+
+/// Progress in a log (stderr not a terminal): a line every `DPISIM_PROGRESS_S` seconds of wall
+/// time with the simulated time, its share of the end time and the time left; none for the last
+/// row (the summary follows). Here every row but the last, the interval being a microsecond.
+#[test]
+fn run_reports_progress_lines_in_a_log() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let case = cases_dir().join("lumped_60lpm_0.3s.toml");
+    let out = dir.path().join("out");
+    let o = Command::new(env!("CARGO_BIN_EXE_dpisim"))
+        .args(["run", case.to_str().unwrap(), "--out", out.to_str().unwrap(), "--set", "output.interval_s=0.05"])
+        .env("DPISIM_PROGRESS_S", "0.000001")
+        .output()
+        .expect("the dpisim binary runs");
+    let (_, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    let lines: Vec<&str> = err.lines().filter(|l| l.starts_with("dpisim run: t ")).collect();
+    let rows = std::fs::read_to_string(out.join("series.csv")).expect("series.csv").lines().count() - 1;
+    assert!(!lines.is_empty() && lines.len() < rows, "{} progress lines for {rows} rows:\n{err}", lines.len());
+    assert!(lines.iter().any(|l| l.contains(" of 1.4 s, Q ") && l.contains(" %), wall ") && l.contains("s left at this pace")), "{err}");
+}
