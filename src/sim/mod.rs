@@ -340,7 +340,8 @@ impl Simulation {
     /// Takes up the checkpoint in `out` (`sim::checkpoint`): `run` then continues from its time,
     /// keeping series.csv and probes.csv up to it. Refused, before anything is written, for a
     /// checkpoint of another case or grid, a damaged file, or a case that records run.rrd or
-    /// run.mcap (the recording would start again empty).
+    /// run.mcap (the recording would start again empty). After an error the simulation may hold
+    /// part of the checkpoint: discard it.
     pub fn resume(&mut self, out: &crate::io::OutputDir) -> Result<(), SimError> {
         let path = out.file(checkpoint::FILE);
         let o = &self.case.output;
