@@ -8,7 +8,7 @@
 //! the probe samples, the section schedule, step counts and peaks). Everything else (grid,
 //! solver tables, drive, sinks) is rebuilt from the case, which must be the checkpoint's: its
 //! resolved values are stored and compared key by key, except `case.end_time_s` (a run may be
-//! extended), `output.dir` and `output.checkpoint_interval_s`. Save -> restore -> step gives
+//! extended), `output.dir`, `output.checkpoint_interval_s` and `[stream]`. Save -> restore -> step gives
 //! bitwise the rows, probe samples and sections of the run that did not stop
 //! (tests/checkpoint.rs). A fluid scene's initial k and omega come from the drive's speed at
 //! `case.end_time_s`: a run extended past its first end time continues from its own state, but
@@ -58,15 +58,23 @@ pub(crate) struct Checkpoint {
     pub fluid: Option<FluidCheckpoint>,
 }
 
-/// The keys a resumed run may set differently from the run that wrote the checkpoint.
+/// The keys a resumed run may set differently from the run that wrote the checkpoint, and the
+/// sections (`stream`: where the topics go changes nothing computed).
 const FREE_KEYS: [(&str, &str); 3] = [("case", "end_time_s"), ("output", "dir"), ("output", "checkpoint_interval_s")];
+const FREE_SECTIONS: [&str; 1] = ["stream"];
 
-/// The case as the checkpoint stores and compares it: its resolved values without [`FREE_KEYS`].
+/// The case as the checkpoint stores and compares it: its resolved values without [`FREE_KEYS`]
+/// and [`FREE_SECTIONS`].
 pub(crate) fn comparable_case(case: &Case) -> serde_json::Value {
     let mut v = serde_json::to_value(case).unwrap_or_default();
     for (section, key) in FREE_KEYS {
         if let Some(s) = v.get_mut(section).and_then(|s| s.as_object_mut()) {
             s.remove(key);
+        }
+    }
+    if let Some(top) = v.as_object_mut() {
+        for section in FREE_SECTIONS {
+            top.remove(section);
         }
     }
     v
@@ -150,11 +158,12 @@ impl Checkpoint {
             return Ok(());
         }
         Err(SimError::Checkpoint(format!(
-            "{}: written by dpisim {} for another case; these keys differ: {} (only {} may change on resuming)",
+            "{}: written by dpisim {} for another case; these keys differ: {} (only {} and [{}] may change on resuming)",
             path.display(),
             self.dpisim_version,
             differ.join("; "),
-            FREE_KEYS.map(|(s, k)| format!("{s}.{k}")).join(", ")
+            FREE_KEYS.map(|(s, k)| format!("{s}.{k}")).join(", "),
+            FREE_SECTIONS.join("], [")
         )))
     }
 }
