@@ -67,6 +67,13 @@ const FREE_SECTIONS: [&str; 1] = ["stream"];
 /// and [`FREE_SECTIONS`].
 pub(crate) fn comparable_case(case: &Case) -> serde_json::Value {
     let mut v = serde_json::to_value(case).unwrap_or_default();
+    strip_free(&mut v);
+    v
+}
+
+/// Takes [`FREE_KEYS`] and [`FREE_SECTIONS`] out of a resolved case (also out of one stored by an
+/// older dpisim that kept some of them).
+fn strip_free(v: &mut serde_json::Value) {
     for (section, key) in FREE_KEYS {
         if let Some(s) = v.get_mut(section).and_then(|s| s.as_object_mut()) {
             s.remove(key);
@@ -77,7 +84,6 @@ pub(crate) fn comparable_case(case: &Case) -> serde_json::Value {
             top.remove(section);
         }
     }
-    v
 }
 
 /// The dotted keys whose values differ between two resolved cases.
@@ -150,8 +156,9 @@ impl Checkpoint {
 
     /// Refuses a checkpoint of another case, naming each key that differs.
     pub fn check_case(&self, case: &Case, path: &Path) -> Result<(), SimError> {
-        let stored: serde_json::Value = serde_json::from_str(&self.case_json)
+        let mut stored: serde_json::Value = serde_json::from_str(&self.case_json)
             .map_err(|e| SimError::Checkpoint(format!("{}: its case is unreadable: {e}", path.display())))?;
+        strip_free(&mut stored);
         let mut differ = Vec::new();
         case_differences(&stored, &comparable_case(case), "", &mut differ);
         if differ.is_empty() {
