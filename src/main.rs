@@ -470,13 +470,16 @@ fn run(loaded: &LoadedCase, out: Option<&Path>, resume: bool) -> Result<ExitCode
     // Ctrl-C (or SIGTERM, SIGHUP): a clean stop at the next output row, with summary.json and a
     // checkpoint when they are on; a second one ends the process at once.
     let signalled = std::sync::atomic::AtomicBool::new(false);
-    ctrlc::set_handler(move || {
+    let handler = ctrlc::set_handler(move || {
         if signalled.swap(true, std::sync::atomic::Ordering::SeqCst) {
             std::process::exit(130);
         }
         eprintln!("dpisim run: stopping at the next output row (signal again to quit at once)");
         dpisim::sim::request_stop();
-    })?;
+    });
+    if let Err(e) = handler {
+        eprintln!("warning: no signal handler ({e}): Ctrl-C ends the run at once, without summary.json");
+    }
     let bar = progress(&mut sim);
     let summary = sim.run(&out);
     if let Some(bar) = bar {
