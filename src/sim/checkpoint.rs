@@ -174,3 +174,31 @@ impl Checkpoint {
         )))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The resume check names each differing leaf by its dotted key, a key present on one side
+    /// only included, and nothing when the trees are equal.
+    #[test]
+    fn case_differences_name_each_differing_key() {
+        let a = serde_json::json!({"fluid": {"limiter": "van_leer", "courant_max": 0.5}, "geometry": {"cell_size_mm": 1.0}});
+        let b = serde_json::json!({"fluid": {"limiter": "quick", "courant_max": 0.5}, "geometry": {"cell_size_mm": 1.0, "rig": {}}});
+        let mut out = Vec::new();
+        case_differences(&a, &b, "", &mut out);
+        assert_eq!(out, vec!["fluid.limiter (\"van_leer\" in the checkpoint, \"quick\" now)".to_string(), "geometry.rig".to_string()]);
+        out.clear();
+        case_differences(&a, &a, "", &mut out);
+        assert!(out.is_empty(), "{out:?}");
+    }
+
+    /// The free keys and sections are out of the compared case, also of a stored one that kept
+    /// them (format 1 kept `[stream]`).
+    #[test]
+    fn free_keys_and_sections_are_not_compared() {
+        let mut case = serde_json::json!({"case": {"name": "x", "end_time_s": 0.1}, "output": {"dir": "a", "interval_s": 1e-3}, "stream": {"zenoh": {}}});
+        strip_free(&mut case);
+        assert_eq!(case, serde_json::json!({"case": {"name": "x"}, "output": {"interval_s": 1e-3}}));
+    }
+}
