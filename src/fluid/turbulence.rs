@@ -107,8 +107,13 @@ impl SstConstants {
     /// `F >= 0`, since Y(u+) >= u+). Newton from the log-law estimate, kept inside that bracket
     /// (a bisection where a step would leave it), to a relative step of 1e-15.
     pub fn friction_velocity(&self, u: f64, y: f64, nu: f64) -> f64 {
+        self.friction_velocity_newton(u, y, nu).0
+    }
+
+    /// [`Self::friction_velocity`] and the Newton steps it took (0 outside the iteration).
+    fn friction_velocity_newton(&self, u: f64, y: f64, nu: f64) -> (f64, u32) {
         if u <= 0.0 || y <= 0.0 {
-            return 0.0;
+            return (0.0, 0);
         }
         let re_y = y * u / nu;
         let e = (-self.kappa * self.log_law_b).exp();
@@ -122,7 +127,7 @@ impl SstConstants {
         };
         let (mut lo, mut hi) = (1.0, re_y.sqrt());
         if hi <= lo || f_df(lo).0 >= 0.0 {
-            return u; // u+ <= 1
+            return (u, 0); // u+ <= 1
         }
         // log-law estimate u+ = ln(Re_y / u+) / kappa + B, two fixed-point passes from 20
         let mut up = 20.0f64;
@@ -132,7 +137,7 @@ impl SstConstants {
         if !(up > lo && up < hi) {
             up = 0.5 * (lo + hi);
         }
-        for _ in 0..100 {
+        for step in 1..=100 {
             let (f, df) = f_df(up);
             if f > 0.0 {
                 hi = up;
@@ -140,14 +145,20 @@ impl SstConstants {
                 lo = up;
             }
             let newton = up - f / df;
-            let next = if newton > lo && newton < hi { newton } else { 0.5 * (lo + hi) };
-            let done = (next - up).abs() <= 1e-15 * up || hi - lo <= 1e-15 * hi;
-            up = next;
-            if done {
-                break;
+            // Converged once the Newton step is within the tolerance, taken as it is: at the
+            // root the step rounds to zero and lands on the end of the bracket that `up` has
+            // just become, where a bisection would throw the converged value away (and take
+            // ~50 steps to close the bracket again).
+            if (newton - up).abs() <= 1e-15 * up {
+                return (u / newton, step);
             }
+            let next = if newton > lo && newton < hi { newton } else { 0.5 * (lo + hi) };
+            if hi - lo <= 1e-15 * hi {
+                return (u / next, step);
+            }
+            up = next;
         }
-        u / up
+        (u / up, 100)
     }
 }
 
@@ -541,6 +552,29 @@ mod tests {
     /// grid they are x - 1 and x + 1 (2h apart); a periodic axis wraps them (2h, also on a
     /// periodic axis of 2 cells, where both are the other cell); a closed side clamps the missing
     /// one to the cell itself (h). Exact: offsets are integers, spans h or 2h.
+    /// Law: Newton's method on the increasing convex `F(u+) = u+ Y(u+) - Re_y` converges
+    /// quadratically, so from the log-law seed (or the bracket's middle) the inversion of
+    /// Spalding's law takes a handful of steps over the sublayer, buffer and log layer
+    /// (u+ = 1.01 ... 35 on a geometric grid of 400 points): at most 10 here, 8 measured. Fails
+    /// if the iteration throws a converged root away: before the fix a step that rounded onto
+    /// the bracket's end was replaced by a bisection (on this grid 241 of the 400 took more than
+    /// 10 steps, up to 55, by a replica of that loop; on a 3 ms rig run 150,000 of 2.4 million
+    /// wall-cell inversions took 53-55 steps, 18.5 on average).
+    #[test]
+    fn spalding_inversion_converges_in_a_few_newton_steps() {
+        let c = SstConstants::default();
+        let (nu, y) = (1.575e-5, 5e-4);
+        let mut worst = 0;
+        for i in 0..400 {
+            let u_plus = 1.01 * (35.0f64 / 1.01).powf(i as f64 / 399.0);
+            let u_tau = c.spalding_y_plus(u_plus) * nu / y;
+            let (got, steps) = c.friction_velocity_newton(u_plus * u_tau, y, nu);
+            assert!((got / u_tau - 1.0).abs() < 1e-12, "u+ {u_plus}: {got} vs {u_tau}");
+            worst = worst.max(steps);
+        }
+        assert!((1..=10).contains(&worst), "{worst} Newton steps");
+    }
+
     #[test]
     fn axis_neighbours_wrap_or_clamp_for_central_differences() {
         let h = 0.5;
