@@ -548,10 +548,6 @@ impl KOmegaSst {
 mod tests {
     use super::*;
 
-    /// Law: a central difference along an axis spans the two neighbours' centres. Inside the
-    /// grid they are x - 1 and x + 1 (2h apart); a periodic axis wraps them (2h, also on a
-    /// periodic axis of 2 cells, where both are the other cell); a closed side clamps the missing
-    /// one to the cell itself (h). Exact: offsets are integers, spans h or 2h.
     /// Law: Newton's method on the increasing convex `F(u+) = u+ Y(u+) - Re_y` converges
     /// quadratically, so from the log-law seed (or the bracket's middle) the inversion of
     /// Spalding's law takes a handful of steps over the sublayer, buffer and log layer
@@ -575,6 +571,10 @@ mod tests {
         assert!((1..=10).contains(&worst), "{worst} Newton steps");
     }
 
+    /// Law: a central difference along an axis spans the two neighbours' centres. Inside the
+    /// grid they are x - 1 and x + 1 (2h apart); a periodic axis wraps them (2h, also on a
+    /// periodic axis of 2 cells, where both are the other cell); a closed side clamps the missing
+    /// one to the cell itself (h). Exact: offsets are integers, spans h or 2h.
     #[test]
     fn axis_neighbours_wrap_or_clamp_for_central_differences() {
         let h = 0.5;
