@@ -100,10 +100,15 @@ pub struct SeriesWriter {
 impl SeriesWriter {
     pub fn create(path: &Path, columns: &[&str]) -> Result<Self, OutputError> {
         let file = File::create(path).map_err(|source| OutputError::Io { path: path.into(), source })?;
-        let mut writer = csv::Writer::from_writer(file);
-        writer.write_record(columns).map_err(|source| OutputError::Csv { path: path.into(), source })?;
-        writer.flush().map_err(|source| OutputError::Io { path: path.into(), source })?;
-        Ok(Self { path: path.into(), columns: columns.iter().map(|c| c.to_string()).collect(), writer })
+        let mut series = Self::appending(path, columns, file);
+        series.writer.write_record(columns).map_err(|source| OutputError::Csv { path: path.into(), source })?;
+        series.writer.flush().map_err(|source| OutputError::Io { path: path.into(), source })?;
+        Ok(series)
+    }
+
+    /// A writer of rows after what `file` already holds.
+    fn appending(path: &Path, columns: &[&str], file: File) -> Self {
+        Self { path: path.into(), columns: columns.iter().map(|c| c.to_string()).collect(), writer: csv::Writer::from_writer(file) }
     }
 
     /// Continues a file written by a run resumed from a checkpoint: keeps its header, which must
@@ -139,7 +144,7 @@ impl SeriesWriter {
             file.write_all(line.as_bytes()).map_err(io)?;
         }
         file.flush().map_err(io)?;
-        Ok(Self { path: path.into(), columns: columns.iter().map(|c| c.to_string()).collect(), writer: csv::Writer::from_writer(file) })
+        Ok(Self::appending(path, columns, file))
     }
 
     pub fn columns(&self) -> &[String] {
