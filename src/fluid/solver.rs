@@ -1343,7 +1343,8 @@ impl FluidSolver {
         }
     }
 
-    fn check_sizes(&self, s: &FluidState) -> Result<(), FluidError> {
+    /// Refuses a state whose fields do not fit this grid (a step's input, a checkpoint's state).
+    pub fn check_sizes(&self, s: &FluidState) -> Result<(), FluidError> {
         for a in 0..3 {
             if s.velocity(a).len() != self.comps[a].active.len() {
                 return Err(FluidError::InvalidDomain(format!(
@@ -1353,11 +1354,15 @@ impl FluidSolver {
                 )));
             }
         }
-        if s.p_cell_pa.len() != self.domain.n_cells_total() {
-            return Err(FluidError::InvalidDomain("state pressure has the wrong size".into()));
+        let cells = self.domain.n_cells_total();
+        if s.p_cell_pa.len() != cells {
+            return Err(FluidError::InvalidDomain(format!("state pressure has {} entries, the domain needs {cells}", s.p_cell_pa.len())));
         }
-        if !s.pressure_correction.is_empty() && s.pressure_correction.len() != self.domain.n_cells_total() {
-            return Err(FluidError::InvalidDomain("state pressure correction has the wrong size".into()));
+        if !s.pressure_correction.is_empty() && s.pressure_correction.len() != cells {
+            return Err(FluidError::InvalidDomain(format!(
+                "state pressure correction has {} entries, the domain needs {cells}",
+                s.pressure_correction.len()
+            )));
         }
         Ok(())
     }

@@ -466,32 +466,19 @@ impl FluidScene {
                 value(self.held_value)
             )));
         }
-        let bad = |what: &str, found: usize, expected: usize| {
-            Err(SimError::Checkpoint(format!("the fluid's {what} has {found} values, this case's grid {expected}")))
-        };
-        let fields = [
-            ("u_face_x", c.state.u_face_x.len(), self.state.u_face_x.len()),
-            ("v_face_y", c.state.v_face_y.len(), self.state.v_face_y.len()),
-            ("w_face_z", c.state.w_face_z.len(), self.state.w_face_z.len()),
-            ("p_cell_pa", c.state.p_cell_pa.len(), self.state.p_cell_pa.len()),
-            ("pressure_correction", c.state.pressure_correction.len(), self.state.pressure_correction.len()),
-        ];
-        for (what, found, expected) in fields {
-            if found != expected {
-                return bad(what, found, expected);
-            }
-        }
+        self.solver.check_sizes(&c.state).map_err(|e| SimError::Checkpoint(e.to_string()))?;
         match (&mut self.turbulence, c.turbulence) {
             (None, None) => {}
             (Some(t), Some((state, nu_t))) => {
                 let cells = t.state.k_cell_m2_s2.len();
-                for (what, found) in [("k", state.k_cell_m2_s2.len()), ("omega", state.omega_cell_per_s.len()), ("eddy viscosity", nu_t.len())] {
+                for (what, found) in [("k", state.k_cell_m2_s2.len()), ("omega", state.omega_cell_per_s.len())] {
                     if found != cells {
-                        return bad(what, found, cells);
+                        return Err(SimError::Checkpoint(format!("its {what} has {found} values, this case's grid {cells}")));
                     }
                 }
-                t.state = state;
+                // Checks the eddy viscosity's size and values itself.
                 self.solver.set_eddy_viscosity(&nu_t).map_err(|e| SimError::Checkpoint(e.to_string()))?;
+                t.state = state;
             }
             (Some(_), None) => return Err(SimError::Checkpoint("it holds no k-omega SST state, and this case is turbulent".into())),
             (None, Some(_)) => return Err(SimError::Checkpoint("it holds k-omega SST state, and this case is laminar".into())),
