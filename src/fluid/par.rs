@@ -10,7 +10,7 @@ use rayon::prelude::*;
 /// Below this many elements a loop runs on the calling thread.
 pub(crate) const PAR_MIN_LEN: usize = 16_384;
 /// Elements per rayon task, at least.
-const TASK_LEN: usize = 4_096;
+pub(crate) const TASK_LEN: usize = 4_096;
 
 /// True when a loop over `len` elements should run on the calling thread.
 #[inline]
@@ -29,6 +29,29 @@ where
     } else {
         let rows_per_task = (TASK_LEN / row_len.max(1)).max(1);
         out.par_chunks_mut(row_len).enumerate().with_min_len(rows_per_task).for_each(|(r, o)| f(r, o));
+    }
+}
+
+/// Calls `f(first_row, block, &mut scratch[b])` for the consecutive blocks of `rows_per_block`
+/// rows (of `row_len` elements) of `out`, block b with its own scratch, so that a block can
+/// carry values from one row to the next; serial (one block of every row, `scratch[0]`) below
+/// `PAR_MIN_LEN` elements or in a one-thread pool. `scratch` holds at least one element per
+/// block.
+pub(crate) fn for_row_blocks<T, S, F>(out: &mut [T], row_len: usize, rows_per_block: usize, scratch: &mut [S], f: F)
+where
+    T: Send,
+    S: Send,
+    F: Fn(usize, &mut [T], &mut S) + Sync + Send,
+{
+    if serial(out.len()) {
+        f(0, out, &mut scratch[0]);
+    } else {
+        let block_len = row_len * rows_per_block.max(1);
+        assert!(scratch.len() >= out.len().div_ceil(block_len), "one scratch per block");
+        out.par_chunks_mut(block_len)
+            .zip(scratch.par_iter_mut())
+            .enumerate()
+            .for_each(|(b, (o, s))| f(b * rows_per_block.max(1), o, s));
     }
 }
 

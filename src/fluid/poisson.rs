@@ -99,6 +99,9 @@ struct Level {
     r: Vec<f64>,
     /// Which axes were coarsened to reach the next level.
     coarsened: [bool; 3],
+    /// No periodic axis of odd length above 1: the neighbours of every cell have the other
+    /// colour, so a half-sweep leaves its own colour's residual at zero (`residual_after_sweep`).
+    two_coloured: bool,
 }
 
 /// A raw view of a buffer shared by tasks that write disjoint elements (red-black sweeps).
@@ -192,6 +195,7 @@ impl Level {
             b: vec![0.0; cells],
             r: vec![0.0; cells],
             coarsened: [false; 3],
+            two_coloured: (0..3).all(|a| !periodic[a] || n[a] == 1 || n[a] % 2 == 0),
         };
         // Periodic mirror faces carry the coefficient of face 0.
         for a in 0..3 {
@@ -462,6 +466,74 @@ impl Level {
         self.r = r;
     }
 
+    /// r = b - K x right after a half-sweep of colour `last`. That sweep solved the rows of its
+    /// cells for their own values, so their residual is zero (up to round-off, which is left
+    /// out): only the other colour's rows are computed, half the work of `residual`. With an odd
+    /// periodic axis the colours touch and the whole residual is computed.
+    fn residual_after_sweep(&mut self, last: usize) {
+        if !self.two_coloured {
+            return self.residual();
+        }
+        let [nx, ny, _] = self.n;
+        let mut r = std::mem::take(&mut self.r);
+        let this = &*self;
+        let (x, b) = (&this.x, &this.b);
+        for_rows(&mut r, nx, |row, o| {
+            let (j, k) = (row % ny, row / ny);
+            o.fill(0.0);
+            let [lo, hi] = this.span[row];
+            let start = lo + (1 - last + j + k + lo) % 2;
+            if start >= hi {
+                return;
+            }
+            let stencil = this.row_stencil(j, k);
+            for i in (start..hi).step_by(2) {
+                let c = i + nx * row;
+                if this.plain[c] {
+                    o[i] = b[c] - (this.full_diag * x[c] - this.plain_sum(x, c));
+                } else if this.unknown[c] {
+                    o[i] = b[c] - (this.diag[c] * x[c] - stencil.sum(x, i));
+                }
+            }
+        });
+        self.r = r;
+    }
+
+    /// `x = 0` followed by `half_sweep(colour)`, in one pass without the neighbour sums (they
+    /// are all zero): the unknowns of `colour` get b / diag, every other cell 0.
+    fn half_sweep_from_zero(&mut self, colour: usize) {
+        let [nx, ny, _] = self.n;
+        let (b, plain, unknown, inv_diag) = (&self.b, &self.plain, &self.unknown, &self.inv_diag);
+        let inv_full_diag = 1.0 / self.full_diag;
+        for_rows(&mut self.x, nx, |row, xr| {
+            let (j, k) = (row % ny, row / ny);
+            for (i, x) in xr.iter_mut().enumerate() {
+                let c = i + nx * row;
+                *x = if (i + j + k) % 2 != colour || !unknown[c] {
+                    0.0
+                } else if plain[c] {
+                    b[c] * inv_full_diag
+                } else {
+                    b[c] * inv_diag[c]
+                };
+            }
+        });
+    }
+
+    /// `sweeps` symmetric-order red-black sweeps (red then black) from x = 0.
+    fn smooth_from_zero(&mut self, sweeps: usize) {
+        if sweeps == 0 {
+            self.x.fill(0.0);
+            return;
+        }
+        self.half_sweep_from_zero(0);
+        self.half_sweep(1);
+        for _ in 1..sweeps {
+            self.half_sweep(0);
+            self.half_sweep(1);
+        }
+    }
+
     /// One red-black half-sweep of colour `colour` ((i + j + k) % 2), in place: the cells of one
     /// colour depend only on cells of the other, so the rows can be updated concurrently.
     fn half_sweep(&mut self, colour: usize) {
@@ -671,24 +743,21 @@ impl PoissonSolver {
         let last = l + 1 == levels.len();
         let (head, tail) = levels.split_at_mut(l + 1);
         let lv = &mut head[l];
-        lv.x.iter_mut().for_each(|v| *v = 0.0);
         if last {
             let m = 2 * lv.n.iter().max().copied().unwrap_or(1).max(4);
-            for _ in 0..m {
-                lv.half_sweep(0);
-                lv.half_sweep(1);
-            }
+            lv.smooth_from_zero(m);
             for _ in 0..m {
                 lv.half_sweep(1);
                 lv.half_sweep(0);
             }
             return;
         }
-        for _ in 0..sweeps {
-            lv.half_sweep(0);
-            lv.half_sweep(1);
+        lv.smooth_from_zero(sweeps);
+        if sweeps > 0 {
+            lv.residual_after_sweep(1);
+        } else {
+            lv.residual();
         }
-        lv.residual();
         let co = &mut tail[0];
         let cr = lv.coarsened;
         let nf = lv.n;

@@ -102,7 +102,7 @@ use serde::{Deserialize, Serialize};
 use super::domain::{FluidDomain, PatchBc, Side};
 use super::poisson::{PoissonParams, PoissonSolver};
 use super::FluidError;
-use super::par::{for_each, for_rows};
+use super::par::{self, for_each, for_rows};
 use crate::Vec3;
 
 /// Smallest wall fraction `theta` of a spacing used in the wall-shear term.
@@ -318,6 +318,11 @@ struct Component {
     /// the strided path of `explicit_terms_with` (`PlainRuns`), whose offsets along y and z are
     /// the same for the whole row.
     plain: Vec<bool>,
+    /// Active faces with a cell on either side along their axis (no periodic wrap: the cells are
+    /// the face's own coordinates and one cell below) and no wall link: the momentum update
+    /// and the projection take their cells from the row instead of `cell_lo` / `cell_hi`, and
+    /// skip the wall terms.
+    interior: Vec<bool>,
     /// Faces whose six Laplacian neighbours (along the non-uniform axes) are all unknowns at
     /// the plain offsets: no wall link to leave out.
     lap_regular: Vec<bool>,
@@ -353,6 +358,19 @@ struct Work {
     f_n: [Vec<f64>; 3],
     f_1: [Vec<f64>; 3],
     rhs: Vec<f64>,
+    /// One per block of rows of `explicit_terms_with` (`par::for_row_blocks`).
+    edge_carry: Vec<EdgeCarry>,
+}
+
+/// The advective fluxes through the upper y and z edges of the plain runs of the rows done last
+/// in a block of rows (`explicit_terms_with`): along y and z the upper edge of face (i, j, k) is
+/// the lower edge of face (i, j + 1, k) (of (i, j, k + 1)), whose flux is the same function of
+/// the same values when both rows have the plain offsets along that axis, so the next row takes
+/// it from here instead of computing it again. Per axis the values by position (i along y; i +
+/// nx j along z) and the row that wrote each, plus one (0: none in this block).
+struct EdgeCarry {
+    flux: [Vec<f64>; 2],
+    row: [Vec<u32>; 2],
 }
 
 /// Workspace of the fluid step: geometry-derived tables and scratch, sized once in `new`.
@@ -439,6 +457,14 @@ impl FluidSolver {
             f_n: sizes.map(|s| vec![0.0; s]),
             f_1: sizes.map(|s| vec![0.0; s]),
             rhs: vec![0.0; cells],
+            edge_carry: {
+                // blocks of whole planes (`explicit_terms_with`): at most one per plane
+                let row_len = n[0] + 1;
+                let plane = (n[0] + 1) * (n[1] + 1);
+                (0..=n[2])
+                    .map(|_| EdgeCarry { flux: [vec![0.0; row_len], vec![0.0; plane]], row: [vec![0; row_len], vec![0; plane]] })
+                    .collect()
+            },
         };
         let mut s = FluidSolver {
             domain: domain.clone(),
@@ -654,6 +680,7 @@ impl FluidSolver {
             aperture,
             lap_nbr: vec![[NONE; 6]; size],
             plain: vec![false; size],
+            interior: vec![false; size],
             lap_regular: vec![false; size],
             wall_coef: vec![0.0; size],
             wall_src: vec![0.0; size],
@@ -783,6 +810,7 @@ impl FluidSolver {
         for f in 0..size {
             let c = comp.coords(f);
             comp.plain[f] = comp.active[f] && c[a] >= 1 && c[a] < n[a] && (uniform_x || (c[0] >= 2 && c[0] + 2 < n[0]));
+            comp.interior[f] = comp.active[f] && c[a] >= 1 && c[a] < n[a] && comp.wall_coef[f] == 0.0;
             comp.lap_regular[f] = (0..3).all(|dd| {
                 let nb = &comp.lap_nbr[f][2 * dd..2 * dd + 2];
                 (n[dd] == 1 && per[dd]) || (nb[0] as usize == f.wrapping_sub(strides[dd]) && nb[1] as usize == f + strides[dd])
@@ -846,15 +874,24 @@ impl FluidSolver {
     }
 
     /// The explicit terms F(u) = -div(u u) + nu lap_interior(u) + g for component `a`.
-    fn explicit_terms(&self, state: &FluidState, a: usize, params: &FluidParams, out: &mut [f64]) {
+    fn explicit_terms(&mut self, state: &FluidState, a: usize, params: &FluidParams, out: &mut [f64]) {
+        let mut carry = std::mem::take(&mut self.work.edge_carry);
         match params.limiter {
-            Limiter::VanLeer => self.explicit_terms_with::<VanLeer>(state, a, params, out),
-            Limiter::Koren => self.explicit_terms_with::<Koren>(state, a, params, out),
-            Limiter::Quick => self.explicit_terms_with::<Quick>(state, a, params, out),
+            Limiter::VanLeer => self.explicit_terms_with::<VanLeer>(state, a, params, out, &mut carry),
+            Limiter::Koren => self.explicit_terms_with::<Koren>(state, a, params, out, &mut carry),
+            Limiter::Quick => self.explicit_terms_with::<Quick>(state, a, params, out, &mut carry),
         }
+        self.work.edge_carry = carry;
     }
 
-    fn explicit_terms_with<L: LimiterFn>(&self, state: &FluidState, a: usize, params: &FluidParams, out: &mut [f64]) {
+    fn explicit_terms_with<L: LimiterFn>(
+        &self,
+        state: &FluidState,
+        a: usize,
+        params: &FluidParams,
+        out: &mut [f64],
+        edge_carry: &mut [EdgeCarry],
+    ) {
         let comp = &self.comps[a];
         let n = self.domain.n_cells;
         let per = self.domain.periodic;
@@ -998,7 +1035,14 @@ impl FluidSolver {
             }
             -div * inv_h + lap * inv_h2 + g
         };
-        for_rows(out, nx_f, |row, o| {
+        // Blocks of whole planes, each done row by row in order with its own `EdgeCarry`.
+        let plane = nx_f * ny_f;
+        let rows_per_block = ny_f * par::TASK_LEN.div_ceil(plane);
+        par::for_row_blocks(out, nx_f, rows_per_block, edge_carry, |first_row, block, carry| {
+            carry.row[0][..nx_f].fill(0);
+            carry.row[1][..plane].fill(0);
+            for (r, o) in block.chunks_mut(nx_f).enumerate() {
+            let row = first_row + r;
             let (j, k) = (row % ny_f, row / ny_f);
             // The stencil offsets -2, -1, 1, 2 along each axis for this row's faces: wrapped or
             // clamped as in `general` along y and z (the same for the whole row), plain along x.
@@ -1013,7 +1057,7 @@ impl FluidSolver {
                     } * stride_a[dd];
                 }
             }
-            let mut carry: Option<(usize, f64)> = None;
+            let mut x_carry: Option<(usize, f64)> = None;
             let mut i = 0;
             while i < o.len() {
                 let f = i + nx_f * row;
@@ -1022,27 +1066,102 @@ impl FluidSolver {
                     while end < o.len() && comp.plain[end + nx_f * row] {
                         end += 1;
                     }
-                    kernel.run::<L>(&offsets, f, [i, j, k], &mut o[i..end]);
-                    carry = None;
+                    kernel.run::<L>(&offsets, f, [i, j, k], row, carry, &mut o[i..end]);
+                    x_carry = None;
                     i = end;
                 } else {
-                    o[i] = if comp.active[f] { general(f, [i, j, k], &mut carry) } else { 0.0 };
+                    o[i] = if comp.active[f] { general(f, [i, j, k], &mut x_carry) } else { 0.0 };
                     i += 1;
                 }
+            }
             }
         });
     }
 
-    /// Pressure gradient (Pa/m) on face f of component a.
-    #[inline]
-    fn grad_p(comp: &Component, p: &[f64], patch_p: &[f64], h: f64, f: usize) -> f64 {
+    /// The momentum update of component a's active faces, `u = (u^n + explicit(f) - dt grad p /
+    /// rho + wall and drag terms) / den`: the wall shear (links to walls, `wall_coef` and
+    /// `wall_src`) and the particles' drag taken implicitly with weight `theta` and explicitly at
+    /// u^n with `1 - theta` (1: the predictor's backward Euler; 0.5: the corrector's
+    /// Crank-Nicolson).
+    #[allow(clippy::too_many_arguments)]
+    fn update_momentum(
+        &self,
+        state: &mut FluidState,
+        a: usize,
+        dt: f64,
+        rho: f64,
+        params: &FluidParams,
+        theta: f64,
+        explicit: impl Fn(usize) -> f64 + Sync + Send,
+    ) {
+        let comp = &self.comps[a];
+        let h = self.domain.cell_size_m;
+        let nu = params.kinematic_viscosity_m2_s();
+        let inv_h2 = 1.0 / (h * h);
+        let eddy = self.eddy_viscosity_max_m2_s > 0.0;
+        let nu_t = &self.eddy_viscosity_cell_m2_s;
+        let un = &self.work.u_n[a];
+        let (src, drag) = (&self.source_face_m_s2[a], &self.drag_face_per_s[a]);
+        let coupled = !src.is_empty();
+        // dt / rho times the pressure gradient is dp_scale times `pressure_jump`
+        let dp_scale = dt / (rho * h);
+        let (p, pp) = (&state.p_cell_pa, &self.patch_pressure_pa);
+        let u = match a {
+            0 => &mut state.u_face_x,
+            1 => &mut state.v_face_y,
+            _ => &mut state.w_face_z,
+        };
+        let [nx, ny, _] = self.domain.n_cells;
+        let cell_stride = [1, nx, nx * ny][a];
+        let dims = comp.dims;
+        for_rows(u, dims[0], |row, ur| {
+            let (f0, cell0) = (row * dims[0], nx * (row % dims[1] + ny * (row / dims[1])));
+            for (i, uf) in ur.iter_mut().enumerate() {
+                let f = f0 + i;
+                let interior = comp.interior[f];
+                if !interior && !comp.active[f] {
+                    continue;
+                }
+                let jump = if interior {
+                    let hi = cell0 + i;
+                    p[hi] - p[hi - cell_stride]
+                } else {
+                    Self::pressure_jump(comp, p, pp, f)
+                };
+                let mut rhs = un[f] + explicit(f) - dp_scale * jump;
+                let mut den = 1.0;
+                let wall = if interior { 0.0 } else { comp.wall_coef[f] };
+                if wall != 0.0 {
+                    let nu_f = if eddy { nu + Self::face_eddy_viscosity(comp, nu_t, f) } else { nu };
+                    let k = dt * nu_f * inv_h2;
+                    let ws = comp.wall_src[f];
+                    rhs += (1.0 - theta) * k * (ws - wall * un[f]) + theta * k * ws;
+                    den += theta * k * wall;
+                }
+                if coupled {
+                    rhs += dt * src[f] - (1.0 - theta) * dt * drag[f] * un[f];
+                    den += theta * dt * drag[f];
+                }
+                // most faces have neither wall links nor drag: no division
+                *uf = if den == 1.0 { rhs } else { rhs / den };
+            }
+        });
+        Self::sync_mirrors(comp, u);
+    }
+
+    /// The pressure difference across face f of component a (Pa) over the distance h between
+    /// the cell centres: at a boundary face the patch value sits half a cell from the centre, so
+    /// its difference counts twice. Times 1/(rho h) it is the gradient term of the momentum
+    /// equation.
+    #[inline(always)]
+    fn pressure_jump(comp: &Component, p: &[f64], patch_p: &[f64], f: usize) -> f64 {
         let (lo, hi) = (comp.cell_lo[f], comp.cell_hi[f]);
         if lo == NONE {
-            (p[hi as usize] - patch_p[comp.boundary_patch[f] as usize]) / (0.5 * h)
+            2.0 * (p[hi as usize] - patch_p[comp.boundary_patch[f] as usize])
         } else if hi == NONE {
-            (patch_p[comp.boundary_patch[f] as usize] - p[lo as usize]) / (0.5 * h)
+            2.0 * (patch_p[comp.boundary_patch[f] as usize] - p[lo as usize])
         } else {
-            (p[hi as usize] - p[lo as usize]) / h
+            p[hi as usize] - p[lo as usize]
         }
     }
 
@@ -1092,8 +1211,6 @@ impl FluidSolver {
         let h = self.domain.cell_size_m;
         let rho = params.density_kg_m3;
         let nu = params.kinematic_viscosity_m2_s();
-        let kappa = nu / (h * h);
-        let eddy = self.eddy_viscosity_max_m2_s > 0.0;
         let mut iterations = 0;
         let mut residual: f64 = 0.0;
 
@@ -1107,32 +1224,8 @@ impl FluidSolver {
             self.work.f_n[a] = f;
         }
         for a in 0..3 {
-            let comp = &self.comps[a];
-            let nu_t = &self.eddy_viscosity_cell_m2_s;
-            let (un, fnn) = (&self.work.u_n[a], &self.work.f_n[a]);
-            let (src, drag) = (&self.source_face_m_s2[a], &self.drag_face_per_s[a]);
-            let coupled = !src.is_empty();
-            let p = &state.p_cell_pa;
-            let pp = &self.patch_pressure_pa;
-            let u = match a {
-                0 => &mut state.u_face_x,
-                1 => &mut state.v_face_y,
-                _ => &mut state.w_face_z,
-            };
-            for_each(u, |f, uf| {
-                if comp.active[f] {
-                    let kappa = if eddy { (nu + Self::face_eddy_viscosity(comp, nu_t, f)) / (h * h) } else { kappa };
-                    let gp = Self::grad_p(comp, p, pp, h, f);
-                    let mut rhs = un[f] + dt * (fnn[f] - gp / rho) + dt * kappa * comp.wall_src[f];
-                    let mut den = 1.0 + dt * kappa * comp.wall_coef[f];
-                    if coupled {
-                        rhs += dt * src[f];
-                        den += dt * drag[f];
-                    }
-                    *uf = rhs / den;
-                }
-            });
-            Self::sync_mirrors(comp, u);
+            let fnn = &self.work.f_n[a];
+            self.update_momentum(state, a, dt, rho, params, 1.0, |f| dt * fnn[f]);
         }
         lap(&mut times.momentum_s, &mut since);
         if params.projection == Projection::EachStage {
@@ -1149,34 +1242,8 @@ impl FluidSolver {
             self.work.f_1[a] = f;
         }
         for a in 0..3 {
-            let comp = &self.comps[a];
-            let nu_t = &self.eddy_viscosity_cell_m2_s;
-            let (un, fnn, f1) = (&self.work.u_n[a], &self.work.f_n[a], &self.work.f_1[a]);
-            let (src, drag) = (&self.source_face_m_s2[a], &self.drag_face_per_s[a]);
-            let coupled = !src.is_empty();
-            let p = &state.p_cell_pa;
-            let pp = &self.patch_pressure_pa;
-            let u = match a {
-                0 => &mut state.u_face_x,
-                1 => &mut state.v_face_y,
-                _ => &mut state.w_face_z,
-            };
-            for_each(u, |f, uf| {
-                if comp.active[f] {
-                    let kappa = if eddy { (nu + Self::face_eddy_viscosity(comp, nu_t, f)) / (h * h) } else { kappa };
-                    let gp = Self::grad_p(comp, p, pp, h, f);
-                    let w_n = kappa * (comp.wall_src[f] - comp.wall_coef[f] * un[f]);
-                    let mut rhs = un[f] + 0.5 * dt * (fnn[f] + f1[f]) + 0.5 * dt * w_n + 0.5 * dt * kappa * comp.wall_src[f]
-                        - dt * gp / rho;
-                    let mut den = 1.0 + 0.5 * dt * kappa * comp.wall_coef[f];
-                    if coupled {
-                        rhs += dt * src[f] - 0.5 * dt * drag[f] * un[f];
-                        den += 0.5 * dt * drag[f];
-                    }
-                    *uf = rhs / den;
-                }
-            });
-            Self::sync_mirrors(comp, u);
+            let (fnn, f1) = (&self.work.f_n[a], &self.work.f_1[a]);
+            self.update_momentum(state, a, dt, rho, params, 0.5, |f| 0.5 * dt * (fnn[f] + f1[f]));
         }
         lap(&mut times.momentum_s, &mut since);
         let r = self.project(state, dt, rho, umax0, params)?;
@@ -1294,17 +1361,25 @@ impl FluidSolver {
         for a in 0..3 {
             let comp = &self.comps[a];
             let u = state.velocity_mut(a);
-            for_each(u, |f, uf| {
-                if comp.active[f] {
-                    let (lo, hi) = (comp.cell_lo[f], comp.cell_hi[f]);
-                    let d = if lo == NONE {
-                        2.0 * psi[hi as usize]
-                    } else if hi == NONE {
-                        -2.0 * psi[lo as usize]
-                    } else {
-                        psi[hi as usize] - psi[lo as usize]
-                    };
-                    *uf -= d;
+            let dims = comp.dims;
+            let cell_stride = [1, n[0], n[0] * n[1]][a];
+            for_rows(u, dims[0], |row, ur| {
+                let (f0, cell0) = (row * dims[0], n[0] * (row % dims[1] + n[1] * (row / dims[1])));
+                for (i, uf) in ur.iter_mut().enumerate() {
+                    let f = f0 + i;
+                    if comp.interior[f] {
+                        let hi = cell0 + i;
+                        *uf -= psi[hi] - psi[hi - cell_stride];
+                    } else if comp.active[f] {
+                        let (lo, hi) = (comp.cell_lo[f], comp.cell_hi[f]);
+                        *uf -= if lo == NONE {
+                            2.0 * psi[hi as usize]
+                        } else if hi == NONE {
+                            -2.0 * psi[lo as usize]
+                        } else {
+                            psi[hi as usize] - psi[lo as usize]
+                        };
+                    }
                 }
             });
             Self::sync_mirrors(comp, u);
@@ -1590,7 +1665,9 @@ impl PlainRuns<'_> {
     /// same order as the general path of `explicit_terms_with`, every stencil a fixed offset
     /// along the run, one axis at a time (the divergence summed in `o`, then the Laplacian), so
     /// that the compiler can vectorise the loops.
-    fn run<L: LimiterFn>(&self, offsets: &[[isize; 4]; 3], f0: usize, c0: [usize; 3], o: &mut [f64]) {
+    /// `row` is the run's row of the face grid and `carry` its block's `EdgeCarry`.
+    #[allow(clippy::too_many_arguments)]
+    fn run<L: LimiterFn>(&self, offsets: &[[isize; 4]; 3], f0: usize, c0: [usize; 3], row: usize, carry: &mut EdgeCarry, o: &mut [f64]) {
         let PlainRuns { a, n, per, stride, dims_all, vel, links, lap_nbr: _, lap_regular, eddy, nu_t, cell_lo, cell_hi, known, nu, inv_h, inv_h2, g } =
             *self;
         let flux = upwind_flux::<L>;
@@ -1634,11 +1711,30 @@ impl PlainRuns<'_> {
                 }
             } else {
                 let q2 = q(4);
-                for t in 0..len {
-                    let hi = flux(0.5 * (hi_a[t] + hi_b[t]), q_1[t], q0[t], q1[t], q2[t]);
-                    let lo = flux(0.5 * (lo_a[t] + lo_b[t]), q_2[t], q_1[t], q0[t], q1[t]);
-                    acc(t, hi - lo);
+                // The row before along dd, and where this run's edges sit in `carry`.
+                let dg = dims_all[a];
+                let (before, at) = if dd == 1 { (c0[1].checked_sub(1).map(|_| row - 1), c0[0]) } else {
+                    (c0[2].checked_sub(1).map(|_| row - dg[1]), c0[0] + dg[0] * c0[1])
+                };
+                let s = stride[dd] as isize;
+                let plain = offsets[dd] == [-2 * s, -s, s, 2 * s];
+                let (vals, rows) = (&mut carry.flux[dd - 1][at..at + len], &mut carry.row[dd - 1][at..at + len]);
+                let carried = plain && before.is_some_and(|b| rows.iter().all(|r| *r as usize == b + 1));
+                if carried {
+                    for t in 0..len {
+                        let hi = flux(0.5 * (hi_a[t] + hi_b[t]), q_1[t], q0[t], q1[t], q2[t]);
+                        acc(t, hi - vals[t]);
+                        vals[t] = hi;
+                    }
+                } else {
+                    for t in 0..len {
+                        let hi = flux(0.5 * (hi_a[t] + hi_b[t]), q_1[t], q0[t], q1[t], q2[t]);
+                        let lo = flux(0.5 * (lo_a[t] + lo_b[t]), q_2[t], q_1[t], q0[t], q1[t]);
+                        acc(t, hi - lo);
+                        vals[t] = hi;
+                    }
                 }
+                rows.fill(if plain { row as u32 + 1 } else { 0 });
             }
             first = false;
         }
@@ -1646,53 +1742,74 @@ impl PlainRuns<'_> {
             o.fill(0.0); // uniform along every axis: no advection
         }
         let u0 = &ua[f0..][..len];
-        for (t, ot) in o.iter_mut().enumerate() {
-            let f = f0 + t;
-            let mut lap = 0.0;
-            if lap_regular[f] {
+        // The Laplacian in blocks of up to LAP_BLOCK faces: over a block whose faces are all
+        // `lap_regular`, one axis at a time across the block (each face's sum in the same
+        // order as face by face, so the same values), a loop the compiler vectorises.
+        const LAP_BLOCK: usize = 64;
+        let mut lap_block = [0.0f64; LAP_BLOCK];
+        for b0 in (0..len).step_by(LAP_BLOCK) {
+            let m = LAP_BLOCK.min(len - b0);
+            let regular = lap_regular[f0 + b0..f0 + b0 + m].iter().all(|r| *r);
+            let lb = &mut lap_block[..m];
+            if regular {
+                lb.fill(0.0);
+                let c = &u0[b0..b0 + m];
                 for dd in 0..3 {
                     if n[dd] == 1 && per[dd] {
                         continue;
                     }
                     let s = stride[dd];
+                    let (lo, hi) = (&ua[f0 + b0 - s..][..m], &ua[f0 + b0 + s..][..m]);
                     if eddy {
-                        lap += (nu + links[f][2 * dd]) * (ua[f - s] - u0[t]);
-                        lap += (nu + links[f][2 * dd + 1]) * (ua[f + s] - u0[t]);
+                        let l = &links[f0 + b0..f0 + b0 + m];
+                        for t in 0..m {
+                            lb[t] += (nu + l[t][2 * dd]) * (lo[t] - c[t]);
+                            lb[t] += (nu + l[t][2 * dd + 1]) * (hi[t] - c[t]);
+                        }
                     } else {
-                        lap += ua[f - s] - u0[t];
-                        lap += ua[f + s] - u0[t];
-                    }
-                }
-            } else {
-                lap = self.linked_laplacian(f);
-            }
-            if eddy {
-                // the eddy-viscosity transpose term of `explicit_terms_with`: both cells along a
-                // exist and need no wrap (a plain face), the edges' faces are linear in t
-                let sa = stride[a];
-                let mut tr = 0.0;
-                tr += nu_t[cell_hi[f] as usize] * (ua[f + sa] - u0[t]) - nu_t[cell_lo[f] as usize] * (u0[t] - ua[f - sa]);
-                for dd in 0..3 {
-                    if dd == a || (n[dd] == 1 && per[dd]) {
-                        continue;
-                    }
-                    let dg = dims_all[dd];
-                    let sg = [1, dg[0], dg[0] * dg[1]];
-                    let gh = c0[0] + t + dg[0] * (c0[1] + dg[1] * c0[2]);
-                    let gl = gh - sg[a];
-                    let ud = vel[dd];
-                    for (up, off) in [(0, 0), (1, sg[dd])] {
-                        if known[f] & (1 << (2 * dd + up)) != 0 {
-                            let term = links[f][2 * dd + up] * (ud[gh + off] - ud[gl + off]);
-                            tr += if up == 1 { term } else { -term };
+                        for t in 0..m {
+                            lb[t] += lo[t] - c[t];
+                            lb[t] += hi[t] - c[t];
                         }
                     }
                 }
-                lap += tr;
             } else {
-                lap *= nu;
+                for (t, l) in lb.iter_mut().enumerate() {
+                    *l = self.linked_laplacian(f0 + b0 + t);
+                }
             }
-            *ot = -*ot * inv_h + lap * inv_h2 + g;
+            for (tb, ot) in o[b0..b0 + m].iter_mut().enumerate() {
+                let t = b0 + tb;
+                let f = f0 + t;
+                let mut lap = lb[tb];
+                if eddy {
+                    // the eddy-viscosity transpose term of `explicit_terms_with`: both cells along a
+                    // exist and need no wrap (a plain face), the edges' faces are linear in t
+                    let sa = stride[a];
+                    let mut tr = 0.0;
+                    tr += nu_t[cell_hi[f] as usize] * (ua[f + sa] - u0[t]) - nu_t[cell_lo[f] as usize] * (u0[t] - ua[f - sa]);
+                    for dd in 0..3 {
+                        if dd == a || (n[dd] == 1 && per[dd]) {
+                            continue;
+                        }
+                        let dg = dims_all[dd];
+                        let sg = [1, dg[0], dg[0] * dg[1]];
+                        let gh = c0[0] + t + dg[0] * (c0[1] + dg[1] * c0[2]);
+                        let gl = gh - sg[a];
+                        let ud = vel[dd];
+                        for (up, off) in [(0, 0), (1, sg[dd])] {
+                            if known[f] & (1 << (2 * dd + up)) != 0 {
+                                let term = links[f][2 * dd + up] * (ud[gh + off] - ud[gl + off]);
+                                tr += if up == 1 { term } else { -term };
+                            }
+                        }
+                    }
+                    lap += tr;
+                } else {
+                    lap *= nu;
+                }
+                *ot = -*ot * inv_h + lap * inv_h2 + g;
+            }
         }
     }
 }
