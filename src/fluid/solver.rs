@@ -359,7 +359,14 @@ struct Work {
     f_1: [Vec<f64>; 3],
     rhs: Vec<f64>,
     /// One per block of rows of `explicit_terms_with` (`par::for_row_blocks`).
-    edge_carry: Vec<EdgeCarry>,
+    edge_carry: Vec<RowScratch>,
+}
+
+/// The scratch of one block of rows of `explicit_terms_with`: the carried edge fluxes, and one
+/// row of explicit terms for the fused corrector.
+struct RowScratch {
+    edges: EdgeCarry,
+    terms: Vec<f64>,
 }
 
 /// The advective fluxes through the upper y and z edges of the plain runs of the rows done last
@@ -462,7 +469,10 @@ impl FluidSolver {
                 let row_len = n[0] + 1;
                 let plane = (n[0] + 1) * (n[1] + 1);
                 (0..=n[2])
-                    .map(|_| EdgeCarry { flux: [vec![0.0; row_len], vec![0.0; plane]], row: [vec![0; row_len], vec![0; plane]] })
+                    .map(|_| RowScratch {
+                        edges: EdgeCarry { flux: [vec![0.0; row_len], vec![0.0; plane]], row: [vec![0; row_len], vec![0; plane]] },
+                        terms: vec![0.0; row_len],
+                    })
                     .collect()
             },
         };
@@ -876,12 +886,27 @@ impl FluidSolver {
     /// The explicit terms F(u) = -div(u u) + nu lap_interior(u) + g for component `a`.
     fn explicit_terms(&mut self, state: &FluidState, a: usize, params: &FluidParams, out: &mut [f64]) {
         let mut carry = std::mem::take(&mut self.work.edge_carry);
-        match params.limiter {
-            Limiter::VanLeer => self.explicit_terms_with::<VanLeer>(state, a, params, out, &mut carry),
-            Limiter::Koren => self.explicit_terms_with::<Koren>(state, a, params, out, &mut carry),
-            Limiter::Quick => self.explicit_terms_with::<Quick>(state, a, params, out, &mut carry),
-        }
+        self.explicit_terms_into(state, a, params, out, &mut carry, None);
         self.work.edge_carry = carry;
+    }
+
+    /// `explicit_terms` into `out`, or with `corrector = Some((m, f_n))` each row's terms F_1
+    /// kept in the block's scratch and the row's corrector update written to `out` at once,
+    /// `m.row` with the Heun average `dt (f_n + F_1) / 2` (F_1 never goes through memory).
+    fn explicit_terms_into(
+        &self,
+        state: &FluidState,
+        a: usize,
+        params: &FluidParams,
+        out: &mut [f64],
+        carry: &mut [RowScratch],
+        corrector: Option<(&MomentumRows, &[f64])>,
+    ) {
+        match params.limiter {
+            Limiter::VanLeer => self.explicit_terms_with::<VanLeer>(state, a, params, out, carry, corrector),
+            Limiter::Koren => self.explicit_terms_with::<Koren>(state, a, params, out, carry, corrector),
+            Limiter::Quick => self.explicit_terms_with::<Quick>(state, a, params, out, carry, corrector),
+        }
     }
 
     fn explicit_terms_with<L: LimiterFn>(
@@ -890,7 +915,8 @@ impl FluidSolver {
         a: usize,
         params: &FluidParams,
         out: &mut [f64],
-        edge_carry: &mut [EdgeCarry],
+        edge_carry: &mut [RowScratch],
+        corrector: Option<(&MomentumRows, &[f64])>,
     ) {
         let comp = &self.comps[a];
         let n = self.domain.n_cells;
@@ -1038,115 +1064,94 @@ impl FluidSolver {
         // Blocks of whole planes, each done row by row in order with its own `EdgeCarry`.
         let plane = nx_f * ny_f;
         let rows_per_block = ny_f * par::TASK_LEN.div_ceil(plane);
-        par::for_row_blocks(out, nx_f, rows_per_block, edge_carry, |first_row, block, carry| {
+        par::for_row_blocks(out, nx_f, rows_per_block, edge_carry, |first_row, block, scratch| {
+            let RowScratch { edges: carry, terms } = scratch;
             carry.row[0][..nx_f].fill(0);
             carry.row[1][..plane].fill(0);
-            for (r, o) in block.chunks_mut(nx_f).enumerate() {
-            let row = first_row + r;
-            let (j, k) = (row % ny_f, row / ny_f);
-            // The stencil offsets -2, -1, 1, 2 along each axis for this row's faces: wrapped or
-            // clamped as in `general` along y and z (the same for the whole row), plain along x.
-            let mut offsets = [[0isize; 4]; 3];
-            for (dd, o) in offsets.iter_mut().enumerate() {
-                let x0 = [0, j, k][dd] as isize;
-                for (slot, off) in o.iter_mut().zip([-2, -1, 1, 2]) {
-                    *slot = if dd == 0 {
-                        off
-                    } else {
-                        wrap_clamp(x0 + off, da[dd], n[dd], per[dd]) as isize - x0
-                    } * stride_a[dd];
-                }
-            }
-            let mut x_carry: Option<(usize, f64)> = None;
-            let mut i = 0;
-            while i < o.len() {
-                let f = i + nx_f * row;
-                if comp.plain[f] {
-                    let mut end = i + 1;
-                    while end < o.len() && comp.plain[end + nx_f * row] {
-                        end += 1;
+            for (r, out_row) in block.chunks_mut(nx_f).enumerate() {
+                let row = first_row + r;
+                let (o, target) = match corrector {
+                    Some(_) => (&mut terms[..nx_f], Some(out_row)),
+                    None => (out_row, None),
+                };
+                let (j, k) = (row % ny_f, row / ny_f);
+                // The stencil offsets -2, -1, 1, 2 along each axis for this row's faces: wrapped or
+                // clamped as in `general` along y and z (the same for the whole row), plain along x.
+                let mut offsets = [[0isize; 4]; 3];
+                for (dd, o) in offsets.iter_mut().enumerate() {
+                    let x0 = [0, j, k][dd] as isize;
+                    for (slot, off) in o.iter_mut().zip([-2, -1, 1, 2]) {
+                        *slot = if dd == 0 {
+                            off
+                        } else {
+                            wrap_clamp(x0 + off, da[dd], n[dd], per[dd]) as isize - x0
+                        } * stride_a[dd];
                     }
-                    kernel.run::<L>(&offsets, f, [i, j, k], row, carry, &mut o[i..end]);
-                    x_carry = None;
-                    i = end;
-                } else {
-                    o[i] = if comp.active[f] { general(f, [i, j, k], &mut x_carry) } else { 0.0 };
-                    i += 1;
                 }
-            }
+                let mut x_carry: Option<(usize, f64)> = None;
+                let mut i = 0;
+                while i < o.len() {
+                    let f = i + nx_f * row;
+                    if comp.plain[f] {
+                        let mut end = i + 1;
+                        while end < o.len() && comp.plain[end + nx_f * row] {
+                            end += 1;
+                        }
+                        kernel.run::<L>(&offsets, f, [i, j, k], row, carry, &mut o[i..end]);
+                        x_carry = None;
+                        i = end;
+                    } else {
+                        o[i] = if comp.active[f] { general(f, [i, j, k], &mut x_carry) } else { 0.0 };
+                        i += 1;
+                    }
+                }
+                if let (Some((m, fnn)), Some(target)) = (corrector, target) {
+                    let half_dt = 0.5 * m.dt;
+                    m.row(row, target, true, |f, i| half_dt * (fnn[f] + o[i]));
+                }
             }
         });
     }
 
-    /// The momentum update of component a's active faces, `u = (u^n + explicit(f) - dt grad p /
-    /// rho + wall and drag terms) / den`: the wall shear (links to walls, `wall_coef` and
-    /// `wall_src`) and the particles' drag taken implicitly with weight `theta` and explicitly at
-    /// u^n with `1 - theta` (1: the predictor's backward Euler; 0.5: the corrector's
-    /// Crank-Nicolson).
-    #[allow(clippy::too_many_arguments)]
-    fn update_momentum(
-        &self,
-        state: &mut FluidState,
-        a: usize,
-        dt: f64,
-        rho: f64,
-        params: &FluidParams,
-        theta: f64,
-        explicit: impl Fn(usize) -> f64 + Sync + Send,
-    ) {
-        let comp = &self.comps[a];
+    /// The momentum update of component a's faces (`MomentumRows`), with the pressure of `p`,
+    /// weight `theta` on the implicit terms.
+    fn momentum_rows<'a>(&'a self, p: &'a [f64], a: usize, dt: f64, rho: f64, params: &FluidParams, theta: f64) -> MomentumRows<'a> {
         let h = self.domain.cell_size_m;
-        let nu = params.kinematic_viscosity_m2_s();
-        let inv_h2 = 1.0 / (h * h);
-        let eddy = self.eddy_viscosity_max_m2_s > 0.0;
-        let nu_t = &self.eddy_viscosity_cell_m2_s;
-        let un = &self.work.u_n[a];
+        let [nx, ny, _] = self.domain.n_cells;
         let (src, drag) = (&self.source_face_m_s2[a], &self.drag_face_per_s[a]);
-        let coupled = !src.is_empty();
-        // dt / rho times the pressure gradient is dp_scale times `pressure_jump`
-        let dp_scale = dt / (rho * h);
-        let (p, pp) = (&state.p_cell_pa, &self.patch_pressure_pa);
+        MomentumRows {
+            comp: &self.comps[a],
+            un: &self.work.u_n[a],
+            p,
+            pp: &self.patch_pressure_pa,
+            nu_t: &self.eddy_viscosity_cell_m2_s,
+            src,
+            drag,
+            coupled: !src.is_empty(),
+            eddy: self.eddy_viscosity_max_m2_s > 0.0,
+            nu: params.kinematic_viscosity_m2_s(),
+            inv_h2: 1.0 / (h * h),
+            dt,
+            // dt / rho times the pressure gradient is dp_scale times `pressure_jump`
+            dp_scale: dt / (rho * h),
+            theta,
+            nx,
+            ny,
+            cell_stride: [1, nx, nx * ny][a],
+        }
+    }
+
+    /// The predictor: `MomentumRows` with theta = 1 and the explicit terms `dt f_n`, in place.
+    fn predict(&mut self, state: &mut FluidState, a: usize, dt: f64, rho: f64, params: &FluidParams) {
+        let m = self.momentum_rows(&state.p_cell_pa, a, dt, rho, params, 1.0);
+        let fnn = &self.work.f_n[a];
         let u = match a {
             0 => &mut state.u_face_x,
             1 => &mut state.v_face_y,
             _ => &mut state.w_face_z,
         };
-        let [nx, ny, _] = self.domain.n_cells;
-        let cell_stride = [1, nx, nx * ny][a];
-        let dims = comp.dims;
-        for_rows(u, dims[0], |row, ur| {
-            let (f0, cell0) = (row * dims[0], nx * (row % dims[1] + ny * (row / dims[1])));
-            for (i, uf) in ur.iter_mut().enumerate() {
-                let f = f0 + i;
-                let interior = comp.interior[f];
-                if !interior && !comp.active[f] {
-                    continue;
-                }
-                let jump = if interior {
-                    let hi = cell0 + i;
-                    p[hi] - p[hi - cell_stride]
-                } else {
-                    Self::pressure_jump(comp, p, pp, f)
-                };
-                let mut rhs = un[f] + explicit(f) - dp_scale * jump;
-                let mut den = 1.0;
-                let wall = if interior { 0.0 } else { comp.wall_coef[f] };
-                if wall != 0.0 {
-                    let nu_f = if eddy { nu + Self::face_eddy_viscosity(comp, nu_t, f) } else { nu };
-                    let k = dt * nu_f * inv_h2;
-                    let ws = comp.wall_src[f];
-                    rhs += (1.0 - theta) * k * (ws - wall * un[f]) + theta * k * ws;
-                    den += theta * k * wall;
-                }
-                if coupled {
-                    rhs += dt * src[f] - (1.0 - theta) * dt * drag[f] * un[f];
-                    den += theta * dt * drag[f];
-                }
-                // most faces have neither wall links nor drag: no division
-                *uf = if den == 1.0 { rhs } else { rhs / den };
-            }
-        });
-        Self::sync_mirrors(comp, u);
+        for_rows(u, m.comp.dims[0], |row, ur| m.row(row, ur, false, |f, _| dt * fnn[f]));
+        Self::sync_mirrors(m.comp, u);
     }
 
     /// The pressure difference across face f of component a (Pa) over the distance h between
@@ -1224,8 +1229,7 @@ impl FluidSolver {
             self.work.f_n[a] = f;
         }
         for a in 0..3 {
-            let fnn = &self.work.f_n[a];
-            self.update_momentum(state, a, dt, rho, params, 1.0, |f| dt * fnn[f]);
+            self.predict(state, a, dt, rho, params);
         }
         lap(&mut times.momentum_s, &mut since);
         if params.projection == Projection::EachStage {
@@ -1236,15 +1240,21 @@ impl FluidSolver {
         }
 
         // Stage 2: explicit terms at u1, Heun average, Crank-Nicolson wall shear, projection.
+        // Each row's corrector update is done as its explicit terms are, into `f_1` (the terms
+        // of the other rows and components still read u1 from the state); then the state takes
+        // the new velocities.
+        let mut carry = std::mem::take(&mut self.work.edge_carry);
+        let mut next = std::mem::take(&mut self.work.f_1);
         for a in 0..3 {
-            let mut f = std::mem::take(&mut self.work.f_1[a]);
-            self.explicit_terms(state, a, params, &mut f);
-            self.work.f_1[a] = f;
+            let m = self.momentum_rows(&state.p_cell_pa, a, dt, rho, params, 0.5);
+            self.explicit_terms_into(state, a, params, &mut next[a], &mut carry, Some((&m, &self.work.f_n[a])));
+            Self::sync_mirrors(&self.comps[a], &mut next[a]);
         }
-        for a in 0..3 {
-            let (fnn, f1) = (&self.work.f_n[a], &self.work.f_1[a]);
-            self.update_momentum(state, a, dt, rho, params, 0.5, |f| 0.5 * dt * (fnn[f] + f1[f]));
+        for (a, next) in next.iter_mut().enumerate() {
+            std::mem::swap(state.velocity_mut(a), next);
         }
+        self.work.f_1 = next;
+        self.work.edge_carry = carry;
         lap(&mut times.momentum_s, &mut since);
         let r = self.project(state, dt, rho, umax0, params)?;
         iterations += r.0;
@@ -1615,6 +1625,76 @@ impl FluidSolver {
 
 fn max_abs(v: &[f64]) -> f64 {
     v.iter().fold(0.0f64, |m, x| m.max(x.abs()))
+}
+
+/// The momentum update of one component's faces, row by row: `u = (u^n + explicit - dt grad p
+/// / rho + wall and drag terms) / den`, the wall shear (links to walls, `wall_coef` and
+/// `wall_src`) and the particles' drag implicit with weight `theta` and explicit at u^n with
+/// `1 - theta` (1: the predictor's backward Euler; 0.5: the corrector's Crank-Nicolson).
+struct MomentumRows<'a> {
+    comp: &'a Component,
+    un: &'a [f64],
+    p: &'a [f64],
+    /// Pressure of each patch (Pa).
+    pp: &'a [f64],
+    nu_t: &'a [f64],
+    src: &'a [f64],
+    drag: &'a [f64],
+    coupled: bool,
+    eddy: bool,
+    nu: f64,
+    inv_h2: f64,
+    dt: f64,
+    dp_scale: f64,
+    theta: f64,
+    nx: usize,
+    ny: usize,
+    /// Cell-index step along the component's axis.
+    cell_stride: usize,
+}
+
+impl MomentumRows<'_> {
+    /// Row `row` of the face grid into `ur`, `explicit(f, i)` the explicit part of face f (at i
+    /// along the row). Inactive faces are left as they are, or take u^n with `copy_inactive`
+    /// (an output buffer that is not the state).
+    #[inline(always)]
+    fn row(&self, row: usize, ur: &mut [f64], copy_inactive: bool, explicit: impl Fn(usize, usize) -> f64) {
+        let MomentumRows { comp, un, p, pp, nu_t, src, drag, coupled, eddy, nu, inv_h2, dt, dp_scale, theta, nx, ny, cell_stride } = *self;
+        let dims = comp.dims;
+        let (f0, cell0) = (row * dims[0], nx * (row % dims[1] + ny * (row / dims[1])));
+        for (i, uf) in ur.iter_mut().enumerate() {
+            let f = f0 + i;
+            let interior = comp.interior[f];
+            if !interior && !comp.active[f] {
+                if copy_inactive {
+                    *uf = un[f];
+                }
+                continue;
+            }
+            let jump = if interior {
+                let hi = cell0 + i;
+                p[hi] - p[hi - cell_stride]
+            } else {
+                FluidSolver::pressure_jump(comp, p, pp, f)
+            };
+            let mut rhs = un[f] + explicit(f, i) - dp_scale * jump;
+            let mut den = 1.0;
+            let wall = if interior { 0.0 } else { comp.wall_coef[f] };
+            if wall != 0.0 {
+                let nu_f = if eddy { nu + FluidSolver::face_eddy_viscosity(comp, nu_t, f) } else { nu };
+                let k = dt * nu_f * inv_h2;
+                let ws = comp.wall_src[f];
+                rhs += (1.0 - theta) * k * (ws - wall * un[f]) + theta * k * ws;
+                den += theta * k * wall;
+            }
+            if coupled {
+                rhs += dt * src[f] - (1.0 - theta) * dt * drag[f] * un[f];
+                den += theta * dt * drag[f];
+            }
+            // most faces have neither wall links nor drag: no division
+            *uf = if den == 1.0 { rhs } else { rhs / den };
+        }
+    }
 }
 
 /// What the explicit terms of a run of plain faces (`Component::plain`) along x read.
