@@ -282,7 +282,9 @@ struct Grid {
 struct AxisNeighbours {
     lo: isize,
     hi: isize,
-    span_m: f64,
+    /// 1 / (the distance between the two neighbours, m): the central differences multiply (a
+    /// division per term would cost more than the stencils).
+    inv_span: f64,
 }
 
 impl Grid {
@@ -311,7 +313,7 @@ impl Grid {
                 let (m, p) = (self.nb(x, a, -1), self.nb(x, a, 1));
                 let span = (p as f64 - m as f64).rem_euclid(self.n[a] as f64).max(1.0) * h;
                 let span_m = if self.periodic[a] && self.n[a] == 2 { 2.0 * h } else { span };
-                AxisNeighbours { lo: (m as isize - x as isize) * stride, hi: (p as isize - x as isize) * stride, span_m }
+                AxisNeighbours { lo: (m as isize - x as isize) * stride, hi: (p as isize - x as isize) * stride, inv_span: 1.0 / span_m }
             })
             .collect()
     }
@@ -353,6 +355,7 @@ impl KOmegaSst {
     pub fn update(&mut self, fluid: &FluidState, turb: &mut TurbulenceState, dt: f64, nu: f64) -> Result<(), FluidError> {
         let n = self.n;
         let h = self.h;
+        let inv_h = 1.0 / h;
         let cells = n[0] * n[1] * n[2];
         let grid = Grid { n, periodic: self.periodic };
         let cs = self.constants.clone();
@@ -393,18 +396,18 @@ impl KOmegaSst {
                             continue;
                         }
                         let nb = nbs[b][c[b]];
-                        let span = nb.span_m;
+                        let inv_span = nb.inv_span;
                         let (mi, pi) = ((ci as isize + nb.lo) as usize, (ci as isize + nb.hi) as usize);
                         for a in 0..3 {
                             grad[a][b] = if a == b {
                                 let lo = face0[a] + i;
-                                (v[a][lo + face_up[a]] - v[a][lo]) / h
+                                (v[a][lo + face_up[a]] - v[a][lo]) * inv_h
                             } else {
-                                (u_cell[a][pi] - u_cell[a][mi]) / span
+                                (u_cell[a][pi] - u_cell[a][mi]) * inv_span
                             };
                         }
-                        gk[b] = (kf[pi] - kf[mi]) / span;
-                        gw[b] = (wf[pi] - wf[mi]) / span;
+                        gk[b] = (kf[pi] - kf[mi]) * inv_span;
+                        gw[b] = (wf[pi] - wf[mi]) * inv_span;
                     }
                     let mut s2 = 0.0;
                     for a in 0..3 {
@@ -502,8 +505,8 @@ impl KOmegaSst {
                             let ntf = 0.5 * (nu_t[ci] + nu_t[ni]);
                             let gk = nu + blend(f1f, cs.sigma_k1, cs.sigma_k2) * ntf;
                             let gw = nu + blend(f1f, cs.sigma_omega1, cs.sigma_omega2) * ntf;
-                            tk += ap * (-un * k_up + gk * (kf[ni] - kf[ci]) / h) / h;
-                            tw += ap * (-un * w_up + gw * (wf[ni] - wf[ci]) / h) / h;
+                            tk += ap * (-un * k_up + gk * (kf[ni] - kf[ci]) * inv_h) * inv_h;
+                            tw += ap * (-un * w_up + gw * (wf[ni] - wf[ci]) * inv_h) * inv_h;
                         }
                     }
                     let (kk, ww) = (kf[ci].max(K_MIN), wf[ci].max(OMEGA_MIN));
@@ -529,8 +532,6 @@ impl KOmegaSst {
                 self.omega_new[ci] = self.wall_values[ci].omega;
                 self.nu_t[ci] = self.wall_values[ci].nu_t;
             }
-        }
-        for ci in 0..cells {
             if !(self.k_new[ci].is_finite() && self.omega_new[ci].is_finite() && self.nu_t[ci].is_finite()) {
                 let c = grid.coords(ci);
                 let field = if !self.k_new[ci].is_finite() { "k_cell_m2_s2" } else { "omega_cell_per_s" };
@@ -597,7 +598,7 @@ mod tests {
             let nb = nbs[a][x];
             assert_eq!(nb.lo, (lo as isize - x as isize) * stride[a], "axis {a}, x {x}: lower");
             assert_eq!(nb.hi, (hi as isize - x as isize) * stride[a], "axis {a}, x {x}: upper");
-            assert_eq!(nb.span_m, span_h * h, "axis {a}, x {x}: span");
+            assert_eq!(nb.inv_span, 1.0 / (span_h * h), "axis {a}, x {x}: span");
         }
     }
 }
