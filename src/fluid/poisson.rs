@@ -457,6 +457,24 @@ impl Level {
         });
     }
 
+    /// Calls `f(i, c, stencil)` for the cells of `colour` ((i + j + k) % 2) in the span of row
+    /// `row`, c the cell index and `stencil` the row's neighbour sums.
+    #[inline(always)]
+    fn colour_cells(&self, row: usize, colour: usize, mut f: impl FnMut(usize, usize, &RowStencil)) {
+        let [nx, ny, _] = self.n;
+        let (j, k) = (row % ny, row / ny);
+        let [lo, hi] = self.span[row];
+        // the first i >= lo of this colour
+        let start = lo + (colour + j + k + lo) % 2;
+        if start >= hi {
+            return;
+        }
+        let stencil = self.row_stencil(j, k);
+        for i in (start..hi).step_by(2) {
+            f(i, i + nx * row, &stencil);
+        }
+    }
+
     /// r = b - K x.
     fn residual(&mut self) {
         let mut r = std::mem::take(&mut self.r);
@@ -474,27 +492,19 @@ impl Level {
         if !self.two_coloured {
             return self.residual();
         }
-        let [nx, ny, _] = self.n;
+        let nx = self.n[0];
         let mut r = std::mem::take(&mut self.r);
         let this = &*self;
         let (x, b) = (&this.x, &this.b);
         for_rows(&mut r, nx, |row, o| {
-            let (j, k) = (row % ny, row / ny);
             o.fill(0.0);
-            let [lo, hi] = this.span[row];
-            let start = lo + (1 - last + j + k + lo) % 2;
-            if start >= hi {
-                return;
-            }
-            let stencil = this.row_stencil(j, k);
-            for i in (start..hi).step_by(2) {
-                let c = i + nx * row;
+            this.colour_cells(row, 1 - last, |i, c, stencil| {
                 if this.plain[c] {
                     o[i] = b[c] - (this.full_diag * x[c] - this.plain_sum(x, c));
                 } else if this.unknown[c] {
                     o[i] = b[c] - (this.diag[c] * x[c] - stencil.sum(x, i));
                 }
-            }
+            });
         });
         self.r = r;
     }
@@ -537,32 +547,23 @@ impl Level {
     /// One red-black half-sweep of colour `colour` ((i + j + k) % 2), in place: the cells of one
     /// colour depend only on cells of the other, so the rows can be updated concurrently.
     fn half_sweep(&mut self, colour: usize) {
-        let [nx, ny, _] = self.n;
+        let nx = self.n[0];
         let x = SharedMut(self.x.as_mut_ptr(), self.x.len());
         let this = &*self;
         let rows = this.n[1] * this.n[2];
         let inv_full_diag = 1.0 / this.full_diag;
         let body = |row: usize| {
-            let (j, k) = (row % ny, row / ny);
             // SAFETY: this task writes only cells of `colour` in row `row` and reads only cells of
             // the other colour (the neighbours) and its own cell; no two tasks write the same cell
             // and no task reads a cell that another task writes in this half-sweep.
             let xs = unsafe { x.slice() };
-            let [lo, hi] = this.span[row];
-            // the first i >= lo of this colour
-            let start = lo + (colour + j + k + lo) % 2;
-            if start >= hi {
-                return;
-            }
-            let stencil = this.row_stencil(j, k);
-            for i in (start..hi).step_by(2) {
-                let c = i + nx * row;
+            this.colour_cells(row, colour, |i, c, stencil| {
                 if this.plain[c] {
                     xs[c] = (this.b[c] + this.plain_sum(xs, c)) * inv_full_diag;
                 } else if this.unknown[c] {
                     xs[c] = (this.b[c] + stencil.sum(xs, i)) * this.inv_diag[c];
                 }
-            }
+            });
         };
         if super::par::serial(this.cells()) {
             (0..rows).for_each(body);
