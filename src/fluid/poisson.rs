@@ -195,7 +195,7 @@ impl Level {
             b: vec![0.0; cells],
             r: vec![0.0; cells],
             coarsened: [false; 3],
-            two_coloured: (0..3).all(|a| !periodic[a] || n[a] == 1 || n[a] % 2 == 0),
+            two_coloured: (0..3).all(|a| !periodic[a] || n[a] == 1 || n[a].is_multiple_of(2)),
         };
         // Periodic mirror faces carry the coefficient of face 0.
         for a in 0..3 {

@@ -343,6 +343,15 @@ struct Component {
 }
 
 impl Component {
+    /// For row `row` of the face grid on a grid of `n` cells: its first face, the cell at that
+    /// face's coordinates and the cell-index step along the axis. An `interior` face i of the
+    /// row lies between cells `cell0 + i - step` and `cell0 + i`.
+    fn row_cells(&self, row: usize, n: [usize; 3]) -> (usize, usize, usize) {
+        let dims = self.dims;
+        let cell0 = n[0] * (row % dims[1] + n[1] * (row / dims[1]));
+        (row * dims[0], cell0, [1, n[0], n[0] * n[1]][self.axis])
+    }
+
     fn index(&self, c: [usize; 3]) -> usize {
         c[0] + self.dims[0] * (c[1] + self.dims[1] * c[2])
     }
@@ -356,7 +365,8 @@ impl Component {
 struct Work {
     u_n: [Vec<f64>; 3],
     f_n: [Vec<f64>; 3],
-    f_1: [Vec<f64>; 3],
+    /// The corrector's new velocities, written beside the state and then swapped into it.
+    u_next: [Vec<f64>; 3],
     rhs: Vec<f64>,
     /// One per block of rows of `explicit_terms_with` (`par::for_row_blocks`).
     edge_carry: Vec<RowScratch>,
@@ -462,7 +472,7 @@ impl FluidSolver {
         let work = Work {
             u_n: sizes.map(|s| vec![0.0; s]),
             f_n: sizes.map(|s| vec![0.0; s]),
-            f_1: sizes.map(|s| vec![0.0; s]),
+            u_next: sizes.map(|s| vec![0.0; s]),
             rhs: vec![0.0; cells],
             edge_carry: {
                 // blocks of whole planes (`explicit_terms_with`): at most one per plane
@@ -1117,7 +1127,6 @@ impl FluidSolver {
     /// weight `theta` on the implicit terms.
     fn momentum_rows<'a>(&'a self, p: &'a [f64], a: usize, dt: f64, rho: f64, params: &FluidParams, theta: f64) -> MomentumRows<'a> {
         let h = self.domain.cell_size_m;
-        let [nx, ny, _] = self.domain.n_cells;
         let (src, drag) = (&self.source_face_m_s2[a], &self.drag_face_per_s[a]);
         MomentumRows {
             comp: &self.comps[a],
@@ -1135,9 +1144,7 @@ impl FluidSolver {
             // dt / rho times the pressure gradient is dp_scale times `pressure_jump`
             dp_scale: dt / (rho * h),
             theta,
-            nx,
-            ny,
-            cell_stride: [1, nx, nx * ny][a],
+            n: self.domain.n_cells,
         }
     }
 
@@ -1240,20 +1247,20 @@ impl FluidSolver {
         }
 
         // Stage 2: explicit terms at u1, Heun average, Crank-Nicolson wall shear, projection.
-        // Each row's corrector update is done as its explicit terms are, into `f_1` (the terms
+        // Each row's corrector update is done as its explicit terms are, into `u_next` (the terms
         // of the other rows and components still read u1 from the state); then the state takes
         // the new velocities.
         let mut carry = std::mem::take(&mut self.work.edge_carry);
-        let mut next = std::mem::take(&mut self.work.f_1);
-        for a in 0..3 {
+        let mut next = std::mem::take(&mut self.work.u_next);
+        for (a, next_a) in next.iter_mut().enumerate() {
             let m = self.momentum_rows(&state.p_cell_pa, a, dt, rho, params, 0.5);
-            self.explicit_terms_into(state, a, params, &mut next[a], &mut carry, Some((&m, &self.work.f_n[a])));
-            Self::sync_mirrors(&self.comps[a], &mut next[a]);
+            self.explicit_terms_into(state, a, params, next_a, &mut carry, Some((&m, &self.work.f_n[a])));
+            Self::sync_mirrors(&self.comps[a], next_a);
         }
         for (a, next) in next.iter_mut().enumerate() {
             std::mem::swap(state.velocity_mut(a), next);
         }
-        self.work.f_1 = next;
+        self.work.u_next = next;
         self.work.edge_carry = carry;
         lap(&mut times.momentum_s, &mut since);
         let r = self.project(state, dt, rho, umax0, params)?;
@@ -1371,10 +1378,8 @@ impl FluidSolver {
         for a in 0..3 {
             let comp = &self.comps[a];
             let u = state.velocity_mut(a);
-            let dims = comp.dims;
-            let cell_stride = [1, n[0], n[0] * n[1]][a];
-            for_rows(u, dims[0], |row, ur| {
-                let (f0, cell0) = (row * dims[0], n[0] * (row % dims[1] + n[1] * (row / dims[1])));
+            for_rows(u, comp.dims[0], |row, ur| {
+                let (f0, cell0, cell_stride) = comp.row_cells(row, n);
                 for (i, uf) in ur.iter_mut().enumerate() {
                     let f = f0 + i;
                     if comp.interior[f] {
@@ -1647,10 +1652,8 @@ struct MomentumRows<'a> {
     dt: f64,
     dp_scale: f64,
     theta: f64,
-    nx: usize,
-    ny: usize,
-    /// Cell-index step along the component's axis.
-    cell_stride: usize,
+    /// Cells along each axis.
+    n: [usize; 3],
 }
 
 impl MomentumRows<'_> {
@@ -1659,9 +1662,8 @@ impl MomentumRows<'_> {
     /// (an output buffer that is not the state).
     #[inline(always)]
     fn row(&self, row: usize, ur: &mut [f64], copy_inactive: bool, explicit: impl Fn(usize, usize) -> f64) {
-        let MomentumRows { comp, un, p, pp, nu_t, src, drag, coupled, eddy, nu, inv_h2, dt, dp_scale, theta, nx, ny, cell_stride } = *self;
-        let dims = comp.dims;
-        let (f0, cell0) = (row * dims[0], nx * (row % dims[1] + ny * (row / dims[1])));
+        let MomentumRows { comp, un, p, pp, nu_t, src, drag, coupled, eddy, nu, inv_h2, dt, dp_scale, theta, n } = *self;
+        let (f0, cell0, cell_stride) = comp.row_cells(row, n);
         for (i, uf) in ur.iter_mut().enumerate() {
             let f = f0 + i;
             let interior = comp.interior[f];
