@@ -1407,6 +1407,35 @@ fn sst_homogeneous_decay_matches_analytic() {
     assert!((nu_t / (k / w) - 1.0).abs() < 1e-3, "nu_t {nu_t}, k/omega {}", k / w);
 }
 
+/// Law: a non-finite value inside the SST update is an error naming the field, the cell and the
+/// time, and the failed update leaves k and omega as they were. A NaN in k at one cell of a
+/// periodic 4^3 box at rest reaches the cells beside it through the diffusion of k; the first
+/// of them in index order is (1, 0, 0), below (1, 0, 1) along z. Exact: the error's cell is a
+/// grid index. Fails if a floor (`f64::max` returns the other operand for a NaN) turns the NaN
+/// into k_min, as it did before, or if the state is written before the check.
+#[test]
+fn sst_update_reports_a_non_finite_k_and_keeps_the_state() {
+    let mut d = FluidDomain::new_box([4, 4, 4], 0.01, Vec3::zeros());
+    d.periodic = [true; 3];
+    let fluid = FluidState::at_rest(&d);
+    let mut sst = KOmegaSst::new(&d, SstConstants::default()).unwrap();
+    let mut turb = TurbulenceState::uniform(&d, 1.0, 10.0);
+    sst.update(&fluid, &mut turb, 1e-3, 1.5e-5).unwrap();
+    let c = [1, 0, 1];
+    turb.k_cell_m2_s2[c[0] + 4 * (c[1] + 4 * c[2])] = f64::NAN;
+    let before = turb.clone();
+    match sst.update(&fluid, &mut turb, 1e-3, 1.5e-5) {
+        Err(FluidError::NonFinite { field, index, position_m, .. }) => {
+            assert_eq!(field, "k_cell_m2_s2");
+            assert_eq!(index, [1, 0, 0]);
+            assert!(position_m.iter().all(|x| x.is_finite()));
+        }
+        other => panic!("expected a non-finite error, got {other:?}"),
+    }
+    assert!(turb.k_cell_m2_s2.iter().zip(&before.k_cell_m2_s2).all(|(a, b)| a.to_bits() == b.to_bits()), "k changed");
+    assert_eq!(turb.omega_cell_per_s, before.omega_cell_per_s, "omega changed");
+}
+
 /// Law: Spalding's law of the wall, y+ = u+ + e^{-kappa B} (e^{kappa u+} - 1 - kappa u+ -
 /// (kappa u+)^2/2 - (kappa u+)^3/6), is inverted for the friction velocity from a speed and a
 /// distance in the viscous sublayer, the buffer layer and the log layer (u+ = 1 ... 30,

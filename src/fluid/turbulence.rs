@@ -179,6 +179,13 @@ impl TurbulenceState {
 const K_MIN: f64 = 1e-14;
 const OMEGA_MIN: f64 = 1e-8;
 
+/// `x.max(min)`, except that a NaN stays NaN (`f64::max` would return `min`), so that the
+/// finiteness check after the update sees it instead of a silently floored value.
+#[inline]
+fn floor_at(x: f64, min: f64) -> f64 {
+    if x < min { min } else { x }
+}
+
 /// Workspace of the SST model; buffers sized in `new`.
 pub struct KOmegaSst {
     n: [usize; 3],
@@ -190,13 +197,12 @@ pub struct KOmegaSst {
     fluid: Vec<bool>,
     wall_distance_m: Vec<f64>,
     wall_cell: Vec<bool>,
+    /// Per row of cells, the range of x with a cell in the fluid (empty where none): the
+    /// gradient and transport passes skip the rest of the row.
+    fluid_span: Vec<(u32, u32)>,
     nu_t: Vec<f64>,
     f1: Vec<f64>,
-    strain2: Vec<f64>,
-    cross: Vec<f64>,
     u_cell: [Vec<f64>; 3],
-    k_new: Vec<f64>,
-    omega_new: Vec<f64>,
     /// Wall cells: production of k, omega and nu_t from the law of the wall.
     wall_values: Vec<WallValues>,
     /// Scratch of the parallel passes.
@@ -232,6 +238,13 @@ impl KOmegaSst {
             (0..cells).map(|c| domain.fluid_fraction_cell[c] > 0.0 && domain.wall_distance_cell_m[c] > 0.0).collect();
         let wall_cell: Vec<bool> = (0..cells).map(|c| fluid[c] && domain.wall_distance_cell_m[c] < h).collect();
         let wall_distance_m = domain.wall_distance_cell_m.iter().map(|y| y.max(0.05 * h)).collect();
+        let fluid_span = fluid
+            .chunks(n[0])
+            .map(|row| match (row.iter().position(|f| *f), row.iter().rposition(|f| *f)) {
+                (Some(lo), Some(hi)) => (lo as u32, hi as u32 + 1),
+                _ => (0, 0),
+            })
+            .collect();
         let grid = Grid { n, periodic: domain.periodic };
         Ok(KOmegaSst {
             n,
@@ -242,13 +255,10 @@ impl KOmegaSst {
             fluid,
             wall_distance_m,
             wall_cell,
+            fluid_span,
             nu_t: vec![0.0; cells],
             f1: vec![0.0; cells],
-            strain2: vec![0.0; cells],
-            cross: vec![0.0; cells],
             u_cell: [vec![0.0; cells], vec![0.0; cells], vec![0.0; cells]],
-            k_new: vec![0.0; cells],
-            omega_new: vec![0.0; cells],
             wall_values: vec![WallValues::default(); cells],
             derived: vec![Derived::default(); cells],
             kw_new: vec![[0.0; 2]; cells],
@@ -376,12 +386,15 @@ impl KOmegaSst {
         // strain rate S^2 = 2 S_ij S_ij, cross-diffusion grad k . grad omega / omega, F1, nu_t
         let (kf, wf) = (&turb.k_cell_m2_s2, &turb.omega_cell_per_s);
         {
-            let (u_cell, is_fluid, wall_distance, nbs) = (&self.u_cell, &self.fluid, &self.wall_distance_m, &self.neighbours);
+            let (u_cell, is_fluid, wall_distance, nbs, spans) =
+                (&self.u_cell, &self.fluid, &self.wall_distance_m, &self.neighbours, &self.fluid_span);
             let v = [fluid.velocity(0), fluid.velocity(1), fluid.velocity(2)];
+            // Outside a row's span every cell keeps its `Derived::default()` (nu_t = 0).
             for_rows(&mut self.derived, n[0], |row, out| {
                 let (j, k) = (row % n[1], row / n[1]);
                 let face0 = [0, 1, 2].map(|a| grid.face(a, [0, j, k]));
-                for (i, out) in out.iter_mut().enumerate() {
+                let (lo, hi) = spans[row];
+                for (i, out) in out.iter_mut().enumerate().take(hi as usize).skip(lo as usize) {
                     let ci = i + n[0] * row;
                     if !is_fluid[ci] {
                         *out = Derived { nu_t: 0.0, ..*out };
@@ -433,12 +446,6 @@ impl KOmegaSst {
                 }
             });
         }
-        for (ci, d) in self.derived.iter().enumerate() {
-            self.strain2[ci] = d.strain2;
-            self.cross[ci] = d.cross;
-            self.f1[ci] = d.f1;
-            self.nu_t[ci] = d.nu_t;
-        }
         // wall cells: the law of the wall (Spalding) at the cell-centre speed and distance gives
         // u_tau, the local total viscosity nu Y'(u+), the production tau_w dU/dy nu_t/(nu + nu_t),
         // omega = sqrt(omega_vis^2 + omega_log^2) and the wall-function nu_t = y u_tau^2/|u| - nu
@@ -465,24 +472,27 @@ impl KOmegaSst {
                 };
             });
         }
-        // transport and sources
+        // transport and sources, omega in the wall cells from the law of the wall
         let blend = |f1: f64, p1: f64, p2: f64| f1 * p1 + (1.0 - f1) * p2;
+        let (gamma1, gamma2) = (cs.gamma1(), cs.gamma2());
         {
-            let (is_fluid, open, f1, nu_t, strain2, cross, wall_cell, wall_values, nbs) =
-                (&self.fluid, &self.open, &self.f1, &self.nu_t, &self.strain2, &self.cross, &self.wall_cell, &self.wall_values, &self.neighbours);
+            let (is_fluid, open, derived, wall_cell, wall_values, nbs, spans) =
+                (&self.fluid, &self.open, &self.derived, &self.wall_cell, &self.wall_values, &self.neighbours, &self.fluid_span);
+            let v = [fluid.velocity(0), fluid.velocity(1), fluid.velocity(2)];
+            // Outside the fluid (and the rows' spans) k and omega stay as they are.
             for_rows(&mut self.kw_new, n[0], |row, out| {
                 let (j, k) = (row % n[1], row / n[1]);
                 let face0 = [0, 1, 2].map(|a| grid.face(a, [0, j, k]));
-                for (i, out) in out.iter_mut().enumerate() {
+                let (lo, hi) = spans[row];
+                for (i, out) in out.iter_mut().enumerate().take(hi as usize).skip(lo as usize) {
                     let ci = i + n[0] * row;
                     if !is_fluid[ci] {
-                        *out = [kf[ci], wf[ci]];
                         continue;
                     }
                     let c = [i, j, k];
                     let mut tk = 0.0;
                     let mut tw = 0.0;
-                    let f1c = f1[ci];
+                    let Derived { strain2: s2, cross, f1: f1c, nu_t: nut } = derived[ci];
                     for a in 0..3 {
                         if n[a] == 1 && grid.periodic[a] {
                             continue;
@@ -499,10 +509,11 @@ impl KOmegaSst {
                                 continue;
                             }
                             // outward velocity and upwind values
-                            let un = fluid.velocity(a)[f] * s as f64;
+                            let un = v[a][f] * s as f64;
                             let (k_up, w_up) = if un > 0.0 { (kf[ci], wf[ci]) } else { (kf[ni], wf[ni]) };
-                            let f1f = 0.5 * (f1c + f1[ni]);
-                            let ntf = 0.5 * (nu_t[ci] + nu_t[ni]);
+                            let dn = &derived[ni];
+                            let f1f = 0.5 * (f1c + dn.f1);
+                            let ntf = 0.5 * (nut + dn.nu_t);
                             let gk = nu + blend(f1f, cs.sigma_k1, cs.sigma_k2) * ntf;
                             let gw = nu + blend(f1f, cs.sigma_omega1, cs.sigma_omega2) * ntf;
                             tk += ap * (-un * k_up + gk * (kf[ni] - kf[ci]) * inv_h) * inv_h;
@@ -510,37 +521,47 @@ impl KOmegaSst {
                         }
                     }
                     let (kk, ww) = (kf[ci].max(K_MIN), wf[ci].max(OMEGA_MIN));
-                    let nut = nu_t[ci];
-                    let s2 = strain2[ci];
                     let prod = if wall_cell[ci] { wall_values[ci].production } else { (nut * s2).min(10.0 * cs.beta_star * kk * ww) };
-                    let gamma = blend(f1c, cs.gamma1(), cs.gamma2());
+                    let gamma = blend(f1c, gamma1, gamma2);
                     let beta = blend(f1c, cs.beta1, cs.beta2);
                     let prod_w = if nut > 0.0 { gamma * prod / nut } else { gamma * s2 };
-                    let cdw = 2.0 * (1.0 - f1c) * cs.sigma_omega2 * cross[ci];
-                    let k_new = ((kf[ci] + dt * (tk + prod)) / (1.0 + dt * cs.beta_star * ww)).max(K_MIN);
+                    let cdw = 2.0 * (1.0 - f1c) * cs.sigma_omega2 * cross;
+                    let k_new = floor_at((kf[ci] + dt * (tk + prod)) / (1.0 + dt * cs.beta_star * ww), K_MIN);
                     let (src, sink) = if cdw >= 0.0 { (cdw, 0.0) } else { (0.0, -cdw / ww) };
-                    let omega_new = ((wf[ci] + dt * (tw + prod_w + src)) / (1.0 + dt * (beta * ww + sink))).max(OMEGA_MIN);
+                    let omega_new = if wall_cell[ci] {
+                        wall_values[ci].omega
+                    } else {
+                        floor_at((wf[ci] + dt * (tw + prod_w + src)) / (1.0 + dt * (beta * ww + sink)), OMEGA_MIN)
+                    };
                     *out = [k_new, omega_new];
                 }
             });
         }
-        for ci in 0..cells {
+        // F1 and nu_t (the wall function's in the wall cells); the new k and omega only once all
+        // are finite, so that a failed update leaves the state as it was
+        let mut finite = true;
+        for (ci, d) in self.derived.iter().enumerate() {
+            self.f1[ci] = d.f1;
+            let nu_t = if self.wall_cell[ci] { self.wall_values[ci].nu_t } else { d.nu_t };
+            self.nu_t[ci] = nu_t;
             let [k_new, omega_new] = self.kw_new[ci];
-            self.k_new[ci] = k_new;
-            self.omega_new[ci] = omega_new;
-            if self.wall_cell[ci] {
-                self.omega_new[ci] = self.wall_values[ci].omega;
-                self.nu_t[ci] = self.wall_values[ci].nu_t;
-            }
-            if !(self.k_new[ci].is_finite() && self.omega_new[ci].is_finite() && self.nu_t[ci].is_finite()) {
-                let c = grid.coords(ci);
-                let field = if !self.k_new[ci].is_finite() { "k_cell_m2_s2" } else { "omega_cell_per_s" };
-                let x = |a: usize| self.origin_m[a] + (c[a] as f64 + 0.5) * h;
-                return Err(FluidError::NonFinite { field, index: c, position_m: [x(0), x(1), x(2)], time_s: fluid.time_s });
+            finite &= !self.fluid[ci] || (k_new.is_finite() && omega_new.is_finite() && nu_t.is_finite());
+        }
+        if !finite {
+            let ci = (0..cells)
+                .find(|&ci| self.fluid[ci] && !(self.kw_new[ci].iter().all(|x| x.is_finite()) && self.nu_t[ci].is_finite()))
+                .expect("a non-finite value");
+            let c = grid.coords(ci);
+            let field = if !self.kw_new[ci][0].is_finite() { "k_cell_m2_s2" } else { "omega_cell_per_s" };
+            let x = |a: usize| self.origin_m[a] + (c[a] as f64 + 0.5) * h;
+            return Err(FluidError::NonFinite { field, index: c, position_m: [x(0), x(1), x(2)], time_s: fluid.time_s });
+        }
+        for (ci, [k_new, omega_new]) in self.kw_new.iter().enumerate() {
+            if self.fluid[ci] {
+                turb.k_cell_m2_s2[ci] = *k_new;
+                turb.omega_cell_per_s[ci] = *omega_new;
             }
         }
-        turb.k_cell_m2_s2.copy_from_slice(&self.k_new);
-        turb.omega_cell_per_s.copy_from_slice(&self.omega_new);
         Ok(())
     }
 }
