@@ -13,6 +13,10 @@
 #   CAV2D_N [64] CAV2D_RE [400] CAV2D_DT [0.005] CAV2D_STEPS [8000]
 #   RIG_CASE [cases/rig_steady_60lpm.toml] RIG_DT [2e-6] RIG_STEPS [100] RIG_TOL [1e-6] RIG_STL_MM [0.375]
 #   DPISIM_BIN [target/release/dpisim], DPISIM_TEST_BIN [newest target/release/deps/integration-*]
+#   ROUNDS [1]: the cavities' timed runs, pisoFoam then dpisim, this many times in alternation;
+#     each round's ratio is from two runs next to each other in time, and the last line gives
+#     their median and the best rate of each code (this host's speed drifts by tens of % within
+#     minutes, more than between two adjacent runs)
 set -euo pipefail
 OUT=${1:?usage: bench/openfoam/run.sh OUT}
 HERE=$(cd "$(dirname "$0")" && pwd)
@@ -55,7 +59,28 @@ cavity() { # name n nz re dt steps tol ghia|noghia
   echo "  $foam load $l0/$l1" | tee -a "$TABLE"
   echo "  $dp load $l1/$l2" | tee -a "$TABLE"
   $PY compare "$d" "$ROOT/tests/data" "$re" "$ghia" | sed 's/^/  /' | tee -a "$TABLE"
+  local rates="$(cpu_rate "$foam") $(cpu_rate "$dp")" r
+  for ((r = 2; r <= ${ROUNDS:-1}; r++)); do
+    (cd "$d/foam" && foamListTimes -rm > /dev/null 2>&1 && pisoFoam > log.pisoFoam.$r 2>&1) || { tail -20 "$d/foam/log.pisoFoam.$r"; exit 1; }
+    foam=$($PY rate "$d/foam/log.pisoFoam.$r" $((n * n * nz)))
+    CAVITY_N=$n CAVITY_NZ=$nz CAVITY_RE=$re CAVITY_DT=$dt CAVITY_STEPS=$steps CAVITY_TOL=$tol CAVITY_OUT=$d/round$r \
+      CAVITY_PROJECTION=$PROJECTION RAYON_NUM_THREADS=$THREADS "$DPISIM_TEST_BIN" --ignored --exact fluid::bench_pisofoam_peer_cavity --nocapture \
+      > "$d/log.dpisim.$r" 2>&1 || { tail -20 "$d/log.dpisim.$r"; exit 1; }
+    dp=$(grep '^DPISIM' "$d/log.dpisim.$r")
+    rates="$rates $(cpu_rate "$foam") $(cpu_rate "$dp")"
+  done
+  [ "${ROUNDS:-1}" -gt 1 ] && python3 -c "
+import statistics
+r = [float(x) for x in '$rates'.split()]
+foam, dps = r[0::2], r[1::2]
+ratios = [d / f for f, d in zip(foam, dps)]
+print('  ROUNDS', len(foam), 'cell_steps_per_s_cpu pisoFoam', ' '.join(f'{x:.3e}' for x in foam), 'dpisim', ' '.join(f'{x:.3e}' for x in dps))
+print(f'  ROUNDS ratio per round', ' '.join(f'{x:.2f}' for x in ratios), f'median {statistics.median(ratios):.2f}, best against best {max(dps) / max(foam):.2f}')" | tee -a "$TABLE"
+  return 0
 }
+
+# The CPU-time rate (cell_steps_per_s_cpu) of a pisoFoam or dpisim result line.
+cpu_rate() { grep -o 'cell_steps_per_s_cpu [0-9.e+-]*' <<<"$1" | awk '{print $2}'; }
 
 rig() {
   local d=$OUT/rig dt=${RIG_DT:-2e-6} steps=${RIG_STEPS:-100} tol=${RIG_TOL:-1e-6} case=${RIG_CASE:-$ROOT/cases/rig_steady_60lpm.toml}
