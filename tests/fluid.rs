@@ -1408,7 +1408,7 @@ fn sst_homogeneous_decay_matches_analytic() {
 }
 
 /// Law: a non-finite value inside the SST update is an error naming the field, the cell and the
-/// time, and the failed update leaves k and omega as they were. A NaN in k at one cell of a
+/// time, and the failed update leaves k, omega and the eddy viscosity as they were. A NaN in k at one cell of a
 /// periodic 4^3 box at rest reaches the cells beside it through the diffusion of k; the first
 /// of them in index order is (1, 0, 0), below (1, 0, 1) along z. Exact: the error's cell is a
 /// grid index. Fails if a floor (`f64::max` returns the other operand for a NaN) turns the NaN
@@ -1424,6 +1424,7 @@ fn sst_update_reports_a_non_finite_k_and_keeps_the_state() {
     let c = [1, 0, 1];
     turb.k_cell_m2_s2[c[0] + 4 * (c[1] + 4 * c[2])] = f64::NAN;
     let before = turb.clone();
+    let nu_t_before = sst.eddy_viscosity().to_vec();
     match sst.update(&fluid, &mut turb, 1e-3, 1.5e-5) {
         Err(FluidError::NonFinite { field, index, position_m, .. }) => {
             assert_eq!(field, "k_cell_m2_s2");
@@ -1434,6 +1435,7 @@ fn sst_update_reports_a_non_finite_k_and_keeps_the_state() {
     }
     assert!(turb.k_cell_m2_s2.iter().zip(&before.k_cell_m2_s2).all(|(a, b)| a.to_bits() == b.to_bits()), "k changed");
     assert_eq!(turb.omega_cell_per_s, before.omega_cell_per_s, "omega changed");
+    assert_eq!(sst.eddy_viscosity(), &nu_t_before[..], "nu_t changed");
 }
 
 /// Law: Spalding's law of the wall, y+ = u+ + e^{-kappa B} (e^{kappa u+} - 1 - kappa u+ -

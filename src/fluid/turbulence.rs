@@ -537,29 +537,22 @@ impl KOmegaSst {
                 }
             });
         }
-        // F1 and nu_t (the wall function's in the wall cells); the new k and omega only once all
-        // are finite, so that a failed update leaves the state as it was
-        let mut finite = true;
-        for (ci, d) in self.derived.iter().enumerate() {
-            self.f1[ci] = d.f1;
-            let nu_t = if self.wall_cell[ci] { self.wall_values[ci].nu_t } else { d.nu_t };
-            self.nu_t[ci] = nu_t;
-            let [k_new, omega_new] = self.kw_new[ci];
-            finite &= !self.fluid[ci] || (k_new.is_finite() && omega_new.is_finite() && nu_t.is_finite());
-        }
-        if !finite {
-            let ci = (0..cells)
-                .find(|&ci| self.fluid[ci] && !(self.kw_new[ci].iter().all(|x| x.is_finite()) && self.nu_t[ci].is_finite()))
-                .expect("a non-finite value");
+        // nu_t (the wall function's in the wall cells), F1, k and omega, written only once all
+        // are finite, so that a failed update leaves the state and the model's outputs as they were
+        let (derived, wall_cell, wall_values, is_fluid, kw_new) = (&self.derived, &self.wall_cell, &self.wall_values, &self.fluid, &self.kw_new);
+        let nu_t_of = |ci: usize| if wall_cell[ci] { wall_values[ci].nu_t } else { derived[ci].nu_t };
+        let bad = |ci: usize| is_fluid[ci] && !(kw_new[ci][0].is_finite() && kw_new[ci][1].is_finite() && nu_t_of(ci).is_finite());
+        if let Some(ci) = (0..cells).find(|&ci| bad(ci)) {
             let c = grid.coords(ci);
-            let field = if !self.kw_new[ci][0].is_finite() { "k_cell_m2_s2" } else { "omega_cell_per_s" };
+            let field = if !kw_new[ci][0].is_finite() { "k_cell_m2_s2" } else { "omega_cell_per_s" };
             let x = |a: usize| self.origin_m[a] + (c[a] as f64 + 0.5) * h;
             return Err(FluidError::NonFinite { field, index: c, position_m: [x(0), x(1), x(2)], time_s: fluid.time_s });
         }
-        for (ci, [k_new, omega_new]) in self.kw_new.iter().enumerate() {
-            if self.fluid[ci] {
-                turb.k_cell_m2_s2[ci] = *k_new;
-                turb.omega_cell_per_s[ci] = *omega_new;
+        for ci in 0..cells {
+            self.nu_t[ci] = nu_t_of(ci);
+            self.f1[ci] = derived[ci].f1;
+            if is_fluid[ci] {
+                [turb.k_cell_m2_s2[ci], turb.omega_cell_per_s[ci]] = kw_new[ci];
             }
         }
         Ok(())
