@@ -32,6 +32,27 @@ where
     }
 }
 
+/// `for_rows` with a second output of one element per row: `f(row, slice, &mut per_row[row])`
+/// (a row's partial sum, say, computed in the pass that writes the row).
+pub(crate) fn for_rows_and<T, S, F>(out: &mut [T], row_len: usize, per_row: &mut [S], f: F)
+where
+    T: Send,
+    S: Send,
+    F: Fn(usize, &mut [T], &mut S) + Sync + Send,
+{
+    assert_eq!(out.len(), row_len * per_row.len(), "one element of per_row per row");
+    if serial(out.len()) {
+        out.chunks_mut(row_len).zip(per_row.iter_mut()).enumerate().for_each(|(r, (o, s))| f(r, o, s));
+    } else {
+        let rows_per_task = (TASK_LEN / row_len.max(1)).max(1);
+        out.par_chunks_mut(row_len)
+            .zip(per_row.par_iter_mut())
+            .enumerate()
+            .with_min_len(rows_per_task)
+            .for_each(|(r, (o, s))| f(r, o, s));
+    }
+}
+
 /// Calls `f(first_row, block, &mut scratch[b])` for the consecutive blocks of `rows_per_block`
 /// rows (of `row_len` elements) of `out`, block b with its own scratch, so that a block can
 /// carry values from one row to the next; serial (one block of every row, `scratch[0]`) below

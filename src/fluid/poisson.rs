@@ -33,7 +33,7 @@
 //! so results do not depend on the number of rayon threads. All buffers are sized in `new`.
 
 use super::FluidError;
-use super::par::{for_each, for_rows};
+use super::par::{for_each, for_rows, for_rows_and};
 
 /// Convergence control of the pressure solve.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -80,6 +80,11 @@ struct Level {
     /// cell). Every interior cell of a cavity; on the rig's 1 mm grid 70 % of the fine level's
     /// unknowns.
     plain: Vec<bool>,
+    /// Per row (j, k), the runs `lo..hi` of at least `PLAIN_RUN_MIN` consecutive `plain` cells
+    /// along x, those of row r at `plain_runs[plain_run_start[r]..plain_run_start[r + 1]]`: the
+    /// kernels sweep them from row slices (`PlainRun`), without a per-cell test or index check.
+    plain_runs: Vec<[u32; 2]>,
+    plain_run_start: Vec<u32>,
     /// Per axis, the largest face coefficient on the level (a whole open face).
     full: [f64; 3],
     /// The diagonal of a cell with six `full` faces, summed in `for_each_face` order.
@@ -168,6 +173,38 @@ impl RowStencil<'_> {
     }
 }
 
+/// The partial of a dot product over one row: `a . b` summed in order.
+#[inline]
+fn row_dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// Runs of plain cells shorter than this take the per-cell path.
+const PLAIN_RUN_MIN: usize = 4;
+
+/// The four neighbour rows along y and z of a row, for the plain cells of the row: the
+/// neighbour sum of `Level::plain_sum`, in the same order, from slices cut once per row.
+struct PlainRun<'a> {
+    ym: &'a [f64],
+    yp: &'a [f64],
+    zm: &'a [f64],
+    zp: &'a [f64],
+    full: [f64; 3],
+}
+
+impl PlainRun<'_> {
+    /// For 1 <= i < nx - 1; `x` the row's own values.
+    #[inline(always)]
+    fn sum(&self, x: &[f64], i: usize) -> f64 {
+        let [cx, cy, cz] = self.full;
+        let mut s = 0.0;
+        s += cx * x[i - 1] + cx * x[i + 1];
+        s += cy * self.ym[i] + cy * self.yp[i];
+        s += cz * self.zm[i] + cz * self.zp[i];
+        s
+    }
+}
+
 #[inline]
 fn face_index(n: [usize; 3], a: usize, c: [usize; 3]) -> usize {
     let mut d = n;
@@ -186,6 +223,8 @@ impl Level {
             inv_diag: Vec::new(),
             unknown: vec![false; cells],
             plain: vec![false; cells],
+            plain_runs: Vec::new(),
+            plain_run_start: vec![0; n[1] * n[2] + 1],
             full: [0.0; 3],
             full_diag: 0.0,
             span: vec![[0, 0]; n[1] * n[2]],
@@ -281,6 +320,83 @@ impl Level {
                     self.plain[c] = self.unknown[c] && whole && self.diag[c] == self.full_diag;
                 }
             }
+        }
+        self.mark_plain_runs();
+    }
+
+    /// Sets `plain_runs` from `plain`.
+    fn mark_plain_runs(&mut self) {
+        let nx = self.n[0];
+        self.plain_runs.clear();
+        for (row, p) in self.plain.chunks(nx).enumerate() {
+            let mut i = 0;
+            while i < nx {
+                if !p[i] {
+                    i += 1;
+                    continue;
+                }
+                let lo = i;
+                while i < nx && p[i] {
+                    i += 1;
+                }
+                if i - lo >= PLAIN_RUN_MIN {
+                    self.plain_runs.push([lo as u32, i as u32]);
+                }
+            }
+            self.plain_run_start[row + 1] = self.plain_runs.len() as u32;
+        }
+    }
+
+    /// Splits the span of row `row` into its plain runs (`true`) and the stretches between them
+    /// (`false`), in order: `f(lo, hi, is_run)`.
+    #[inline(always)]
+    fn row_segments(&self, row: usize, mut f: impl FnMut(usize, usize, bool)) {
+        let [lo, hi] = self.span[row];
+        let mut i = lo;
+        for &[a, e] in &self.plain_runs[self.plain_run_start[row] as usize..self.plain_run_start[row + 1] as usize] {
+            let (a, e) = (a as usize, e as usize);
+            if a > i {
+                f(i, a, false);
+            }
+            f(a, e, true);
+            i = e;
+        }
+        if hi > i {
+            f(i, hi, false);
+        }
+    }
+
+    /// Row `row` of `x` (a row with plain runs, away from the box sides) and its neighbour rows.
+    #[inline(always)]
+    fn plain_run<'a>(&self, x: &'a [f64], row: usize) -> (&'a [f64], PlainRun<'a>) {
+        let nx = self.n[0];
+        let c0 = nx * row;
+        let (below, rest) = x.split_at(c0);
+        let (own, above) = rest.split_at(nx);
+        (own, self.plain_run_around(below, above))
+    }
+
+    /// `plain_run` for an update in place: the row mutable, its neighbours read.
+    #[inline(always)]
+    fn plain_run_mut<'a>(&self, x: &'a mut [f64], row: usize) -> (&'a mut [f64], PlainRun<'a>) {
+        let nx = self.n[0];
+        let c0 = nx * row;
+        let (below, rest) = x.split_at_mut(c0);
+        let (own, above) = rest.split_at_mut(nx);
+        (own, self.plain_run_around(below, above))
+    }
+
+    /// The neighbour rows of a row from the cells `below` it and those `above` it.
+    #[inline(always)]
+    fn plain_run_around<'a>(&self, below: &'a [f64], above: &'a [f64]) -> PlainRun<'a> {
+        let nx = self.n[0];
+        let (sy, sz, c0) = (nx, nx * self.n[1], below.len());
+        PlainRun {
+            ym: &below[c0 - sy..c0 - sy + nx],
+            zm: &below[c0 - sz..c0 - sz + nx],
+            yp: &above[sy - nx..sy],
+            zp: &above[sz - nx..sz],
+            full: self.full,
         }
     }
 
@@ -432,19 +548,32 @@ impl Level {
 
     /// out = K x.
     fn apply(&self, x: &[f64], out: &mut [f64]) {
+        for_rows(out, self.n[0], |row, o| self.apply_row(x, row, o));
+    }
+
+    /// Row `row` of K x into `o`.
+    #[inline]
+    fn apply_row(&self, x: &[f64], row: usize, o: &mut [f64]) {
         let [nx, ny, _] = self.n;
-        for_rows(out, nx, |row, o| {
-            let (j, k) = (row % ny, row / ny);
-            let [lo, hi] = self.span[row];
-            let xr = &x[nx * row..nx * (row + 1)];
-            // outside the span no cell is an unknown: the identity rows
-            o[..lo].copy_from_slice(&xr[..lo]);
-            o[hi..].copy_from_slice(&xr[hi..]);
-            if lo >= hi {
-                return; // a row with no unknown (most of a solid region): no stencil to cut
+        let (j, k) = (row % ny, row / ny);
+        let [lo, hi] = self.span[row];
+        let xr = &x[nx * row..nx * (row + 1)];
+        // outside the span no cell is an unknown: the identity rows
+        o[..lo].copy_from_slice(&xr[..lo]);
+        o[hi..].copy_from_slice(&xr[hi..]);
+        if lo >= hi {
+            return; // a row with no unknown (most of a solid region): no stencil to cut
+        }
+        let stencil = self.row_stencil(j, k);
+        self.row_segments(row, |a, e, is_run| {
+            if is_run {
+                let (xr, run) = self.plain_run(x, row);
+                for (i, o) in o.iter_mut().enumerate().take(e).skip(a) {
+                    *o = self.full_diag * xr[i] - run.sum(xr, i);
+                }
+                return;
             }
-            let stencil = self.row_stencil(j, k);
-            for i in lo..hi {
+            for i in a..e {
                 let c = i + nx * row;
                 o[i] = if self.plain[c] {
                     self.full_diag * x[c] - self.plain_sum(x, c)
@@ -457,22 +586,20 @@ impl Level {
         });
     }
 
-    /// Calls `f(i, c, stencil)` for the cells of `colour` ((i + j + k) % 2) in the span of row
-    /// `row`, c the cell index and `stencil` the row's neighbour sums.
+    /// Calls `f(start, hi, is_run, stencil)` for the stretches of the span of row `row` in order,
+    /// `start` the first i of the stretch of `colour` ((i + j + k) % 2), whose cells are every
+    /// other i of `start..hi`: the row's plain runs (`is_run`) and the stretches between them,
+    /// `stencil` the row's neighbour sums.
     #[inline(always)]
-    fn colour_cells(&self, row: usize, colour: usize, mut f: impl FnMut(usize, usize, &RowStencil)) {
-        let [nx, ny, _] = self.n;
+    fn colour_segments(&self, row: usize, colour: usize, mut f: impl FnMut(usize, usize, bool, &RowStencil)) {
+        let ny = self.n[1];
         let (j, k) = (row % ny, row / ny);
         let [lo, hi] = self.span[row];
-        // the first i >= lo of this colour
-        let start = lo + (colour + j + k + lo) % 2;
-        if start >= hi {
+        if lo >= hi {
             return;
         }
         let stencil = self.row_stencil(j, k);
-        for i in (start..hi).step_by(2) {
-            f(i, i + nx * row, &stencil);
-        }
+        self.row_segments(row, |a, e, is_run| f(a + (colour + j + k + a) % 2, e, is_run, &stencil));
     }
 
     /// r = b - K x.
@@ -498,11 +625,22 @@ impl Level {
         let (x, b) = (&this.x, &this.b);
         for_rows(&mut r, nx, |row, o| {
             o.fill(0.0);
-            this.colour_cells(row, 1 - last, |i, c, stencil| {
-                if this.plain[c] {
-                    o[i] = b[c] - (this.full_diag * x[c] - this.plain_sum(x, c));
-                } else if this.unknown[c] {
-                    o[i] = b[c] - (this.diag[c] * x[c] - stencil.sum(x, i));
+            this.colour_segments(row, 1 - last, |start, hi, is_run, stencil| {
+                if is_run {
+                    let (xr, run) = this.plain_run(x, row);
+                    let br = &b[nx * row..nx * (row + 1)];
+                    for i in (start..hi).step_by(2) {
+                        o[i] = br[i] - (this.full_diag * xr[i] - run.sum(xr, i));
+                    }
+                    return;
+                }
+                for i in (start..hi).step_by(2) {
+                    let c = i + nx * row;
+                    if this.plain[c] {
+                        o[i] = b[c] - (this.full_diag * x[c] - this.plain_sum(x, c));
+                    } else if this.unknown[c] {
+                        o[i] = b[c] - (this.diag[c] * x[c] - stencil.sum(x, i));
+                    }
                 }
             });
         });
@@ -557,11 +695,22 @@ impl Level {
             // the other colour (the neighbours) and its own cell; no two tasks write the same cell
             // and no task reads a cell that another task writes in this half-sweep.
             let xs = unsafe { x.slice() };
-            this.colour_cells(row, colour, |i, c, stencil| {
-                if this.plain[c] {
-                    xs[c] = (this.b[c] + this.plain_sum(xs, c)) * inv_full_diag;
-                } else if this.unknown[c] {
-                    xs[c] = (this.b[c] + stencil.sum(xs, i)) * this.inv_diag[c];
+            this.colour_segments(row, colour, |start, hi, is_run, stencil| {
+                if is_run {
+                    let (xr, run) = this.plain_run_mut(xs, row);
+                    let br = &this.b[nx * row..nx * (row + 1)];
+                    for i in (start..hi).step_by(2) {
+                        xr[i] = (br[i] + run.sum(xr, i)) * inv_full_diag;
+                    }
+                    return;
+                }
+                for i in (start..hi).step_by(2) {
+                    let c = i + nx * row;
+                    if this.plain[c] {
+                        xs[c] = (this.b[c] + this.plain_sum(xs, c)) * inv_full_diag;
+                    } else if this.unknown[c] {
+                        xs[c] = (this.b[c] + stencil.sum(xs, i)) * this.inv_diag[c];
+                    }
                 }
             });
         };
@@ -701,35 +850,60 @@ impl PoissonSolver {
         self.levels[0].unknown[cell]
     }
 
+    /// a . b, deterministic: per-row partial sums (`row_dot`) added in row order.
     fn dot(partial: &mut [f64], nx: usize, a: &[f64], b: &[f64]) -> f64 {
         for_each(partial, |row, s| {
             let lo = row * nx;
-            *s = a[lo..lo + nx].iter().zip(&b[lo..lo + nx]).map(|(x, y)| x * y).sum();
+            *s = row_dot(&a[lo..lo + nx], &b[lo..lo + nx]);
         });
         partial.iter().sum()
     }
 
-    fn remove_mean(&mut self, which: usize) {
+    /// Where K is singular, the mean over the unknowns of r (`which` 0) or z (1); else None.
+    fn singular_mean(&mut self, which: usize) -> Option<f64> {
         if !self.singular || self.n_unknown == 0 {
-            return;
+            return None;
         }
         let unknown = &self.levels[0].unknown;
-        let v = match which {
-            0 => &mut self.r,
-            _ => &mut self.z,
-        };
+        let v = if which == 0 { &self.r } else { &self.z };
         let nx = self.levels[0].n[0];
         // deterministic: per-row partial sums in row order
         for_each(&mut self.partial, |row, s| {
             let lo = row * nx;
             *s = (lo..lo + nx).filter(|c| unknown[*c]).map(|c| v[c]).sum();
         });
-        let mean = self.partial.iter().sum::<f64>() / self.n_unknown as f64;
-        for_each(v, |c, x| {
-            if unknown[c] {
-                *x -= mean
+        Some(self.partial.iter().sum::<f64>() / self.n_unknown as f64)
+    }
+
+    /// Projects r onto the range of a singular K (removes its mean over the unknowns).
+    fn remove_mean_r(&mut self) {
+        if let Some(mean) = self.singular_mean(0) {
+            let unknown = &self.levels[0].unknown;
+            for_each(&mut self.r, |c, x| {
+                if unknown[c] {
+                    *x -= mean
+                }
+            });
+        }
+    }
+
+    /// Projects z as `remove_mean_r` does r, and returns r . z, in one pass over z (the same
+    /// values as the two passes).
+    fn remove_mean_z_dot_r(&mut self) -> f64 {
+        let mean = self.singular_mean(1);
+        let (nx, unknown, r) = (self.levels[0].n[0], &self.levels[0].unknown, &self.r);
+        for_rows_and(&mut self.z, nx, &mut self.partial, |row, zr, s| {
+            let lo = row * nx;
+            if let Some(mean) = mean {
+                for (z, u) in zr.iter_mut().zip(&unknown[lo..lo + nx]) {
+                    if *u {
+                        *z -= mean
+                    }
+                }
             }
+            *s = row_dot(&r[lo..lo + nx], zr);
         });
+        self.partial.iter().sum()
     }
 
     /// z = M^{-1} r by one V-cycle from zero.
@@ -737,7 +911,8 @@ impl PoissonSolver {
         std::mem::swap(&mut self.levels[0].b, &mut self.r);
         Self::vcycle(&mut self.levels, 0, sweeps);
         std::mem::swap(&mut self.levels[0].b, &mut self.r);
-        self.z.copy_from_slice(&self.levels[0].x);
+        // the next V-cycle overwrites every x of the level (`smooth_from_zero`)
+        std::mem::swap(&mut self.z, &mut self.levels[0].x);
     }
 
     fn vcycle(levels: &mut [Level], l: usize, sweeps: usize) {
@@ -812,7 +987,7 @@ impl PoissonSolver {
             }
         }
         self.r.copy_from_slice(b);
-        self.remove_mean(0);
+        self.remove_mean_r();
         b.copy_from_slice(&self.r);
         let b_norm = Self::dot(&mut self.partial, nx, &self.r, &self.r).sqrt();
         let target = (params.relative_tolerance * b_norm).max(params.absolute_tolerance);
@@ -829,32 +1004,40 @@ impl PoissonSolver {
         self.levels[0].apply(x, &mut self.q);
         let q = &self.q;
         for_each(&mut self.r, |c, r| *r -= q[c]);
-        self.remove_mean(0);
+        self.remove_mean_r();
         let mut r_norm = Self::dot(&mut self.partial, nx, &self.r, &self.r).sqrt();
         if r_norm <= target {
             return Ok(PoissonReport { iterations: 0, relative_residual: rel(r_norm), absolute_residual: r_norm });
         }
         self.precondition(params.smoothing_sweeps);
-        self.remove_mean(1);
+        let mut rz = self.remove_mean_z_dot_r();
         self.p.copy_from_slice(&self.z);
-        let mut rz = Self::dot(&mut self.partial, nx, &self.r, &self.z);
         for it in 1..=params.max_iterations {
-            self.levels[0].apply(&self.p, &mut self.q);
-            let pq = Self::dot(&mut self.partial, nx, &self.p, &self.q);
+            // q = K p and p . q, r -= alpha q and r . r: each pair in one pass
+            let (l0, p) = (&self.levels[0], &self.p);
+            for_rows_and(&mut self.q, nx, &mut self.partial, |row, o, s| {
+                l0.apply_row(p, row, o);
+                *s = row_dot(&p[row * nx..(row + 1) * nx], o);
+            });
+            let pq: f64 = self.partial.iter().sum();
             if !(pq > 0.0) {
                 break;
             }
             let alpha = rz / pq;
             let (p, q) = (&self.p, &self.q);
             for_each(x, |c, x| *x += alpha * p[c]);
-            for_each(&mut self.r, |c, r| *r -= alpha * q[c]);
-            r_norm = Self::dot(&mut self.partial, nx, &self.r, &self.r).sqrt();
+            for_rows_and(&mut self.r, nx, &mut self.partial, |row, rr, s| {
+                for (r, q) in rr.iter_mut().zip(&q[row * nx..(row + 1) * nx]) {
+                    *r -= alpha * q;
+                }
+                *s = row_dot(rr, rr);
+            });
+            r_norm = self.partial.iter().sum::<f64>().sqrt();
             if r_norm <= target {
                 return Ok(PoissonReport { iterations: it, relative_residual: rel(r_norm), absolute_residual: r_norm });
             }
             self.precondition(params.smoothing_sweeps);
-            self.remove_mean(1);
-            let rz_new = Self::dot(&mut self.partial, nx, &self.r, &self.z);
+            let rz_new = self.remove_mean_z_dot_r();
             let beta = rz_new / rz;
             rz = rz_new;
             let z = &self.z;
@@ -907,6 +1090,8 @@ mod tests {
         assert_eq!(marked, 7 * 6 * 5 - 2 - 7, "interior cells less the cut face's two and the closed cell's seven");
         let mut general = level();
         general.plain.iter_mut().for_each(|p| *p = false);
+        general.mark_plain_runs();
+        assert!(general.plain_runs.is_empty() && !plain.plain_runs.is_empty());
         let x: Vec<f64> = (0..plain.cells()).map(|c| ((c * 7919) % 1000) as f64 / 997.0 - 0.4).collect();
         let (mut a, mut b) = (vec![0.0; x.len()], vec![0.0; x.len()]);
         plain.apply(&x, &mut a);

@@ -1333,14 +1333,15 @@ impl FluidSolver {
         let vel = [state.velocity(0), state.velocity(1), state.velocity(2)];
         for_rows(out, nx, |row, o| {
             let (j, k) = (row % ny, row / ny);
+            // per axis, the lower face of the row's first cell and the step to its upper face
+            let lo0 = [0, 1, 2].map(|a| comps[a].index([0, j, k]));
+            let up = [1, nx, nx * ny];
             for (i, oi) in o.iter_mut().enumerate() {
                 let mut s = 0.0;
                 for a in 0..3 {
                     let c = &comps[a];
-                    let mut lo = [i, j, k];
-                    let f_lo = c.index(lo);
-                    lo[a] += 1;
-                    let f_hi = c.index(lo);
+                    let f_lo = lo0[a] + i;
+                    let f_hi = f_lo + up[a];
                     s += c.aperture[f_hi] * vel[a][f_hi] - c.aperture[f_lo] * vel[a][f_lo];
                 }
                 *oi = s;

@@ -389,7 +389,7 @@ impl KOmegaSst {
             let (u_cell, is_fluid, wall_distance, nbs, spans) =
                 (&self.u_cell, &self.fluid, &self.wall_distance_m, &self.neighbours, &self.fluid_span);
             let v = [fluid.velocity(0), fluid.velocity(1), fluid.velocity(2)];
-            // Outside a row's span every cell keeps its `Derived::default()` (nu_t = 0).
+            // Cells outside the fluid (in a row's span or not) keep their `Derived::default()` (nu_t = 0).
             for_rows(&mut self.derived, n[0], |row, out| {
                 let (j, k) = (row % n[1], row / n[1]);
                 let face0 = [0, 1, 2].map(|a| grid.face(a, [0, j, k]));
@@ -397,7 +397,6 @@ impl KOmegaSst {
                 for (i, out) in out.iter_mut().enumerate().take(hi as usize).skip(lo as usize) {
                     let ci = i + n[0] * row;
                     if !is_fluid[ci] {
-                        *out = Derived { nu_t: 0.0, ..*out };
                         continue;
                     }
                     let c = [i, j, k];
