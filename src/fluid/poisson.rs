@@ -99,6 +99,12 @@ struct Level {
     /// + 1]`. A list read in order instead of six face indices recomputed and tested per sum.
     side_links: Vec<(u32, f64)>,
     side_start: Vec<u32>,
+    /// For the cells with side links all of whose links carry the level's `full` coefficient
+    /// and reach a neighbour at the plain offsets (a box side's whole cells, a cell beside a
+    /// closed face): bit 2 a + up set where the face up (0 lower, 1 upper) along a is a link.
+    /// `neighbour_sum` sums those from the strides instead of reading the list (the same
+    /// products in the same order); 0 elsewhere.
+    side_mask: Vec<u8>,
     x: Vec<f64>,
     b: Vec<f64>,
     r: Vec<f64>,
@@ -230,6 +236,7 @@ impl Level {
             span: vec![[0, 0]; n[1] * n[2]],
             side_links: Vec::new(),
             side_start: vec![0; cells + 1],
+            side_mask: vec![0; cells],
             x: vec![0.0; cells],
             b: vec![0.0; cells],
             r: vec![0.0; cells],
@@ -289,7 +296,44 @@ impl Level {
         }
         l.inv_diag = l.diag.iter().map(|d| 1.0 / d).collect();
         l.mark_plain();
+        l.mark_side_masks();
         l
+    }
+
+    /// Sets `side_mask` (after `mark_plain`, which sets `full`).
+    fn mark_side_masks(&mut self) {
+        let n = self.n;
+        for k in 0..n[2] {
+            for j in 0..n[1] {
+                for i in 0..n[0] {
+                    let c = i + n[0] * (j + n[1] * k);
+                    if !self.unknown[c] || self.interior_branch(i, j, k) {
+                        continue;
+                    }
+                    let cc = [i, j, k];
+                    let mut mask = 0u8;
+                    let mut eligible = true;
+                    for a in 0..3 {
+                        for up in 0..2 {
+                            let mut f = cc;
+                            f[a] += up;
+                            let coef = self.coef[a][face_index(n, a, f)];
+                            let inside = if up == 0 { cc[a] > 0 } else { cc[a] + 1 < n[a] };
+                            if coef == 0.0 || (!inside && !self.periodic[a]) {
+                                continue; // no link: closed, or a box side (Dirichlet when coef > 0)
+                            }
+                            // a link: to a neighbour in the grid with the whole coefficient, or
+                            // (not eligible) a periodic wrap
+                            eligible &= inside && coef == self.full[a];
+                            mask |= 1 << (2 * a + up);
+                        }
+                    }
+                    if eligible {
+                        self.side_mask[c] = mask;
+                    }
+                }
+            }
+        }
     }
 
     /// Sets `full`, `full_diag` and `plain` (the cells where `plain_sum` equals `InteriorRow::sum`).
@@ -529,6 +573,20 @@ impl Level {
             s
         } else {
             let mut s = 0.0;
+            let mask = self.side_mask[c];
+            if mask != 0 {
+                // the links of `side_links`, in its order (-x, +x, -y, +y, -z, +z)
+                let stride = [1, nx, nx * ny];
+                for a in 0..3 {
+                    if mask & (1 << (2 * a)) != 0 {
+                        s += self.full[a] * x[c - stride[a]];
+                    }
+                    if mask & (2 << (2 * a)) != 0 {
+                        s += self.full[a] * x[c + stride[a]];
+                    }
+                }
+                return s;
+            }
             for (nb, coef) in &self.side_links[self.side_start[c] as usize..self.side_start[c + 1] as usize] {
                 s += coef * x[*nb as usize];
             }
@@ -1073,8 +1131,8 @@ mod tests {
     }
 
     /// Law: the plain-cell stencil (constant coefficients) is the general stencil on the cells it
-    /// marks: `apply` and a red-black sweep give bitwise the same values with and without the
-    /// marks. Tolerance: none (the same products, summed in the same order). Also: only interior
+    /// marks, and a side cell's masked sum is its link list's: `apply` and a red-black sweep give
+    /// bitwise the same values with and without the marks and masks. Tolerance: none (the same products, summed in the same order). Also: only interior
     /// cells with six whole faces are marked.
     #[test]
     fn plain_cells_give_bitwise_the_general_stencil() {
@@ -1092,6 +1150,10 @@ mod tests {
         general.plain.iter_mut().for_each(|p| *p = false);
         general.mark_plain_runs();
         assert!(general.plain_runs.is_empty() && !plain.plain_runs.is_empty());
+        // the side cells from their link lists, not from the masks
+        general.side_mask.fill(0);
+        let masked = plain.side_mask.iter().filter(|m| **m != 0).count();
+        assert!(masked > 0 && masked < n[0] * n[1] * n[2] - marked, "{masked} side cells masked");
         let x: Vec<f64> = (0..plain.cells()).map(|c| ((c * 7919) % 1000) as f64 / 997.0 - 0.4).collect();
         let (mut a, mut b) = (vec![0.0; x.len()], vec![0.0; x.len()]);
         plain.apply(&x, &mut a);
