@@ -163,7 +163,9 @@ struct RowStencil<'a> {
     k: usize,
     off: [isize; 6],
     row_interior: bool,
-    fast: Option<InteriorRow<'a>>,
+    /// `Level::interior_row`, cut when a cell first needs it (most rows of a cavity never do:
+    /// their cells are plain or at the x sides).
+    fast: std::cell::OnceCell<Option<InteriorRow<'a>>>,
 }
 
 impl RowStencil<'_> {
@@ -172,10 +174,12 @@ impl RowStencil<'_> {
     fn sum(&self, x: &[f64], i: usize) -> f64 {
         let l = self.level;
         let nx = l.n[0];
-        match &self.fast {
-            Some(r) if i >= 1 && i + 1 < nx => r.sum(x, i),
-            _ => l.neighbour_sum(x, i, self.j, self.k, i + nx * (self.j + l.n[1] * self.k), &self.off, self.row_interior),
+        if i >= 1 && i + 1 < nx {
+            if let Some(r) = self.fast.get_or_init(|| l.interior_row(self.j, self.k)) {
+                return r.sum(x, i);
+            }
         }
+        l.neighbour_sum(x, i, self.j, self.k, i + nx * (self.j + l.n[1] * self.k), &self.off, self.row_interior)
     }
 }
 
@@ -546,7 +550,7 @@ impl Level {
 
     /// The neighbour sums of row (j, k).
     fn row_stencil(&self, j: usize, k: usize) -> RowStencil<'_> {
-        RowStencil { level: self, j, k, off: self.offsets(), row_interior: self.row_interior(j, k), fast: self.interior_row(j, k) }
+        RowStencil { level: self, j, k, off: self.offsets(), row_interior: self.row_interior(j, k), fast: std::cell::OnceCell::new() }
     }
 
     /// Sum of coef * x[nb] over the neighbours of cell (i, j, k) (index c); `row_interior` is
@@ -711,17 +715,17 @@ impl Level {
         let [nx, ny, _] = self.n;
         let (b, plain, unknown, inv_diag) = (&self.b, &self.plain, &self.unknown, &self.inv_diag);
         let inv_full_diag = 1.0 / self.full_diag;
+        let span = &self.span;
         for_rows(&mut self.x, nx, |row, xr| {
+            xr.fill(0.0);
             let (j, k) = (row % ny, row / ny);
-            for (i, x) in xr.iter_mut().enumerate() {
+            // the unknowns lie in the row's span; the first i of `colour` there
+            let [lo, hi] = span[row];
+            for i in (lo + (colour + j + k + lo) % 2..hi).step_by(2) {
                 let c = i + nx * row;
-                *x = if (i + j + k) % 2 != colour || !unknown[c] {
-                    0.0
-                } else if plain[c] {
-                    b[c] * inv_full_diag
-                } else {
-                    b[c] * inv_diag[c]
-                };
+                if unknown[c] {
+                    xr[i] = if plain[c] { b[c] * inv_full_diag } else { b[c] * inv_diag[c] };
+                }
             }
         });
     }
