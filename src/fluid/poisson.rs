@@ -80,8 +80,8 @@ struct Level {
     /// cell). Every interior cell of a cavity; on the rig's 1 mm grid 70 % of the fine level's
     /// unknowns.
     plain: Vec<bool>,
-    /// Per row (j, k), the runs `lo..hi` of at least `PLAIN_RUN_MIN` consecutive `plain` cells
-    /// along x, those of row r at `plain_runs[plain_run_start[r]..plain_run_start[r + 1]]`: the
+    /// Per row (j, k), the maximal runs `lo..hi` of consecutive `plain` cells along x (every
+    /// plain cell is in one), those of row r at `plain_runs[plain_run_start[r]..plain_run_start[r + 1]]`: the
     /// kernels sweep them from row slices (`PlainRun`), without a per-cell test or index check.
     plain_runs: Vec<[u32; 2]>,
     plain_run_start: Vec<u32>,
@@ -189,11 +189,8 @@ fn row_dot(a: &[f64], b: &[f64]) -> f64 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
-/// Runs of plain cells shorter than this take the per-cell path.
-const PLAIN_RUN_MIN: usize = 4;
-
 /// The four neighbour rows along y and z of a row, for the plain cells of the row: the
-/// neighbour sum of `Level::plain_sum`, in the same order, from slices cut once per row.
+/// neighbour sum with the level's `full` coefficients, from slices cut once per row.
 struct PlainRun<'a> {
     ym: &'a [f64],
     yp: &'a [f64],
@@ -340,7 +337,8 @@ impl Level {
         }
     }
 
-    /// Sets `full`, `full_diag` and `plain` (the cells where `plain_sum` equals `InteriorRow::sum`).
+    /// Sets `full`, `full_diag` and `plain` (the cells where `PlainRun::sum` equals
+    /// `InteriorRow::sum`), then `plain_runs`.
     fn mark_plain(&mut self) {
         let [nx, ny, nz] = self.n;
         if nx < 3 || ny < 3 || nz < 3 {
@@ -387,9 +385,7 @@ impl Level {
                 while i < nx && p[i] {
                     i += 1;
                 }
-                if i - lo >= PLAIN_RUN_MIN {
-                    self.plain_runs.push([lo as u32, i as u32]);
-                }
+                self.plain_runs.push([lo as u32, i as u32]);
             }
             self.plain_run_start[row + 1] = self.plain_runs.len() as u32;
         }
@@ -446,18 +442,6 @@ impl Level {
             zp: &above[sz - nx..sz],
             full: self.full,
         }
-    }
-
-    /// The neighbour sum of a `plain` cell c.
-    #[inline(always)]
-    fn plain_sum(&self, x: &[f64], c: usize) -> f64 {
-        let [cx, cy, cz] = self.full;
-        let (sy, sz) = (self.n[0], self.n[0] * self.n[1]);
-        let mut s = 0.0;
-        s += cx * x[c - 1] + cx * x[c + 1];
-        s += cy * x[c - sy] + cy * x[c + sy];
-        s += cz * x[c - sz] + cz * x[c + sz];
-        s
     }
 
     fn cells(&self) -> usize {
@@ -637,9 +621,7 @@ impl Level {
             }
             for i in a..e {
                 let c = i + nx * row;
-                o[i] = if self.plain[c] {
-                    self.full_diag * x[c] - self.plain_sum(x, c)
-                } else if self.unknown[c] {
+                o[i] = if self.unknown[c] {
                     self.diag[c] * x[c] - stencil.sum(x, i)
                 } else {
                     x[c]
@@ -698,9 +680,7 @@ impl Level {
                 }
                 for i in (start..hi).step_by(2) {
                     let c = i + nx * row;
-                    if this.plain[c] {
-                        o[i] = b[c] - (this.full_diag * x[c] - this.plain_sum(x, c));
-                    } else if this.unknown[c] {
+                    if this.unknown[c] {
                         o[i] = b[c] - (this.diag[c] * x[c] - stencil.sum(x, i));
                     }
                 }
@@ -713,8 +693,7 @@ impl Level {
     /// are all zero): the unknowns of `colour` get b / diag, every other cell 0.
     fn half_sweep_from_zero(&mut self, colour: usize) {
         let [nx, ny, _] = self.n;
-        let (b, plain, unknown, inv_diag) = (&self.b, &self.plain, &self.unknown, &self.inv_diag);
-        let inv_full_diag = 1.0 / self.full_diag;
+        let (b, unknown, inv_diag) = (&self.b, &self.unknown, &self.inv_diag);
         let span = &self.span;
         for_rows(&mut self.x, nx, |row, xr| {
             xr.fill(0.0);
@@ -724,7 +703,7 @@ impl Level {
             for i in (lo + (colour + j + k + lo) % 2..hi).step_by(2) {
                 let c = i + nx * row;
                 if unknown[c] {
-                    xr[i] = if plain[c] { b[c] * inv_full_diag } else { b[c] * inv_diag[c] };
+                    xr[i] = b[c] * inv_diag[c];
                 }
             }
         });
@@ -768,9 +747,7 @@ impl Level {
                 }
                 for i in (start..hi).step_by(2) {
                     let c = i + nx * row;
-                    if this.plain[c] {
-                        xs[c] = (this.b[c] + this.plain_sum(xs, c)) * inv_full_diag;
-                    } else if this.unknown[c] {
+                    if this.unknown[c] {
                         xs[c] = (this.b[c] + stencil.sum(xs, i)) * this.inv_diag[c];
                     }
                 }
