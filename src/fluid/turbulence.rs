@@ -543,7 +543,13 @@ impl KOmegaSst {
         let bad = |ci: usize| is_fluid[ci] && !(kw_new[ci][0].is_finite() && kw_new[ci][1].is_finite() && nu_t_of(ci).is_finite());
         if let Some(ci) = (0..cells).find(|&ci| bad(ci)) {
             let c = grid.coords(ci);
-            let field = if !kw_new[ci][0].is_finite() { "k_cell_m2_s2" } else { "omega_cell_per_s" };
+            let field = if !kw_new[ci][0].is_finite() {
+                "k_cell_m2_s2"
+            } else if !kw_new[ci][1].is_finite() {
+                "omega_cell_per_s"
+            } else {
+                "eddy_viscosity_cell_m2_s"
+            };
             let x = |a: usize| self.origin_m[a] + (c[a] as f64 + 0.5) * h;
             return Err(FluidError::NonFinite { field, index: c, position_m: [x(0), x(1), x(2)], time_s: fluid.time_s });
         }
