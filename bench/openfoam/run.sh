@@ -39,21 +39,31 @@ TABLE=$OUT/table.txt
 load() { cut -d' ' -f1 /proc/loadavg; }
 echo "# $(date -u '+%F %T') UTC, $(nproc) cores, dpisim $(git -C "$ROOT" rev-parse --short HEAD), OpenFOAM $(dpkg-query -W -f='${Version}' openfoam 2>/dev/null || echo '(version unknown)'), dpisim fluid.projection $PROJECTION" > "$TABLE"
 
+# The timed runs of the cavity of the calling `cavity` (they read its locals d, n, nz, re, dt,
+# steps, tol), each printing its result line. pisoFoam runs in $d/foam, logging to $d/foam/$1;
+# dpisim writes its profiles into the folder $1 and logs to $2.
+pisofoam_cavity() {
+  (cd "$d/foam" && /usr/bin/time -f 'TIME wall %e user %U sys %S' pisoFoam > "$1" 2>&1) || { tail -20 "$d/foam/$1" >&2; exit 1; }
+  $PY rate "$d/foam/$1" $((n * n * nz))
+}
+dpisim_cavity() {
+  CAVITY_N=$n CAVITY_NZ=$nz CAVITY_RE=$re CAVITY_DT=$dt CAVITY_STEPS=$steps CAVITY_TOL=$tol CAVITY_OUT=$1 \
+    CAVITY_PROJECTION=$PROJECTION RAYON_NUM_THREADS=$THREADS "$DPISIM_TEST_BIN" --ignored --exact fluid::bench_pisofoam_peer_cavity --nocapture \
+    > "$2" 2>&1 || { tail -20 "$2" >&2; exit 1; }
+  grep '^DPISIM' "$2"
+}
+
 cavity() { # name n nz re dt steps tol ghia|noghia
   local name=$1 n=$2 nz=$3 re=$4 dt=$5 steps=$6 tol=$7 ghia=$8 d=$OUT/$1
   rm -rf "$d" && mkdir -p "$d"
   $PY cavity "$d/foam" "$n" "$nz" "$re" "$dt" "$steps" "$tol"
   (cd "$d/foam" && blockMesh > log.blockMesh 2>&1)
   local l0; l0=$(load)
-  (cd "$d/foam" && /usr/bin/time -f 'TIME wall %e user %U sys %S' pisoFoam > log.pisoFoam 2>&1) || { tail -20 "$d/foam/log.pisoFoam"; exit 1; }
-  local foam; foam=$($PY rate "$d/foam/log.pisoFoam" $((n * n * nz)))
+  local foam; foam=$(pisofoam_cavity log.pisoFoam)
   local l1; l1=$(load)
   local tend; tend=$(foamListTimes -case "$d/foam" -latestTime 2>/dev/null | tail -1)
   $PY profiles "$d/foam" "$n" "$nz" "$tend" "$d"
-  CAVITY_N=$n CAVITY_NZ=$nz CAVITY_RE=$re CAVITY_DT=$dt CAVITY_STEPS=$steps CAVITY_TOL=$tol CAVITY_OUT=$d \
-    CAVITY_PROJECTION=$PROJECTION RAYON_NUM_THREADS=$THREADS "$DPISIM_TEST_BIN" --ignored --exact fluid::bench_pisofoam_peer_cavity --nocapture \
-    > "$d/log.dpisim" 2>&1 || { tail -20 "$d/log.dpisim"; exit 1; }
-  local dp; dp=$(grep '^DPISIM' "$d/log.dpisim")
+  local dp; dp=$(dpisim_cavity "$d" "$d/log.dpisim")
   local l2; l2=$(load)
   echo "$name ${n}x${n}x${nz} Re $re dt $dt steps $steps t_end $tend tol $tol" | tee -a "$TABLE"
   echo "  $foam load $l0/$l1" | tee -a "$TABLE"
@@ -61,12 +71,9 @@ cavity() { # name n nz re dt steps tol ghia|noghia
   $PY compare "$d" "$ROOT/tests/data" "$re" "$ghia" | sed 's/^/  /' | tee -a "$TABLE"
   local rates="$(cpu_rate "$foam") $(cpu_rate "$dp")" r
   for ((r = 2; r <= ${ROUNDS:-1}; r++)); do
-    (cd "$d/foam" && foamListTimes -rm > /dev/null 2>&1 && pisoFoam > log.pisoFoam.$r 2>&1) || { tail -20 "$d/foam/log.pisoFoam.$r"; exit 1; }
-    foam=$($PY rate "$d/foam/log.pisoFoam.$r" $((n * n * nz)))
-    CAVITY_N=$n CAVITY_NZ=$nz CAVITY_RE=$re CAVITY_DT=$dt CAVITY_STEPS=$steps CAVITY_TOL=$tol CAVITY_OUT=$d/round$r \
-      CAVITY_PROJECTION=$PROJECTION RAYON_NUM_THREADS=$THREADS "$DPISIM_TEST_BIN" --ignored --exact fluid::bench_pisofoam_peer_cavity --nocapture \
-      > "$d/log.dpisim.$r" 2>&1 || { tail -20 "$d/log.dpisim.$r"; exit 1; }
-    dp=$(grep '^DPISIM' "$d/log.dpisim.$r")
+    (cd "$d/foam" && foamListTimes -rm > /dev/null 2>&1)
+    foam=$(pisofoam_cavity log.pisoFoam.$r)
+    dp=$(dpisim_cavity "$d/round$r" "$d/log.dpisim.$r")
     rates="$rates $(cpu_rate "$foam") $(cpu_rate "$dp")"
   done
   [ "${ROUNDS:-1}" -gt 1 ] && python3 -c "
