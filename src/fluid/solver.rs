@@ -326,6 +326,10 @@ struct Component {
     /// Faces whose six Laplacian neighbours (along the non-uniform axes) are all unknowns at
     /// the plain offsets: no wall link to leave out.
     lap_regular: Vec<bool>,
+    /// Per row of the face grid (fixed j, k), the range `lo..hi` of i that holds every active
+    /// face of the row (empty when none): the row loops of the explicit terms and the momentum
+    /// update sweep only that range (on a device in its bounding box most rows are mostly solid).
+    span: Vec<[usize; 2]>,
     /// sum 1/theta over wall links.
     wall_coef: Vec<f64>,
     /// sum u_w/theta over wall links (m/s), from `wall_links`.
@@ -558,11 +562,18 @@ impl FluidSolver {
         for (comp, links) in self.comps.iter().zip(&mut self.link_eddy_m2_s) {
             links.resize(comp.active.len(), [0.0; 6]);
             let nu_t = &self.eddy_viscosity_cell_m2_s;
+            // the shifts along x of the row's faces (the cells' coordinates along x)
+            let x_shift: Vec<[isize; 2]> = (0..comp.dims[0]).map(|i| [shift(0, i.min(n[0] - 1), false), shift(0, i.min(n[0] - 1), true)]).collect();
             for_rows(links, comp.dims[0], |row, out| {
                 // across the component's own axis the face grid's coordinates are the cells'
                 let c = [0, row % comp.dims[1], row / comp.dims[1]];
                 let row_shift = [1, 2].map(|dd| [shift(dd, c[dd], false), shift(dd, c[dd], true)]);
-                for (i, l) in out.iter_mut().enumerate() {
+                let [lo, hi] = comp.span[row];
+                // the upper x link of the face before, when it was done and shares its cells:
+                // the same four cells summed in an order that differs only within pairs (a + b
+                // and b + a are the same value), so the same value
+                let mut x_up_before: Option<(usize, f64)> = None;
+                for (i, l) in out.iter_mut().enumerate().take(hi).skip(lo) {
                     let f = i + comp.dims[0] * row;
                     if !comp.active[f] {
                         continue;
@@ -572,10 +583,18 @@ impl FluidSolver {
                         *l = if dd == comp.axis {
                             let cell = if up { comp.cell_hi[f] } else { comp.cell_lo[f] };
                             if cell != NONE { nu_t[cell as usize] } else { Self::face_eddy_viscosity(comp, nu_t, f) }
+                        } else if dd == 0 {
+                            let sh = x_shift[i][usize::from(up)];
+                            match x_up_before {
+                                Some((before, v)) if !up && before + 1 == i && sh == -1 && x_shift[before][1] == 1 => v,
+                                _ => Self::edge_eddy_viscosity(comp, nu_t, f, sh),
+                            }
                         } else {
-                            let sh = if dd == 0 { shift(0, i, up) } else { row_shift[dd - 1][usize::from(up)] };
-                            Self::edge_eddy_viscosity(comp, nu_t, f, sh)
+                            Self::edge_eddy_viscosity(comp, nu_t, f, row_shift[dd - 1][usize::from(up)])
                         };
+                    }
+                    if comp.axis != 0 {
+                        x_up_before = Some((i, l[1]));
                     }
                 }
             });
@@ -702,6 +721,7 @@ impl FluidSolver {
             plain: vec![false; size],
             interior: vec![false; size],
             lap_regular: vec![false; size],
+            span: Vec::new(),
             wall_coef: vec![0.0; size],
             wall_src: vec![0.0; size],
             wall_links: Vec::new(),
@@ -836,6 +856,14 @@ impl FluidSolver {
                 (n[dd] == 1 && per[dd]) || (nb[0] as usize == f.wrapping_sub(strides[dd]) && nb[1] as usize == f + strides[dd])
             });
         }
+        comp.span = comp
+            .active
+            .chunks(dims[0])
+            .map(|row| match (row.iter().position(|x| *x), row.iter().rposition(|x| *x)) {
+                (Some(lo), Some(hi)) => [lo, hi + 1],
+                _ => [0, 0],
+            })
+            .collect();
         comp
     }
 
@@ -1099,12 +1127,16 @@ impl FluidSolver {
                     }
                 }
                 let mut x_carry: Option<(usize, f64)> = None;
-                let mut i = 0;
-                while i < o.len() {
+                // outside the row's span every face is inactive: no terms
+                let [lo, hi] = comp.span[row];
+                o[..lo].fill(0.0);
+                o[hi.max(lo)..].fill(0.0);
+                let mut i = lo;
+                while i < hi {
                     let f = i + nx_f * row;
                     if comp.plain[f] {
                         let mut end = i + 1;
-                        while end < o.len() && comp.plain[end + nx_f * row] {
+                        while end < hi && comp.plain[end + nx_f * row] {
                             end += 1;
                         }
                         kernel.run::<L>(&offsets, f, [i, j, k], row, carry, &mut o[i..end]);
@@ -1665,7 +1697,14 @@ impl MomentumRows<'_> {
     fn row(&self, row: usize, ur: &mut [f64], copy_inactive: bool, explicit: impl Fn(usize, usize) -> f64) {
         let MomentumRows { comp, un, p, pp, nu_t, src, drag, coupled, eddy, nu, inv_h2, dt, dp_scale, theta, n } = *self;
         let (f0, cell0, cell_stride) = comp.row_cells(row, n);
-        for (i, uf) in ur.iter_mut().enumerate() {
+        // outside the row's span every face is inactive
+        let [lo, hi] = comp.span[row];
+        if copy_inactive {
+            let (hi, len) = (hi.max(lo), ur.len());
+            ur[..lo].copy_from_slice(&un[f0..f0 + lo]);
+            ur[hi..].copy_from_slice(&un[f0 + hi..f0 + len]);
+        }
+        for (i, uf) in ur.iter_mut().enumerate().take(hi).skip(lo) {
             let f = f0 + i;
             let interior = comp.interior[f];
             if !interior && !comp.active[f] {
@@ -1830,11 +1869,21 @@ impl PlainRuns<'_> {
         // order as face by face, so the same values), a loop the compiler vectorises.
         const LAP_BLOCK: usize = 64;
         let mut lap_block = [0.0f64; LAP_BLOCK];
+        let mut tr_block = [0.0f64; LAP_BLOCK];
+        // the `known` bits of the edges along the axes other than a that are not uniform
+        let known_all = (0..3).filter(|dd| *dd != a && !(n[*dd] == 1 && per[*dd])).fold(0u8, |m, dd| m | (3 << (2 * dd)));
+        // The plain offsets of the Laplacian stay on the face grid from every face of this row
+        // when its row has a row either side along y and z (along x and a a plain face has its
+        // neighbours): then a block with faces that are not `lap_regular` takes the loops too,
+        // and those faces are redone by `linked_laplacian`.
+        let dims_a = dims_all[a];
+        let inside = |dd: usize| (n[dd] == 1 && per[dd]) || dd == a || (c0[dd] >= 1 && c0[dd] + 1 < dims_a[dd]);
+        let row_inside = inside(1) && inside(2);
         for b0 in (0..len).step_by(LAP_BLOCK) {
             let m = LAP_BLOCK.min(len - b0);
             let regular = lap_regular[f0 + b0..f0 + b0 + m].iter().all(|r| *r);
             let lb = &mut lap_block[..m];
-            if regular {
+            if regular || row_inside {
                 lb.fill(0.0);
                 let c = &u0[b0..b0 + m];
                 for dd in 0..3 {
@@ -1856,38 +1905,69 @@ impl PlainRuns<'_> {
                         }
                     }
                 }
+                if !regular {
+                    for (t, l) in lb.iter_mut().enumerate() {
+                        if !lap_regular[f0 + b0 + t] {
+                            *l = self.linked_laplacian(f0 + b0 + t);
+                        }
+                    }
+                }
             } else {
                 for (t, l) in lb.iter_mut().enumerate() {
                     *l = self.linked_laplacian(f0 + b0 + t);
                 }
             }
-            for (tb, ot) in o[b0..b0 + m].iter_mut().enumerate() {
-                let t = b0 + tb;
-                let f = f0 + t;
-                let mut lap = lb[tb];
-                if eddy {
-                    // the eddy-viscosity transpose term of `explicit_terms_with`: both cells along a
-                    // exist and need no wrap (a plain face), the edges' faces are linear in t
-                    let sa = stride[a];
-                    let mut tr = 0.0;
-                    tr += nu_t[cell_hi[f] as usize] * (ua[f + sa] - u0[t]) - nu_t[cell_lo[f] as usize] * (u0[t] - ua[f - sa]);
-                    for dd in 0..3 {
-                        if dd == a || (n[dd] == 1 && per[dd]) {
-                            continue;
-                        }
-                        let dg = dims_all[dd];
-                        let sg = [1, dg[0], dg[0] * dg[1]];
-                        let gh = c0[0] + t + dg[0] * (c0[1] + dg[1] * c0[2]);
-                        let gl = gh - sg[a];
-                        let ud = vel[dd];
-                        for (up, off) in [(0, 0), (1, sg[dd])] {
-                            if known[f] & (1 << (2 * dd + up)) != 0 {
-                                let term = links[f][2 * dd + up] * (ud[gh + off] - ud[gl + off]);
-                                tr += if up == 1 { term } else { -term };
+            // The eddy-viscosity transpose term of `explicit_terms_with` for each face of the
+            // block: both cells along a exist and need no wrap (a plain face: the cells and the
+            // edges' faces are linear in t). Over a block whose faces all have every edge of
+            // `known`, one edge at a time across the block, each face's sum in the same order
+            // as face by face (the same values).
+            let tr_block = &mut tr_block[..m];
+            if eddy {
+                let fb = f0 + b0;
+                let sa = stride[a];
+                let (hi0, lo0) = (cell_hi[fb] as usize, cell_lo[fb] as usize);
+                debug_assert!((0..m).all(|t| cell_hi[fb + t] as usize == hi0 + t && cell_lo[fb + t] as usize == lo0 + t));
+                let (nu_hi, nu_lo) = (&nu_t[hi0..hi0 + m], &nu_t[lo0..lo0 + m]);
+                let (u_up, u_c, u_dn) = (&ua[fb + sa..][..m], &u0[b0..b0 + m], &ua[fb - sa..][..m]);
+                for t in 0..m {
+                    tr_block[t] = 0.0;
+                    tr_block[t] += nu_hi[t] * (u_up[t] - u_c[t]) - nu_lo[t] * (u_c[t] - u_dn[t]);
+                }
+                let every_edge = known[fb..fb + m].iter().all(|k| k & known_all == known_all);
+                for dd in 0..3 {
+                    if dd == a || (n[dd] == 1 && per[dd]) {
+                        continue;
+                    }
+                    let dg = dims_all[dd];
+                    let sg = [1, dg[0], dg[0] * dg[1]];
+                    let gh = c0[0] + b0 + dg[0] * (c0[1] + dg[1] * c0[2]);
+                    let gl = gh - sg[a];
+                    let ud = vel[dd];
+                    let lk = &links[fb..fb + m];
+                    for (up, off) in [(0, 0), (1, sg[dd])] {
+                        let bit = 2 * dd + up;
+                        let (uh, ul) = (&ud[gh + off..][..m], &ud[gl + off..][..m]);
+                        // x + (-y) and x - y are the same correctly rounded value
+                        let sign = if up == 1 { 1.0 } else { -1.0 };
+                        if every_edge {
+                            for t in 0..m {
+                                tr_block[t] += sign * (lk[t][bit] * (uh[t] - ul[t]));
+                            }
+                        } else {
+                            for t in 0..m {
+                                if known[fb + t] & (1 << bit) != 0 {
+                                    tr_block[t] += sign * (lk[t][bit] * (uh[t] - ul[t]));
+                                }
                             }
                         }
                     }
-                    lap += tr;
+                }
+            }
+            for (tb, ot) in o[b0..b0 + m].iter_mut().enumerate() {
+                let mut lap = lb[tb];
+                if eddy {
+                    lap += tr_block[tb];
                 } else {
                     lap *= nu;
                 }
