@@ -96,17 +96,49 @@ impl SstConstants {
 
     /// Spalding (1961): y+ as a function of u+.
     pub fn spalding_y_plus(&self, u_plus: f64) -> f64 {
-        let ku = self.kappa * u_plus;
-        u_plus + (-self.kappa * self.log_law_b).exp() * (ku.exp() - 1.0 - ku - ku * ku / 2.0 - ku.powi(3) / 6.0)
+        self.spalding().y_plus(u_plus)
     }
 
-    /// Friction velocity (m/s) from Spalding's law for a speed `u` (m/s) at wall distance `y` (m).
+    /// Friction velocity (m/s) from Spalding's law for a speed `u` (m/s) at wall distance `y` (m)
+    /// ([`Spalding::friction_velocity`]).
+    pub fn friction_velocity(&self, u: f64, y: f64, nu: f64) -> f64 {
+        self.spalding().friction_velocity(u, y, nu)
+    }
+
+    /// Spalding's law with its constant factors evaluated, for the loops over the wall cells.
+    pub(crate) fn spalding(&self) -> Spalding {
+        let e = (-self.kappa * self.log_law_b).exp();
+        let mut law = Spalding { kappa: self.kappa, log_law_b: self.log_law_b, e, y_plus_at_1: 0.0 };
+        law.y_plus_at_1 = law.y_plus(1.0);
+        law
+    }
+}
+
+/// Spalding's law of the wall, `y+ = u+ + e (exp(kappa u+) - 1 - kappa u+ - (kappa u+)^2/2 -
+/// (kappa u+)^3/6)` with `e = exp(-kappa B)`: the constants of [`SstConstants`] and the two values
+/// every inversion needs (`e`, y+ at u+ = 1), computed once by [`SstConstants::spalding`].
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Spalding {
+    kappa: f64,
+    log_law_b: f64,
+    /// exp(-kappa B).
+    pub(crate) e: f64,
+    y_plus_at_1: f64,
+}
+
+impl Spalding {
+    pub(crate) fn y_plus(&self, u_plus: f64) -> f64 {
+        let ku = self.kappa * u_plus;
+        u_plus + self.e * (ku.exp() - 1.0 - ku - ku * ku / 2.0 - ku.powi(3) / 6.0)
+    }
+
+    /// Friction velocity (m/s) for a speed `u` (m/s) at wall distance `y` (m).
     /// With `Re_y = y u / nu` and `y+ = Re_y / u+`, the root in u+ of `F(u+) = u+ Y(u+) - Re_y`
     /// (increasing and convex: Y, Y' > 0 increase) lies between 1 (where `F <= 0` unless
     /// `Re_y <= Y(1)`, the wall point inside the sublayer: `u_tau = u`) and `sqrt(Re_y)` (where
     /// `F >= 0`, since Y(u+) >= u+). Newton from the log-law estimate, kept inside that bracket
     /// (a bisection where a step would leave it), to a relative step of 1e-15.
-    pub fn friction_velocity(&self, u: f64, y: f64, nu: f64) -> f64 {
+    pub(crate) fn friction_velocity(&self, u: f64, y: f64, nu: f64) -> f64 {
         self.friction_velocity_newton(u, y, nu).0
     }
 
@@ -116,7 +148,7 @@ impl SstConstants {
             return (0.0, 0);
         }
         let re_y = y * u / nu;
-        let e = (-self.kappa * self.log_law_b).exp();
+        let e = self.e;
         // F(u+) and F'(u+) = Y + u+ Y'
         let f_df = |up: f64| {
             let ku = self.kappa * up;
@@ -126,7 +158,8 @@ impl SstConstants {
             (up * y_plus - re_y, y_plus + up * dy)
         };
         let (mut lo, mut hi) = (1.0, re_y.sqrt());
-        if hi <= lo || f_df(lo).0 >= 0.0 {
+        // F(1) = Y(1) - Re_y
+        if hi <= lo || 1.0 * self.y_plus_at_1 - re_y >= 0.0 {
             return (u, 0); // u+ <= 1
         }
         // log-law estimate u+ = ln(Re_y / u+) / kappa + B, two fixed-point passes from 20
@@ -450,20 +483,21 @@ impl KOmegaSst {
         // omega = sqrt(omega_vis^2 + omega_log^2) and the wall-function nu_t = y u_tau^2/|u| - nu
         {
             let (u_cell, wall_cell, wall_distance) = (&self.u_cell, &self.wall_cell, &self.wall_distance_m);
+            let law = cs.spalding();
             for_each(&mut self.wall_values, |ci, out| {
                 if !wall_cell[ci] {
                     return;
                 }
                 let y = wall_distance[ci];
                 let speed = (u_cell[0][ci].powi(2) + u_cell[1][ci].powi(2) + u_cell[2][ci].powi(2)).sqrt();
-                let ut = cs.friction_velocity(speed, y, nu);
+                let ut = law.friction_velocity(speed, y, nu);
                 let w_vis = 6.0 * nu / (cs.beta1 * y * y);
                 let w_log = ut / (cs.beta_star.sqrt() * cs.kappa * y);
                 out.omega = (w_vis * w_vis + w_log * w_log).sqrt();
                 out.nu_t = if speed > 0.0 { (y * ut * ut / speed - nu).max(0.0) } else { 0.0 };
                 out.production = if ut > 0.0 {
                     let ku = cs.kappa * speed / ut;
-                    let dy_du = 1.0 + (-cs.kappa * cs.log_law_b).exp() * cs.kappa * (ku.exp() - 1.0 - ku - ku * ku / 2.0);
+                    let dy_du = 1.0 + law.e * cs.kappa * (ku.exp() - 1.0 - ku - ku * ku / 2.0);
                     let du_dy = ut * ut / (nu * dy_du);
                     ut * ut * du_dy * (dy_du - 1.0) / dy_du
                 } else {
@@ -584,7 +618,7 @@ mod tests {
         for i in 0..400 {
             let u_plus = 1.01 * (35.0f64 / 1.01).powf(i as f64 / 399.0);
             let u_tau = c.spalding_y_plus(u_plus) * nu / y;
-            let (got, steps) = c.friction_velocity_newton(u_plus * u_tau, y, nu);
+            let (got, steps) = c.spalding().friction_velocity_newton(u_plus * u_tau, y, nu);
             assert!((got / u_tau - 1.0).abs() < 1e-12, "u+ {u_plus}: {got} vs {u_tau}");
             worst = worst.max(steps);
         }
