@@ -108,6 +108,10 @@ struct Level {
     x: Vec<f64>,
     b: Vec<f64>,
     r: Vec<f64>,
+    /// Neighbour offsets (`offsets`).
+    off: [isize; 6],
+    /// Per row (j, k): bit 0 the colour parity (j + k) % 2, bit 1 `row_interior(j, k)`.
+    row_flags: Vec<u8>,
     /// Which axes were coarsened to reach the next level.
     coarsened: [bool; 3],
     /// No periodic axis of odd length above 1: the neighbours of every cell have the other
@@ -159,9 +163,7 @@ impl InteriorRow<'_> {
 /// `InteriorRow` slices where they apply, `Level::neighbour_sum` elsewhere.
 struct RowStencil<'a> {
     level: &'a Level,
-    j: usize,
-    k: usize,
-    off: [isize; 6],
+    row: usize,
     row_interior: bool,
     /// `Level::interior_row`, cut when a cell first needs it (most rows of a cavity never do:
     /// their cells are plain or at the x sides).
@@ -174,12 +176,13 @@ impl RowStencil<'_> {
     fn sum(&self, x: &[f64], i: usize) -> f64 {
         let l = self.level;
         let nx = l.n[0];
+        let (j, k) = (self.row % l.n[1], self.row / l.n[1]);
         if i >= 1 && i + 1 < nx {
-            if let Some(r) = self.fast.get_or_init(|| l.interior_row(self.j, self.k)) {
+            if let Some(r) = self.fast.get_or_init(|| l.interior_row(j, k)) {
                 return r.sum(x, i);
             }
         }
-        l.neighbour_sum(x, i, self.j, self.k, i + nx * (self.j + l.n[1] * self.k), &self.off, self.row_interior)
+        l.neighbour_sum(x, i, j, k, i + nx * self.row, &l.off, self.row_interior)
     }
 }
 
@@ -241,6 +244,8 @@ impl Level {
             x: vec![0.0; cells],
             b: vec![0.0; cells],
             r: vec![0.0; cells],
+            off: [0; 6],
+            row_flags: (0..n[1] * n[2]).map(|row| ((row % n[1] + row / n[1]) % 2) as u8).collect(),
             coarsened: [false; 3],
             two_coloured: (0..3).all(|a| !periodic[a] || n[a] == 1 || n[a].is_multiple_of(2)),
         };
@@ -296,6 +301,12 @@ impl Level {
             }
         }
         l.inv_diag = l.diag.iter().map(|d| 1.0 / d).collect();
+        l.off = l.offsets();
+        for row in 0..n[1] * n[2] {
+            if l.row_interior(row % n[1], row / n[1]) {
+                l.row_flags[row] |= 2;
+            }
+        }
         l.mark_plain();
         l.mark_side_masks();
         l
@@ -514,7 +525,7 @@ impl Level {
     /// The stencil of row (j, k) for its cells away from the x sides, where `InteriorRow::sum` applies.
     fn interior_row(&self, j: usize, k: usize) -> Option<InteriorRow<'_>> {
         let [nx, ny, nz] = self.n;
-        if nx < 3 || ny < 3 || nz < 3 || !self.row_interior(j, k) {
+        if nx < 3 || ny < 3 || nz < 3 || self.row_flags[j + ny * k] & 2 == 0 {
             return None;
         }
         let row = j + ny * k;
@@ -533,8 +544,8 @@ impl Level {
     }
 
     /// The neighbour sums of row (j, k).
-    fn row_stencil(&self, j: usize, k: usize) -> RowStencil<'_> {
-        RowStencil { level: self, j, k, off: self.offsets(), row_interior: self.row_interior(j, k), fast: std::cell::OnceCell::new() }
+    fn row_stencil(&self, row: usize) -> RowStencil<'_> {
+        RowStencil { level: self, row, row_interior: self.row_flags[row] & 2 != 0, fast: std::cell::OnceCell::new() }
     }
 
     /// Sum of coef * x[nb] over the neighbours of cell (i, j, k) (index c); `row_interior` is
@@ -600,8 +611,7 @@ impl Level {
     /// Row `row` of K x into `o`.
     #[inline]
     fn apply_row(&self, x: &[f64], row: usize, o: &mut [f64]) {
-        let [nx, ny, _] = self.n;
-        let (j, k) = (row % ny, row / ny);
+        let nx = self.n[0];
         let [lo, hi] = self.span[row];
         let xr = &x[nx * row..nx * (row + 1)];
         // outside the span no cell is an unknown: the identity rows
@@ -610,7 +620,7 @@ impl Level {
         if lo >= hi {
             return; // a row with no unknown (most of a solid region): no stencil to cut
         }
-        let stencil = self.row_stencil(j, k);
+        let stencil = self.row_stencil(row);
         self.row_segments(row, |a, e, is_run| {
             if is_run {
                 let (xr, run) = self.plain_run(x, row);
@@ -636,14 +646,13 @@ impl Level {
     /// `stencil` the row's neighbour sums.
     #[inline(always)]
     fn colour_segments(&self, row: usize, colour: usize, mut f: impl FnMut(usize, usize, bool, &RowStencil)) {
-        let ny = self.n[1];
-        let (j, k) = (row % ny, row / ny);
         let [lo, hi] = self.span[row];
         if lo >= hi {
             return;
         }
-        let stencil = self.row_stencil(j, k);
-        self.row_segments(row, |a, e, is_run| f(a + (colour + j + k + a) % 2, e, is_run, &stencil));
+        let stencil = self.row_stencil(row);
+        let parity = colour + usize::from(self.row_flags[row] & 1);
+        self.row_segments(row, |a, e, is_run| f(a + (parity + a) % 2, e, is_run, &stencil));
     }
 
     /// r = b - K x.
@@ -692,15 +701,14 @@ impl Level {
     /// `x = 0` followed by `half_sweep(colour)`, in one pass without the neighbour sums (they
     /// are all zero): the unknowns of `colour` get b / diag, every other cell 0.
     fn half_sweep_from_zero(&mut self, colour: usize) {
-        let [nx, ny, _] = self.n;
+        let nx = self.n[0];
         let (b, unknown, inv_diag) = (&self.b, &self.unknown, &self.inv_diag);
-        let span = &self.span;
+        let (span, row_flags) = (&self.span, &self.row_flags);
         for_rows(&mut self.x, nx, |row, xr| {
             xr.fill(0.0);
-            let (j, k) = (row % ny, row / ny);
             // the unknowns lie in the row's span; the first i of `colour` there
             let [lo, hi] = span[row];
-            for i in (lo + (colour + j + k + lo) % 2..hi).step_by(2) {
+            for i in (lo + (colour + usize::from(row_flags[row] & 1) + lo) % 2..hi).step_by(2) {
                 let c = i + nx * row;
                 if unknown[c] {
                     xr[i] = b[c] * inv_diag[c];

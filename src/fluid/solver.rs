@@ -562,8 +562,8 @@ impl FluidSolver {
         for (comp, links) in self.comps.iter().zip(&mut self.link_eddy_m2_s) {
             links.resize(comp.active.len(), [0.0; 6]);
             let nu_t = &self.eddy_viscosity_cell_m2_s;
-            // the shifts along x of the row's faces (the cells' coordinates along x)
-            let x_shift: Vec<[isize; 2]> = (0..comp.dims[0]).map(|i| [shift(0, i.min(n[0] - 1), false), shift(0, i.min(n[0] - 1), true)]).collect();
+            // the shifts along x of the cells at x = i (i < n[0]: the faces of components 1 and 2)
+            let x_shift = |i: usize| if i >= 1 && i + 1 < n[0] { [-1, 1] } else { [shift(0, i, false), shift(0, i, true)] };
             for_rows(links, comp.dims[0], |row, out| {
                 // across the component's own axis the face grid's coordinates are the cells'
                 let c = [0, row % comp.dims[1], row / comp.dims[1]];
@@ -578,15 +578,44 @@ impl FluidSolver {
                     if !comp.active[f] {
                         continue;
                     }
+                    let (cell_lo, cell_hi) = (comp.cell_lo[f], comp.cell_hi[f]);
+                    if cell_lo != NONE && cell_hi != NONE {
+                        // both cells along the axis: `edge_eddy_viscosity`'s four-cell mean, the
+                        // cells' own values read once
+                        let (cl, ch) = (cell_lo as isize, cell_hi as isize);
+                        let (nl, nh) = (nu_t[cl as usize], nu_t[ch as usize]);
+                        let edge = |sh: isize| {
+                            let mut s = 0.0;
+                            s += nl + nu_t[(cl + sh) as usize];
+                            s += nh + nu_t[(ch + sh) as usize];
+                            s * 0.25
+                        };
+                        for dd in 0..3 {
+                            if dd == comp.axis {
+                                [l[2 * dd], l[2 * dd + 1]] = [nl, nh];
+                                continue;
+                            }
+                            let [down, up] = if dd == 0 { x_shift(i) } else { row_shift[dd - 1] };
+                            l[2 * dd] = match x_up_before {
+                                Some((before, v)) if dd == 0 && before + 1 == i && down == -1 && x_shift(before)[1] == 1 => v,
+                                _ => edge(down),
+                            };
+                            l[2 * dd + 1] = edge(up);
+                        }
+                        if comp.axis != 0 {
+                            x_up_before = Some((i, l[1]));
+                        }
+                        continue;
+                    }
                     for (dir, l) in l.iter_mut().enumerate() {
                         let (dd, up) = (dir / 2, dir % 2 == 1);
                         *l = if dd == comp.axis {
                             let cell = if up { comp.cell_hi[f] } else { comp.cell_lo[f] };
                             if cell != NONE { nu_t[cell as usize] } else { Self::face_eddy_viscosity(comp, nu_t, f) }
                         } else if dd == 0 {
-                            let sh = x_shift[i][usize::from(up)];
+                            let sh = x_shift(i)[usize::from(up)];
                             match x_up_before {
-                                Some((before, v)) if !up && before + 1 == i && sh == -1 && x_shift[before][1] == 1 => v,
+                                Some((before, v)) if !up && before + 1 == i && sh == -1 && x_shift(before)[1] == 1 => v,
                                 _ => Self::edge_eddy_viscosity(comp, nu_t, f, sh),
                             }
                         } else {
