@@ -359,6 +359,13 @@ impl Component {
     fn index(&self, c: [usize; 3]) -> usize {
         c[0] + self.dims[0] * (c[1] + self.dims[1] * c[2])
     }
+
+    /// The faces at coordinate `index` along the component's own axis, in increasing order.
+    fn plane_faces(&self, index: usize) -> impl Iterator<Item = usize> + '_ {
+        let (d, a) = (self.dims, self.axis);
+        let range = move |b: usize| if b == a { index..index + 1 } else { 0..d[b] };
+        range(2).flat_map(move |k| range(1).flat_map(move |j| range(0).map(move |i| i + d[0] * (j + d[1] * k))))
+    }
     fn coords(&self, f: usize) -> [usize; 3] {
         let i = f % self.dims[0];
         let r = f / self.dims[0];
@@ -1562,10 +1569,8 @@ impl FluidSolver {
             let comp = &self.comps[a];
             let n_a = self.domain.n_cells[a];
             let u = state.velocity(a);
-            for f in 0..u.len() {
-                let c = comp.coords(f);
-                let on_side = if side.is_max() { c[a] == n_a } else { c[a] == 0 };
-                if on_side && comp.boundary_patch[f] == patch {
+            for f in comp.plane_faces(if side.is_max() { n_a } else { 0 }) {
+                if comp.boundary_patch[f] == patch {
                     let sign = if side.is_max() { 1.0 } else { -1.0 };
                     q += sign * comp.aperture[f] * u[f] * h2;
                 }
@@ -1579,7 +1584,7 @@ impl FluidSolver {
         let comp = &self.comps[axis];
         let u = state.velocity(axis);
         let h2 = self.domain.cell_size_m.powi(2);
-        (0..u.len()).filter(|f| comp.coords(*f)[axis] == index).map(|f| comp.aperture[f] * u[f] * h2).sum()
+        comp.plane_faces(index).map(|f| comp.aperture[f] * u[f] * h2).sum()
     }
 
     /// Aperture-weighted mean pressure (Pa) on the boundary faces of `patch`: the prescribed value
@@ -1596,10 +1601,8 @@ impl FluidSolver {
             }
             let comp = &self.comps[a];
             let n_a = self.domain.n_cells[a];
-            for f in 0..comp.active.len() {
-                let c = comp.coords(f);
-                let on_side = if side.is_max() { c[a] == n_a } else { c[a] == 0 };
-                if on_side && comp.boundary_patch[f] == patch {
+            for f in comp.plane_faces(if side.is_max() { n_a } else { 0 }) {
+                if comp.boundary_patch[f] == patch {
                     let cell = if side.is_max() { comp.cell_lo[f] } else { comp.cell_hi[f] } as usize;
                     // the next cell inwards, for a linear extrapolation to the face
                     let stride = [1, n[0], n[0] * n[1]][a];
