@@ -164,6 +164,8 @@ impl InteriorRow<'_> {
 struct RowStencil<'a> {
     level: &'a Level,
     row: usize,
+    j: usize,
+    k: usize,
     row_interior: bool,
     /// `Level::interior_row`, cut when a cell first needs it (most rows of a cavity never do:
     /// their cells are plain or at the x sides).
@@ -176,7 +178,7 @@ impl RowStencil<'_> {
     fn sum(&self, x: &[f64], i: usize) -> f64 {
         let l = self.level;
         let nx = l.n[0];
-        let (j, k) = (self.row % l.n[1], self.row / l.n[1]);
+        let (j, k) = (self.j, self.k);
         if i >= 1 && i + 1 < nx {
             if let Some(r) = self.fast.get_or_init(|| l.interior_row(j, k)) {
                 return r.sum(x, i);
@@ -545,7 +547,8 @@ impl Level {
 
     /// The neighbour sums of row (j, k).
     fn row_stencil(&self, row: usize) -> RowStencil<'_> {
-        RowStencil { level: self, row, row_interior: self.row_flags[row] & 2 != 0, fast: std::cell::OnceCell::new() }
+        let (j, k) = (row % self.n[1], row / self.n[1]);
+        RowStencil { level: self, row, j, k, row_interior: self.row_flags[row] & 2 != 0, fast: std::cell::OnceCell::new() }
     }
 
     /// Sum of coef * x[nb] over the neighbours of cell (i, j, k) (index c); `row_interior` is
