@@ -136,6 +136,12 @@ print(sum(p['area_mm2'] for p in s['fluid_inlets']) * 1e-6, sum(p['area_mm2'] fo
 s, w, c, f = $dsteps, $dwall, $cells, $fluid_cells
 print(f'  DPISIM grid cells {c} (fluid-centred {f}), {s} steps, step wall {w:.2f} s, box cell_steps_per_s_wall {c*s/w:.4e}, fluid cell_steps_per_s_wall {f*s/w:.4e}, s_per_step {w/s:.4f}')" \
     | sed "s|\$| load $l0/$l1; $(grep '^TIME' "$d/log.dpisim")|" | tee -a "$TABLE"
+  # the ratios from dpisim's whole-process CPU time (set-up included: lower bounds) against
+  # pisoFoam's timed steps; per fluid cell is the like-for-like one (pisoFoam meshes the fluid only)
+  read -r _ _ _ _ user _ sys <<<"$(grep '^TIME' "$d/log.dpisim")"
+  python3 -c "
+foam = $(cpu_rate "$foam"); cpu = $user + $sys; s, c, f = $dsteps, $cells, $fluid_cells
+print(f'  RATIO dpisim / pisoFoam per cell-step, CPU: per box cell >= {c * s / cpu / foam:.2f}, per fluid cell >= {f * s / cpu / foam:.2f} (dpisim user + sys {cpu:.2f} s)')" | tee -a "$TABLE"
 }
 
 for part in $PARTS; do
