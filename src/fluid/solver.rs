@@ -576,9 +576,10 @@ impl FluidSolver {
                 let c = [0, row % comp.dims[1], row / comp.dims[1]];
                 let row_shift = [1, 2].map(|dd| [shift(dd, c[dd], false), shift(dd, c[dd], true)]);
                 let [lo, hi] = comp.span[row];
-                // the upper x link of the face before, when it was done and shares its cells:
+                // The upper x link of the face before, when it was done and shares its cells:
                 // the same four cells summed in an order that differs only within pairs (a + b
-                // and b + a are the same value), so the same value
+                // and b + a are the same value), so the same value. (Along a row the faces' cell
+                // coordinate along the axis is fixed: either every face has both its cells or none.)
                 let mut x_up_before: Option<(usize, f64)> = None;
                 for (i, l) in out.iter_mut().enumerate().take(hi).skip(lo) {
                     let f = i + comp.dims[0] * row;
@@ -619,18 +620,10 @@ impl FluidSolver {
                         *l = if dd == comp.axis {
                             let cell = if up { comp.cell_hi[f] } else { comp.cell_lo[f] };
                             if cell != NONE { nu_t[cell as usize] } else { Self::face_eddy_viscosity(comp, nu_t, f) }
-                        } else if dd == 0 {
-                            let sh = x_shift(i)[usize::from(up)];
-                            match x_up_before {
-                                Some((before, v)) if !up && before + 1 == i && sh == -1 && x_shift(before)[1] == 1 => v,
-                                _ => Self::edge_eddy_viscosity(comp, nu_t, f, sh),
-                            }
                         } else {
-                            Self::edge_eddy_viscosity(comp, nu_t, f, row_shift[dd - 1][usize::from(up)])
+                            let sh = if dd == 0 { x_shift(i) } else { row_shift[dd - 1] };
+                            Self::edge_eddy_viscosity(comp, nu_t, f, sh[usize::from(up)])
                         };
-                    }
-                    if comp.axis != 0 {
-                        x_up_before = Some((i, l[1]));
                     }
                 }
             });

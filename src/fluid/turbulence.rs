@@ -106,7 +106,7 @@ impl SstConstants {
     }
 
     /// Spalding's law with its constant factors evaluated, for the loops over the wall cells.
-    pub(crate) fn spalding(&self) -> Spalding {
+    fn spalding(&self) -> Spalding {
         let e = (-self.kappa * self.log_law_b).exp();
         let mut law = Spalding { kappa: self.kappa, log_law_b: self.log_law_b, e, y_plus_at_1: 0.0 };
         law.y_plus_at_1 = law.y_plus(1.0);
@@ -118,16 +118,16 @@ impl SstConstants {
 /// (kappa u+)^3/6)` with `e = exp(-kappa B)`: the constants of [`SstConstants`] and the two values
 /// every inversion needs (`e`, y+ at u+ = 1), computed once by [`SstConstants::spalding`].
 #[derive(Clone, Copy, Debug)]
-pub(crate) struct Spalding {
+struct Spalding {
     kappa: f64,
     log_law_b: f64,
     /// exp(-kappa B).
-    pub(crate) e: f64,
+    e: f64,
     y_plus_at_1: f64,
 }
 
 impl Spalding {
-    pub(crate) fn y_plus(&self, u_plus: f64) -> f64 {
+    fn y_plus(&self, u_plus: f64) -> f64 {
         let ku = self.kappa * u_plus;
         u_plus + self.e * (ku.exp() - 1.0 - ku - ku * ku / 2.0 - ku.powi(3) / 6.0)
     }
@@ -138,7 +138,7 @@ impl Spalding {
     /// `Re_y <= Y(1)`, the wall point inside the sublayer: `u_tau = u`) and `sqrt(Re_y)` (where
     /// `F >= 0`, since Y(u+) >= u+). Newton from the log-law estimate, kept inside that bracket
     /// (a bisection where a step would leave it), to a relative step of 1e-15.
-    pub(crate) fn friction_velocity(&self, u: f64, y: f64, nu: f64) -> f64 {
+    fn friction_velocity(&self, u: f64, y: f64, nu: f64) -> f64 {
         self.friction_velocity_newton(u, y, nu).0
     }
 
