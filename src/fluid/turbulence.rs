@@ -159,7 +159,7 @@ impl Spalding {
         };
         let (mut lo, mut hi) = (1.0, re_y.sqrt());
         // F(1) = Y(1) - Re_y
-        if hi <= lo || 1.0 * self.y_plus_at_1 - re_y >= 0.0 {
+        if hi <= lo || self.y_plus_at_1 - re_y >= 0.0 {
             return (u, 0); // u+ <= 1
         }
         // log-law estimate u+ = ln(Re_y / u+) / kappa + B, two fixed-point passes from 20
