@@ -314,19 +314,30 @@ fn hertz_elastic_impact_matches_analytic_unequal_spheres_of_two_materials() {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Restitution of the Hertz contact with damping γ_n = -2 sqrt(5/6) β sqrt(S_n m*).
+// Restitution of the Hertz contact with damping γ_n = 2 sqrt(5/6) b sqrt(S_n m*).
 // Law: in units δ_0 = (m* v²/k)^{2/5}, t_0 = δ_0 / v the motion is x'' = -x^{3/2} - c x^{1/4} x'
-// with c = sqrt(5) (-β): the realised restitution depends on e only, not on the impact speed or
+// with c = sqrt(5) b: the realised restitution depends on b only, not on the impact speed or
 // the material. The reference is that dimensionless ODE integrated here by RK4 at h = 2e-5 (its
-// own error ~2e-7), independently of the library. With the attractive force allowed the realised
-// e equals the input (measured |e_real/e_in - 1| <= 1.8e-7, the RK4 error; asserted < 1e-5);
-// with the force clipped at zero it is higher, because the damper no longer pulls during the last
-// part of the unloading: measured 0.253, 0.397, 0.550, 0.718, 0.902 for e_in = 0.1 ... 0.9.
-// Tolerances: pipeline vs reference 0.3 % at dt = t_c/100 (measured <= 0.15 %, largest at e = 0.1,
-// the time discretisation of the damper); speed independence (0.1, 1, 5 m/s) within the same
-// 0.3 % (measured ~1e-13: the scaling is exact in the discrete scheme too). A damping
-// coefficient with the wrong power of δ makes e speed-dependent (fails the spread check); a wrong
-// factor fails the reference comparison.
+// own error ~2e-7), independently of the library.
+// - LIGGGHTS' b = -β = -ln e / sqrt(ln² e + π²): with the attractive force allowed the realised
+//   e equals the input (measured |e_real/e_in - 1| <= 1.8e-7, the RK4 error; asserted < 1e-5);
+//   with the force clipped at zero (LIGGGHTS `limitForce on`, `DampingModel::LiggghtsBeta`) it
+//   is higher, because the damper no longer pulls during the last part of the unloading:
+//   measured 0.253, 0.397, 0.550, 0.718, 0.902 for e_in = 0.1 ... 0.9.
+// - The default (`DampingModel::FromRestitution`, clipped): b solved from the clipped ODE
+//   (`clipped_hertz_damping_factor`), so that the rebound ratio is the input. The library's ODE
+//   solve is checked against the RK4 here (1e-5), and the pipeline's rebound ratio against the
+//   input e directly, sphere-wall and sphere-sphere, e = 0.05, 0.10, ..., 0.95, at 1 and 10 m/s.
+// Tolerances: pipeline vs reference 0.3 % at dt = t_c/100, t_c the elastic Hertz time at the
+// impact speed (measured <= 0.15 % with LIGGGHTS' b, largest at e = 0.1, the time discretisation
+// of the damper); speed independence (0.1, 1, 5 m/s) within the same 0.3 % (measured ~1e-13:
+// the scaling is exact in the discrete scheme too). The clipped default against the input: 0.5 %
+// at t_c/100 (measured -0.35 % at e = 0.05, -0.26 % at 0.1, -0.07 % at 0.5, -0.005 % at 0.95,
+// always low, the same at 1 and 10 m/s and for wall and pair), and at t_c/200 less than half the
+// t_c/100 error (measured 2.4-3.5x smaller: order ~1.5, the force's kink where it is clipped
+// falls inside a step), so the deviation is the time step's and not the damping's. A damping coefficient with the wrong power of δ makes e speed-dependent (fails
+// the spread check); a wrong factor fails the reference comparison; the uncorrected b under
+// clipping fails the input comparison by +10 % at e = 0.5 and +150 % at e = 0.1.
 // ---------------------------------------------------------------------------------------------
 
 fn damping_beta(e: f64) -> f64 {
@@ -334,9 +345,9 @@ fn damping_beta(e: f64) -> f64 {
     l / (l * l + std::f64::consts::PI.powi(2)).sqrt()
 }
 
-/// Realised restitution of the dimensionless Hertz-damped impact (RK4).
-fn reference_restitution(e: f64, clipped: bool) -> f64 {
-    let c = 5f64.sqrt() * (-damping_beta(e));
+/// Realised restitution of the dimensionless Hertz-damped impact with damping factor `b` (RK4).
+fn reference_restitution_of_factor(b: f64, clipped: bool) -> f64 {
+    let c = 5f64.sqrt() * b;
     let force = |x: f64, u: f64| {
         let x = x.max(0.0);
         let f = x.powf(1.5) + c * x.powf(0.25) * u;
@@ -366,7 +377,12 @@ fn reference_restitution(e: f64, clipped: bool) -> f64 {
     }
 }
 
-fn restitution_sweep(attraction: NormalAttraction, clipped: bool) -> Vec<(f64, f64)> {
+/// With LIGGGHTS' factor b = -β.
+fn reference_restitution(e: f64, clipped: bool) -> f64 {
+    reference_restitution_of_factor(-damping_beta(e), clipped)
+}
+
+fn restitution_sweep(model: ContactModel, clipped: bool) -> Vec<(f64, f64)> {
     let mut out = Vec::new();
     for e in [0.1, 0.3, 0.5, 0.7, 0.9] {
         let reference = reference_restitution(e, clipped);
@@ -376,12 +392,7 @@ fn restitution_sweep(attraction: NormalAttraction, clipped: bool) -> Vec<(f64, f
         let mut measured = Vec::new();
         for v in [0.1, 1.0, 5.0] {
             let dt = hertz_contact_time_s(m, PAPER_RADIUS, e_eff, v) / 100.0;
-            let p = params(
-                hertz_model(RollingModel::None, attraction),
-                mats.clone(),
-                dt,
-                Vec3::zeros(),
-            );
+            let p = params(model, mats.clone(), dt, Vec3::zeros());
             let imp = wall_impact(
                 &p,
                 PAPER_RADIUS,
@@ -398,7 +409,9 @@ fn restitution_sweep(attraction: NormalAttraction, clipped: bool) -> Vec<(f64, f
             .map(|m| (m / reference - 1.0).abs())
             .fold(0.0, f64::max);
         eprintln!(
-            "{attraction:?} e_in {e}: reference {reference:.5}, measured {measured:.5?} (v = 0.1, 1, 5 m/s), vs reference {worst:.2e}, spread {:.2e}, realised/input - 1 = {:+.3e}",
+            "{:?}/{:?} e_in {e}: reference {reference:.5}, measured {measured:.5?} (v = 0.1, 1, 5 m/s), vs reference {worst:.2e}, spread {:.2e}, realised/input - 1 = {:+.3e}",
+            model.damping,
+            model.attraction,
             max / min - 1.0,
             reference / e - 1.0
         );
@@ -417,7 +430,10 @@ fn restitution_sweep(attraction: NormalAttraction, clipped: bool) -> Vec<(f64, f
 
 #[test]
 fn restitution_with_attraction_allowed_matches_input_and_is_speed_independent() {
-    let sweep = restitution_sweep(NormalAttraction::Allowed, false);
+    let sweep = restitution_sweep(
+        hertz_model(RollingModel::None, NormalAttraction::Allowed),
+        false,
+    );
     for (e, realised) in sweep {
         // Documented bound of the LIGGGHTS/EDEM form for Hertz (measured, see the eprintln).
         assert!(
@@ -428,8 +444,12 @@ fn restitution_with_attraction_allowed_matches_input_and_is_speed_independent() 
 }
 
 #[test]
-fn restitution_clipped_at_zero_is_higher_than_input() {
-    let clipped = restitution_sweep(NormalAttraction::ClippedAtZero, true);
+fn restitution_clipped_with_liggghts_damping_is_higher_than_input() {
+    let model = ContactModel {
+        damping: DampingModel::LiggghtsBeta,
+        ..hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero)
+    };
+    let clipped = restitution_sweep(model, true);
     for (e, realised) in clipped {
         let allowed = reference_restitution(e, false);
         assert!(
@@ -441,6 +461,71 @@ fn restitution_clipped_at_zero_is_higher_than_input() {
             100.0 * (realised / allowed - 1.0)
         );
     }
+}
+
+#[test]
+fn clipped_hertz_damping_factor_realises_the_input_in_the_reference_ode() {
+    for e in [0.05, 0.1, 0.3, 0.5, 0.7, 0.9, 0.95] {
+        let b = clipped_hertz_damping_factor(e);
+        let library = clipped_hertz_restitution(b);
+        let reference = reference_restitution_of_factor(b, true);
+        eprintln!(
+            "e {e}: clipped factor b = {b:.6} (LIGGGHTS -β = {:.6}), library ODE {library:.8}, reference ODE {reference:.8}",
+            -damping_beta(e)
+        );
+        assert!((library / e - 1.0).abs() < 1e-9, "e = {e}: solve {library}");
+        assert!((reference / e - 1.0).abs() < 1e-5, "e = {e}: reference {reference}");
+        assert!(b > -damping_beta(e), "clipping needs more damping");
+    }
+}
+
+#[test]
+fn restitution_clipped_at_zero_equals_input_wall_and_pair_at_1_and_10_m_s() {
+    let model = hertz_model(RollingModel::None, NormalAttraction::ClippedAtZero);
+    assert_eq!(model, ContactModel { rolling: RollingModel::None, ..ContactModel::default() });
+    let m = mass_of(PAPER_RADIUS, PAPER_DENSITY);
+    // Rebound ratios (wall, pair) at impact speed v with dt = t_c / steps_per_contact.
+    let ratios = |mats: &MaterialTable, v: f64, steps_per_contact: f64| {
+        let e_pw = mats.pair(0, 1).effective_young_modulus_pa;
+        let dt = hertz_contact_time_s(m, PAPER_RADIUS, e_pw, v) / steps_per_contact;
+        let p = params(model, mats.clone(), dt, Vec3::zeros());
+        let wall = wall_impact(&p, PAPER_RADIUS, PAPER_DENSITY, Vec3::new(0.0, 0.0, -v), Vec3::zeros());
+        let e_pp = mats.pair(0, 0).effective_young_modulus_pa;
+        let dt = hertz_contact_time_s(0.5 * m, 0.5 * PAPER_RADIUS, e_pp, v) / steps_per_contact;
+        let p = params(model, mats.clone(), dt, Vec3::zeros());
+        let pair = pair_impact(&p, PAPER_RADIUS, PAPER_DENSITY, v);
+        // Particle 0 leaves along -x with half the relative speed.
+        (wall.velocity_after.z / v, -2.0 * pair.velocity_after.x / v)
+    };
+    let (mut worst, mut worst_fine) = (0.0f64, 0.0f64);
+    for k in 1..=19 {
+        let e = 0.05 * k as f64;
+        let mats = paper_table(props(e, 0.0, 0.0));
+        let (w1, p1) = ratios(&mats, 1.0, 100.0);
+        let (w10, p10) = ratios(&mats, 10.0, 100.0);
+        let (w_fine, p_fine) = ratios(&mats, 1.0, 200.0);
+        let err = |r: f64| r / e - 1.0;
+        eprintln!(
+            "clipped default e_in {e:.2}: wall {w1:.5} (1 m/s) {w10:.5} (10 m/s), pair {p1:.5} (1 m/s) {p10:.5} (10 m/s); error {:+.2e} at t_c/100, {:+.2e} at t_c/200",
+            err(w1),
+            err(w_fine)
+        );
+        for r in [w1, w10, p1, p10] {
+            worst = worst.max(err(r).abs());
+            assert!(err(r).abs() < 5e-3, "e = {e}: rebound ratio {r} at t_c/100");
+        }
+        // The deviation is the time discretisation: it shrinks with the step.
+        for (fine, coarse) in [(w_fine, w1), (p_fine, p1)] {
+            worst_fine = worst_fine.max(err(fine).abs());
+            assert!(
+                err(fine).abs() < 0.5 * err(coarse).abs() + 1e-6,
+                "e = {e}: rebound ratio {fine} at t_c/200 against {coarse} at t_c/100"
+            );
+        }
+    }
+    eprintln!(
+        "clipped default: worst |realised/input - 1| = {worst:.2e} at t_c/100, {worst_fine:.2e} at t_c/200"
+    );
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -755,7 +840,7 @@ fn sphere_on_incline_above_rolling_friction_rolls_at_reduced_acceleration() {
 /// `side³` spheres (212–355 um) on a lattice at 1.1 × the largest diameter with random
 /// velocities of `speed` and random spins.
 fn cloud(side: usize, speed: f64, seed: u64) -> (ParticleSet, f64) {
-    let sizes = SizeDistribution::default();
+    let sizes = SizeDistribution::uniform_by_number(212e-6, 355e-6);
     let mut rng = SplitMix64::new(seed);
     let spacing = 1.1 * sizes.max_diameter_m;
     let mut particles = ParticleSet::new();
@@ -1227,7 +1312,7 @@ fn size_sampling_follows_the_requested_distribution() {
     assert_eq!(rng.next_u64(), 6457827717110365317);
     assert_eq!(rng.next_u64(), 3203168211198807973);
     let n = 20_000;
-    let by_number = SizeDistribution::default();
+    let by_number = SizeDistribution::uniform_by_number(212e-6, 355e-6);
     let (a, b) = (by_number.min_diameter_m, by_number.max_diameter_m);
     let mut rng = SplitMix64::new(42);
     let d: Vec<f64> = (0..n).map(|_| by_number.sample(&mut rng)).collect();
@@ -1273,6 +1358,103 @@ fn size_sampling_follows_the_requested_distribution() {
             dose.len()
         );
         assert!((dose.len() as f64 / expected - 1.0).abs() < 0.05);
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// The default size distribution is the paper's dose (§2.2.2: 10 mg is "~800 poly-disperse
+// particles" in 212–355 um; Appendix A: a mean diameter "around 240 um"): a log-normal by number
+// with median 165 um and σ_g = 1.3, truncated to the bounds. Its moments by Simpson quadrature
+// here (2000 intervals, exact to ~1e-12): number mean 244.3 um, ⟨d³⟩^{1/3} 247.7 um, so
+// 10 mg at 1525 kg/m³ is 824 particles on average. Asserted: the mean within 5 um of 240 and the
+// count within 5 % of 800, both for the distribution (quadrature) and for the dose of the case's
+// default seed 1 (828 particles, 244.3 um); seeds 1..=5 within 4 standard errors of the expected
+// count (their scatter, ±12 particles, puts some above 840); the sampler follows the density (mean and ⟨d³⟩ of 20 000 samples
+// within 4 standard errors of the quadrature; a rejection step accepting on the wrong density
+// moves the mean by several um, i.e. > 10 standard errors). The two paper numbers cannot both
+// hold exactly (mean 240 um needs >= ~870 particles for any truncated log-normal), so the
+// parameters split the difference: +1.8 % on the mean, +3 % on the count. The case default
+// (`[carriers]` without `size_distribution`) maps to this distribution.
+// ---------------------------------------------------------------------------------------------
+
+#[test]
+fn default_size_distribution_gives_the_papers_dose_of_800_carriers_of_240_um() {
+    let dist = SizeDistribution::default();
+    let (a, b) = (dist.min_diameter_m, dist.max_diameter_m);
+    assert_eq!((a, b), (212e-6, 355e-6));
+    let SizeWeighting::LogNormalByNumber {
+        median_diameter_m,
+        geometric_std,
+    } = dist.weighting
+    else {
+        panic!("the default is the log-normal: {:?}", dist.weighting);
+    };
+    let case = dpisim::case::CarriersConfig::default().size_distribution();
+    assert_eq!(case, dist, "the case default maps to the library default");
+    // Moments of the truncated density ∝ exp(-(ln d - ln d_g)² / (2 ln² σ_g)) / d.
+    let pdf = |d: f64| {
+        (-(d / median_diameter_m).ln().powi(2) / (2.0 * geometric_std.ln().powi(2))).exp() / d
+    };
+    let intervals = 2000;
+    let h = (b - a) / intervals as f64;
+    let mut moment = [0.0f64; 7];
+    for i in 0..=intervals {
+        let d = a + i as f64 * h;
+        let w = if i == 0 || i == intervals { 1.0 } else if i % 2 == 1 { 4.0 } else { 2.0 };
+        for (k, m) in moment.iter_mut().enumerate() {
+            *m += w * pdf(d) * d.powi(k as i32);
+        }
+    }
+    let mean = moment[1] / moment[0];
+    let mean_d3 = moment[3] / moment[0];
+    let sd = (moment[2] / moment[0] - mean * mean).sqrt();
+    let particle_mass = |d3: f64| PAPER_DENSITY * std::f64::consts::PI / 6.0 * d3;
+    let expected_count = 10e-6 / particle_mass(mean_d3);
+    // Count of a dose of fixed mass: standard deviation ≈ sqrt(N) cv(d³).
+    let count_se = expected_count.sqrt() * (moment[6] / moment[0] / (mean_d3 * mean_d3) - 1.0).sqrt();
+    eprintln!(
+        "default sizes: number mean {:.2} um (sd {:.2} um), <d3>^(1/3) {:.2} um, 10 mg = {expected_count:.1} particles",
+        mean * 1e6,
+        sd * 1e6,
+        mean_d3.cbrt() * 1e6
+    );
+    assert!((mean - 240e-6).abs() < 5e-6, "mean {mean}");
+    assert!((expected_count / 800.0 - 1.0).abs() < 0.05, "count {expected_count}");
+
+    // The sampler follows the density.
+    let n = 20_000;
+    let mut rng = SplitMix64::new(42);
+    let d: Vec<f64> = (0..n).map(|_| dist.sample(&mut rng)).collect();
+    assert!(d.iter().all(|&x| (a..=b).contains(&x)));
+    let sample_mean = d.iter().sum::<f64>() / n as f64;
+    let sample_d3 = d.iter().map(|x| x.powi(3)).sum::<f64>() / n as f64;
+    let sd_d3 = (d.iter().map(|x| (x.powi(3) - sample_d3).powi(2)).sum::<f64>() / n as f64).sqrt();
+    let (se, se_d3) = (sd / (n as f64).sqrt(), sd_d3 / (n as f64).sqrt());
+    eprintln!(
+        "default sizes sampled: mean {:.2} um ({:+.1} se), <d3> {:+.1} se",
+        sample_mean * 1e6,
+        (sample_mean - mean) / se,
+        (sample_d3 - mean_d3) / se_d3
+    );
+    assert!((sample_mean - mean).abs() < 4.0 * se);
+    assert!((sample_d3 - mean_d3).abs() < 4.0 * se_d3);
+
+    // Seeded 10 mg doses: the case's default seed (1) gives the paper's dose; seeds 1..=5 scatter
+    // by ~sqrt(N) cv(d³) = 12 particles about the expected count.
+    for seed in 1..=5 {
+        let dose = dist.sample_mass(&mut SplitMix64::new(seed), PAPER_DENSITY, 10e-6);
+        let dose_mean = dose.iter().sum::<f64>() / dose.len() as f64;
+        let count = dose.len() as f64;
+        eprintln!(
+            "10 mg dose, seed {seed}: {count} particles ({:+.1} se), mean diameter {:.2} um",
+            (count - expected_count) / count_se,
+            dose_mean * 1e6
+        );
+        assert!((count - expected_count).abs() < 4.0 * count_se, "seed {seed}: {count} particles");
+        if seed == 1 {
+            assert!((count / 800.0 - 1.0).abs() < 0.05, "seed {seed}: {count} particles");
+            assert!((dose_mean - 240e-6).abs() < 5e-6, "seed {seed}: mean {dose_mean}");
+        }
     }
 }
 
@@ -1620,7 +1802,8 @@ fn removing_particles_keeps_history_of_the_others() {
 
 // ---------------------------------------------------------------------------------------------
 // Filling (a stand-in cup until the geometry module's cup exists): a 10 mg dose of 212–355 um
-// carriers (uniform by number, the paper's materials and e = 0.5, μ_s = μ_r = 0.8, CDT) inserted
+// carriers (the default log-normal by number, ~824 particles; the paper's materials and e = 0.5,
+// μ_s = μ_r = 0.8, CDT) inserted
 // without overlaps in an upright cylinder of radius 1.5 mm, settled under gravity on its floor
 // until the translational kinetic energy is below 1e-4 Σ m g d (rotation excluded: no contact
 // law resists twisting, see `SettleCriterion`). Asserted: the whole dose is inserted (mass
@@ -1970,6 +2153,7 @@ fn approaching_piston_launches_sphere_at_twice_its_speed() {
 // 2 mm cup: floor plane + infinite cylinder r = 2 mm) and scene B (the settled 10,000-particle
 // bed `B_settled.data` in the closed 6 × 6 × 12 mm box). Same materials (Table 3), Hertz +
 // restitution damping + Mindlin history + CDT, clipped normal force, dt = 2e-7 s, skin 35.5 um.
+// The damping is LIGGGHTS' own (`DampingModel::LiggghtsBeta`), not dpisim's corrected default.
 // Ignored: benchmarks, driven by `cases/peers/liggghts/compare.sh`. Environment:
 //   DEM_SCENE=A|B, DEM_THREADS (rayon threads, default 1), DEM_STEPS (A 300000, B 10000),
 //   DEM_A_DUMP (default cases/peers/liggghts/A_dose.dump), DEM_B_DATA (the settled bed),
@@ -2161,10 +2345,14 @@ fn liggghts_peer_scene(scene: &str) -> (DemState, WallSet, DemParams) {
         }
         other => panic!("DEM_SCENE must be A or B, found {other}"),
     }
+    // LIGGGHTS' damping with `limitForce on` (realised e 0.55 for 0.5), as the peer runs.
     let mut params = DemParams::new(
         2e-7,
         Vec3::new(0.0, 0.0, -G),
-        ContactModel::default(),
+        ContactModel {
+            damping: DampingModel::LiggghtsBeta,
+            ..ContactModel::default()
+        },
         dpisim::dem::bench::paper_materials(),
     );
     // LIGGGHTS: skin 35.5 um = 0.1 × 355 um.

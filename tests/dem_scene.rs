@@ -18,9 +18,10 @@
 //!   exists now, for fluid-only scenes);
 //! - a carrier above `abort_speed_m_s` stops the run with its id, position and time, exit code
 //!   non-zero, the series rows and summary written so far kept;
-//! - a sphere dropped on the cup floor (attraction allowed, so the realised restitution equals
-//!   the input) hits at sqrt(2 g h) (1e-3) and the next two impacts are each e times the previous
-//!   one (1 %), at dt = 2e-7 s (~t_c/200; at the case's default dt = 0.2 T_R, ~15 steps per
+//! - a sphere dropped on the cup floor hits at sqrt(2 g h) (1e-3) and the next two impacts are
+//!   each e times the previous one (1 %), with the default force clipped at zero (its damping
+//!   corrected so that the realised restitution is the input; with LIGGGHTS' damping the ratio
+//!   was 0.55 for e = 0.5) and with the attraction allowed, at dt = 2e-7 s (~t_c/200; at the case's default dt = 0.2 T_R, ~15 steps per
 //!   contact, the ratio is 2 % low). Gravity acting during the ~50 us contact lowers the ratio by
 //!   ~g t_c / v: 0.2 % and 0.4 % on the first two bounces, more on the slower later ones (not
 //!   asserted); the same drop onto the floor of a device loaded from STL (a closed box)
@@ -245,21 +246,25 @@ fn assert_bounces(impacts: &[f64], e: f64) {
 
 #[test]
 fn dropped_sphere_rebounds_at_the_input_restitution() {
-    let out = scratch("drop");
-    let o = dpisim(&[
-        "run",
-        &case("dem_restitution_drop.toml"),
-        "--out",
-        out.to_str().unwrap(),
-        "--set",
-        "carriers.contact.allow_attractive_normal_force=true",
-        "--set",
-        "case.end_time_s=0.07",
-        "--set",
-        "carriers.dt_s=2e-7",
-    ]);
-    assert!(o.status.success(), "{}", stderr(&o));
-    assert_bounces(&wall_impacts(&out), 0.5);
+    for (name, attraction) in [("drop", "false"), ("drop_attraction", "true")] {
+        let out = scratch(name);
+        let set_attraction = format!("carriers.contact.allow_attractive_normal_force={attraction}");
+        let o = dpisim(&[
+            "run",
+            &case("dem_restitution_drop.toml"),
+            "--out",
+            out.to_str().unwrap(),
+            "--set",
+            &set_attraction,
+            "--set",
+            "case.end_time_s=0.07",
+            "--set",
+            "carriers.dt_s=2e-7",
+        ]);
+        assert!(o.status.success(), "{}", stderr(&o));
+        eprintln!("attraction allowed: {attraction}");
+        assert_bounces(&wall_impacts(&out), 0.5);
+    }
 }
 
 /// A closed box `lo..hi` (mm) as an ASCII multi-solid STL, triangles oriented outwards: the two

@@ -43,6 +43,10 @@ use crate::dem;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum SizeDistribution {
+    /// Log-normal by number truncated to the bounds, median `log_normal_median_um` and
+    /// geometric standard deviation `log_normal_geometric_std` of the untruncated parent
+    /// (`dem::sizes`).
+    LogNormalByNumber,
     /// Diameters uniform between the bounds, by particle count.
     UniformByNumber,
     /// Diameters uniform between the bounds, by mass.
@@ -70,8 +74,12 @@ pub enum TangentialModel {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum DampingModel {
-    /// Damping from the restitution coefficient, LIGGGHTS/EDEM form.
+    /// Damping from the restitution coefficient such that the realised restitution equals it
+    /// (with the force clipped, the clipped contact's damping; `dem::contact`).
     FromRestitution,
+    /// LIGGGHTS' `hertz` damping `β = ln e / sqrt(ln² e + π²)` whatever the clipping: with the
+    /// force clipped (LIGGGHTS `limitForce on`) the realised restitution is higher, 0.55 for 0.5.
+    LiggghtsBeta,
 }
 
 /// File format of [`dem::RollingModel`].
@@ -102,7 +110,8 @@ pub enum CohesionModel {
 pub struct ContactConfig {
     /// `hertz` | `hooke`. Default `hertz`.
     pub normal: NormalModel,
-    /// `from_restitution`. Default `from_restitution`.
+    /// `from_restitution` | `liggghts_beta`. Default `from_restitution` (a sphere rebounds at the
+    /// restitution given, clipped or not).
     pub damping: DampingModel,
     /// `mindlin`. Default `mindlin`.
     pub tangential: TangentialModel,
@@ -111,7 +120,8 @@ pub struct ContactConfig {
     /// `none` | `simplified_jkr`. Default `none`.
     pub cohesion: CohesionModel,
     /// Whether the damped normal force may pull the spheres together just before separation.
-    /// Default false: clipped at zero (the effective restitution is then slightly higher).
+    /// Default false: clipped at zero, no attraction (LIGGGHTS `limitForce on`; with
+    /// `damping = "from_restitution"` the damping is chosen so that the rebound is still `e`).
     pub allow_attractive_normal_force: bool,
     /// Impact speed at which a `hooke` contact has the Hertz maximum overlap, m/s. Default 1.
     pub hooke_characteristic_speed_m_s: f64,
@@ -138,7 +148,8 @@ impl Default for ContactConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PairConfig {
-    /// Coefficient of restitution, (0, 1]. Default 0.5 (the paper's figures).
+    /// Coefficient of restitution, [0.001, 1]: the realised ratio of rebound to impact normal
+    /// speed. Default 0.5 (the paper's figures).
     pub restitution: f64,
     /// Coulomb sliding friction coefficient. Default 0.8.
     pub sliding_friction: f64,
@@ -157,7 +168,7 @@ impl Default for PairConfig {
 impl PairConfig {
     fn validate(&self, at: &str, p: &mut Problems) {
         // e = 0 makes the LIGGGHTS damping coefficient infinite; e > 1 creates energy.
-        p.in_range(at, "restitution", self.restitution, 1e-3, 1.0);
+        p.in_range(at, "restitution", self.restitution, dem::contact::MIN_RESTITUTION, 1.0);
         p.in_range(at, "sliding_friction", self.sliding_friction, 0.0, 10.0);
         p.in_range(at, "rolling_friction", self.rolling_friction, 0.0, 10.0);
         p.non_negative(at, "cohesion_energy_density_j_m3", self.cohesion_energy_density_j_m3);
@@ -363,8 +374,16 @@ pub struct CarriersConfig {
     pub diameter_min_um: f64,
     /// Largest carrier diameter, um. Default 355.
     pub diameter_max_um: f64,
-    /// `uniform_by_number` | `uniform_by_mass`. Default `uniform_by_number`.
+    /// `log_normal_by_number` | `uniform_by_number` | `uniform_by_mass`. Default
+    /// `log_normal_by_number`: the paper's dose (10 mg ≈ 800 particles, mean ≈ 240 um) as a
+    /// log-normal by number truncated to the bounds, median 165 um and geometric standard
+    /// deviation 1.3 of the parent: number mean 244.3 um, 824 particles in 10 mg (`dem::sizes`;
+    /// `uniform_by_number` has a mean of 283.5 um and gives ~530).
     pub size_distribution: SizeDistribution,
+    /// Median of the untruncated log-normal parent (`log_normal_by_number`), um. Default 165.
+    pub log_normal_median_um: f64,
+    /// Geometric standard deviation σ_g of the parent (`log_normal_by_number`), > 1. Default 1.3.
+    pub log_normal_geometric_std: f64,
     /// Particle density, kg/m^3. Default 1525.
     pub density_kg_m3: f64,
     /// Particle Young modulus, Pa. Default 5e6.
@@ -415,7 +434,9 @@ impl Default for CarriersConfig {
             dose_mg: 10.0,
             diameter_min_um: 212.0,
             diameter_max_um: 355.0,
-            size_distribution: SizeDistribution::UniformByNumber,
+            size_distribution: SizeDistribution::LogNormalByNumber,
+            log_normal_median_um: 165.0,
+            log_normal_geometric_std: 1.3,
             density_kg_m3: 1525.0,
             young_modulus_pa: 5e6,
             poisson_ratio: 0.45,
@@ -470,6 +491,8 @@ impl CarriersConfig {
                 self.diameter_max_um,
             );
         }
+        p.positive(at, "log_normal_median_um", self.log_normal_median_um);
+        p.in_range(at, "log_normal_geometric_std", self.log_normal_geometric_std, 1.01, 10.0);
         p.positive(at, "density_kg_m3", self.density_kg_m3);
         p.positive(at, "young_modulus_pa", self.young_modulus_pa);
         p.in_range(at, "poisson_ratio", self.poisson_ratio, -0.99, 0.5);
@@ -535,6 +558,7 @@ impl CarriersConfig {
             },
             damping: match c.damping {
                 DampingModel::FromRestitution => dem::DampingModel::FromRestitution,
+                DampingModel::LiggghtsBeta => dem::DampingModel::LiggghtsBeta,
             },
             tangential: match c.tangential {
                 TangentialModel::Mindlin => dem::TangentialModel::MindlinHistory,
@@ -574,6 +598,10 @@ impl CarriersConfig {
             min_diameter_m: self.diameter_min_um * 1e-6,
             max_diameter_m: self.diameter_max_um * 1e-6,
             weighting: match self.size_distribution {
+                SizeDistribution::LogNormalByNumber => dem::SizeWeighting::LogNormalByNumber {
+                    median_diameter_m: self.log_normal_median_um * 1e-6,
+                    geometric_std: self.log_normal_geometric_std,
+                },
                 SizeDistribution::UniformByNumber => dem::SizeWeighting::ByNumber,
                 SizeDistribution::UniformByMass => dem::SizeWeighting::ByMass,
             },

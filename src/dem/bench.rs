@@ -2,6 +2,11 @@
 //! lattice at the largest diameter with random velocities of 0.5 m/s, colliding with each other
 //! and the box walls under gravity. Reports particle-steps per second of [`DemPipeline::step`].
 //! Run it inside a `rayon::ThreadPool` to choose the thread count.
+//!
+//! The scenes stay those of the LIGGGHTS peer runs (`cases/peers/liggghts`) and of the measured
+//! benchmarks: diameters uniform by number in 212–355 um (not the log-normal default of
+//! [`SizeDistribution`]) and LIGGGHTS' damping with the clipped force
+//! ([`DampingModel::LiggghtsBeta`], `limitForce on`; realised restitution 0.55 for 0.5).
 
 use std::time::Instant;
 
@@ -102,7 +107,7 @@ fn lattice_scene(
     seed: u64,
 ) -> (DemState, WallSet, DemParams) {
     let density = 1525.0;
-    let sizes = SizeDistribution::default();
+    let sizes = SizeDistribution::uniform_by_number(212e-6, 355e-6);
     let mut rng = SplitMix64::new(seed);
     let spacing = sizes.max_diameter_m;
     let mut particles = ParticleSet::new();
@@ -142,7 +147,10 @@ fn lattice_scene(
     let mut params = DemParams::new(
         est.recommended_dt_s,
         Vec3::new(0.0, 0.0, -9.81),
-        ContactModel::default(),
+        ContactModel {
+            damping: DampingModel::LiggghtsBeta,
+            ..ContactModel::default()
+        },
         materials,
     );
     params.max_speed_m_s = 50.0;

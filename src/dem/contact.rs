@@ -13,19 +13,48 @@
 //!   `k_n = 16/15 sqrt(R*) E* (15 m* V² / (16 sqrt(R*) E*))^{1/5}`, `V` a characteristic speed,
 //!   so that a linear contact at speed `V` has the Hertz maximum overlap.
 //!
-//! ## Damping from the restitution coefficient (LIGGGHTS/EDEM form, Tsuji et al. 1992 scaling)
-//! `β = ln e / sqrt(ln² e + π²)`, `S_n = 2 E* sqrt(R* δ)`, `S_t = 8 G* sqrt(R* δ)`,
-//! `γ_n = -2 sqrt(5/6) β sqrt(S_n m*)`, `γ_t = -2 sqrt(5/6) β sqrt(S_t m*)`,
-//! `F_n = F_el - γ_n v_n` with `v_n = (v_i - v_j)·n` (negative while approaching).
-//! For Hertz this damping `∝ δ^{1/4}` makes the restitution independent of the impact speed, and
-//! with the attraction allowed the realised restitution equals the input to ~1e-6 (measured by
-//! integrating the dimensionless equation in the tests). For Hooke
-//! `γ_n = sqrt(4 m* k_n / (1 + (π / ln e)²))`, `γ_t = γ_n`, which is exact for a linear oscillator.
+//! ## Damping from the restitution coefficient (Tsuji et al. 1992 scaling)
+//! `S_n = 2 E* sqrt(R* δ)`, `S_t = 8 G* sqrt(R* δ)`, `γ_n = 2 sqrt(5/6) b sqrt(S_n m*)`,
+//! `γ_t = 2 sqrt(5/6) b sqrt(S_t m*)`, `F_n = F_el - γ_n v_n` with `v_n = (v_i - v_j)·n`
+//! (negative while approaching), `b ≥ 0` a dimensionless damping factor. In units
+//! `δ_0 = (m* v²/k)^{2/5}`, `t_0 = δ_0/v`, `k = 4/3 E* sqrt(R*)` the impact is
+//! `x'' = -x^{3/2} - sqrt(5) b x^{1/4} x'`, `x(0) = 0`, `x'(0) = 1`: this damping `∝ δ^{1/4}`
+//! makes the realised restitution a function of `b` alone, independent of the impact speed, the
+//! sizes and the materials. Which `b` gives the input `e` depends on what happens near
+//! separation, where the damper outweighs the spring and `F_n` turns attractive:
 //!
-//! Near separation the damping term can exceed the elastic one and `F_n` becomes attractive.
-//! [`NormalAttraction::ClippedAtZero`] (default) sets `F_n = max(F_n, 0)`: a contact never pulls,
-//! which is physical for dry spheres but makes the realised restitution *higher* than with
-//! [`NormalAttraction::Allowed`] (less work is done by the damper during unloading).
+//! - [`NormalAttraction::Allowed`]: `F_n` may pull. Then `b = -β`, `β = ln e / sqrt(ln² e + π²)`
+//!   (the LIGGGHTS/EDEM form) realises `e` to ~1e-6 (the ODE integrated in the tests).
+//! - [`NormalAttraction::ClippedAtZero`] (default): `F_n = max(F_n, 0)`, as LIGGGHTS' `hertz`
+//!   with `limitForce on`. With `b = -β` the realised restitution is higher than the input
+//!   (less work is done by the damper once it stops pulling): 0.253 / 0.550 / 0.902 for
+//!   e = 0.1 / 0.5 / 0.9 (Thornton, Cummins & Cleary, Powder Technol. 233 (2013) 30, discuss
+//!   this for the Tsuji model; Schwager & Pöschel, Phys. Rev. E 78 (2008) 051304, show that the
+//!   attraction is an artefact of the viscoelastic force). [`DampingModel::FromRestitution`]
+//!   (default) therefore takes for a clipped contact the `b` whose *clipped* ODE realises `e`:
+//!   [`clipped_hertz_damping_factor`] solves `e_clipped(b) = e` once per material pair when the
+//!   [`MaterialTable`] is built, integrating the ODE by RK4 (a series start `x ≈ t -
+//!   16/45 sqrt(5) b t^{9/4}` and steps `min(5e-4, t/10)` over the `x^{1/4}` singularity; error ~1e-8,
+//!   ~0.1 ms per impact) inside a safeguarded regula falsi (Illinois) on `ln e`, a few ms per
+//!   distinct `e`; no table, no interpolation error. `b` = 0.2553 at e = 0.5 (`-β` = 0.2155),
+//!   1.243 at e = 0.1 (`-β` = 0.591), 1.945 at e = 0.05.
+//!   The tangential damper `γ_t` takes the same `b` (LIGGGHTS ties it to the normal one the
+//!   same way). [`DampingModel::LiggghtsBeta`] keeps `b = -β` whatever the clipping, which is
+//!   what LIGGGHTS does with `limitForce on` (the peer scenes of `cases/peers/liggghts`).
+//!
+//! Why the clipped force with corrected damping is the default. The paper ran LIGGGHTS'
+//! `gran model hertz` and names no `limitForce`, i.e. its default `off`: the damper pulls, and
+//! the paper's `e` is realised exactly, but by a force no dry contact exerts. The paper models no attraction (no
+//! cohesion, §2.2.2), so a contact here never pulls, and the damping is chosen so that the
+//! rebound is still the `e` the user wrote. Both give the same rebound speed; they differ only in
+//! the force history of the last part of the unloading (the clipped contact separates earlier,
+//! at `F_n = 0` with `δ > 0`). Wherever spheres part slowly after a long contact (a bed
+//! lifted by the flow, a carrier leaving a wall), the unclipped damper pulls with up to
+//! `γ_n |v_n|`: an adhesion the model does not mean to have.
+//!
+//! For Hooke `γ_n = sqrt(4 m* k_n / (1 + (π / ln e)²))`, `γ_t = γ_n`, which is exact for a
+//! linear oscillator with the attraction allowed; it is not corrected for clipping (Hooke is for
+//! tests; with the force clipped its realised restitution is higher than the input).
 //!
 //! ## Tangential force: Mindlin spring with history and Coulomb limit
 //! The tangential displacement `s` is accumulated over the contact, `s += v_t dt`, with `v_t` the
@@ -39,7 +68,7 @@
 //! gross-sliding test). Folding the damper into the shortened spring instead (`s = -(F_t + γ_t
 //! v_t)/k_t`, LAMMPS `pair granular`) goes wrong with a stiffness that grows with δ: the stored
 //! `γ_t v_t / k_t` part turns into a driving force on the next step (-13 % in the same test).
-//! Mindlin & Deresiewicz 1953, in the no-slip simplification of Di Renzo & Di Maio 2004.//! 1953 in the no-slip simplification of Di Renzo & Di Maio 2004.
+//! Mindlin & Deresiewicz 1953, in the no-slip simplification of Di Renzo & Di Maio 2004.
 //!
 //! ## Rolling resistance (Ai et al. 2011)
 //! `ω_r` is the relative angular velocity `ω_i - ω_j` with its component along `n` (torsion)
@@ -61,6 +90,119 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::Vec3;
+
+/// Smallest restitution coefficient accepted (the clipped Hertz damping diverges as e -> 0:
+/// `b` = 15.7 at e = 1e-3).
+pub const MIN_RESTITUTION: f64 = 1e-3;
+
+/// Realised restitution of the dimensionless clipped Hertz impact
+/// `x'' = -max(x^{3/2} + sqrt(5) b x^{1/4} x', 0)`, `x(0) = 0`, `x'(0) = 1` (module docs): the
+/// rebound speed `-x'` when the force first vanishes during unloading (free flight after: with
+/// `x' < 0` fixed and `x` falling, `x^{5/4} < -sqrt(5) b x'` stays true). RK4 from the series
+/// start `x = t - 16/45 c t^{9/4}`, `x' = 1 - 4/5 c t^{5/4}` at `t = 1e-8` with steps
+/// `min(5e-4, t/10)`, so that the `x^{1/4}` singularity costs no order; the F = 0 crossing
+/// interpolated linearly. Relative error ~1e-8 (halving the step changes e by < 1e-9 for
+/// b = 0 ... 20).
+pub fn clipped_hertz_restitution(damping_factor: f64) -> f64 {
+    let c = 5f64.sqrt() * damping_factor;
+    // Unclipped force x^{1/4} (x^{5/4} + c x').
+    let force = |x: f64, u: f64| {
+        let q = x.max(0.0).sqrt().sqrt();
+        q * (x.max(0.0) * q + c * u)
+    };
+    let clipped = |x: f64, u: f64| force(x, u).max(0.0);
+    let mut t = 1e-8f64;
+    let (mut x, mut u) = (
+        t - 16.0 / 45.0 * c * t.powf(2.25),
+        1.0 - 0.8 * c * t.powf(1.25),
+    );
+    let mut f_old = force(x, u);
+    loop {
+        let h = (5e-4f64).min(0.1 * t);
+        let (k1x, k1u) = (u, -clipped(x, u));
+        let (k2x, k2u) = (
+            u + 0.5 * h * k1u,
+            -clipped(x + 0.5 * h * k1x, u + 0.5 * h * k1u),
+        );
+        let (k3x, k3u) = (
+            u + 0.5 * h * k2u,
+            -clipped(x + 0.5 * h * k2x, u + 0.5 * h * k2u),
+        );
+        let (k4x, k4u) = (u + h * k3u, -clipped(x + h * k3x, u + h * k3u));
+        let x_new = x + h / 6.0 * (k1x + 2.0 * k2x + 2.0 * k3x + k4x);
+        let u_new = u + h / 6.0 * (k1u + 2.0 * k2u + 2.0 * k3u + k4u);
+        t += h;
+        let f_new = force(x_new, u_new);
+        if u_new < 0.0 && (f_new <= 0.0 || x_new <= 0.0) {
+            // Where F (or, for b = 0, x) crosses zero within the step.
+            let (a, z) = if f_new <= 0.0 {
+                (f_old, f_new)
+            } else {
+                (x, x_new)
+            };
+            let s = if a > z { a / (a - z) } else { 1.0 };
+            return -(u + (u_new - u) * s);
+        }
+        x = x_new;
+        u = u_new;
+        f_old = f_new;
+    }
+}
+
+/// The damping factor `b` whose clipped Hertz impact realises restitution `e`
+/// (`MIN_RESTITUTION ≤ e ≤ 1`), by a safeguarded regula falsi (Illinois) on
+/// `ln clipped_hertz_restitution(b) - ln e`, from the bracket `[-β, ...]` (clipping only raises
+/// e, so the LIGGGHTS factor is a lower bound), to `|Δb| < 1e-12 b`.
+pub fn clipped_hertz_damping_factor(e: f64) -> f64 {
+    if e >= 1.0 {
+        return 0.0;
+    }
+    let e = e.max(MIN_RESTITUTION);
+    let ln_e = e.ln();
+    let g = |b: f64| clipped_hertz_restitution(b).ln() - ln_e;
+    let mut lo = -ln_e / (ln_e * ln_e + std::f64::consts::PI.powi(2)).sqrt();
+    let mut g_lo = g(lo);
+    let mut hi = 2.0 * lo.max(0.05);
+    let mut g_hi = g(hi);
+    while g_hi > 0.0 {
+        lo = hi;
+        g_lo = g_hi;
+        hi *= 2.0;
+        g_hi = g(hi);
+    }
+    if g_lo <= 0.0 {
+        return lo;
+    }
+    // g_lo > 0 > g_hi (the realised e falls with b).
+    let mut side = 0i8;
+    for _ in 0..200 {
+        let b = (lo * g_hi - hi * g_lo) / (g_hi - g_lo);
+        let b = if b > lo && b < hi { b } else { 0.5 * (lo + hi) };
+        let g_b = g(b);
+        if g_b.abs() < 1e-13 {
+            return b;
+        }
+        if g_b > 0.0 {
+            lo = b;
+            g_lo = g_b;
+            if side == 1 {
+                g_hi *= 0.5;
+            }
+            side = 1;
+        } else {
+            hi = b;
+            g_hi = g_b;
+            if side == -1 {
+                g_lo *= 0.5;
+            }
+            side = -1;
+        }
+        if (hi - lo) < 1e-12 * hi {
+            break;
+        }
+    }
+    0.5 * (lo + hi)
+}
 
 /// Elastic properties of one material.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
@@ -89,6 +231,9 @@ pub struct PairCoefficients {
     pub effective_shear_modulus_pa: f64,
     /// `β = ln e / sqrt(ln² e + π²)` (≤ 0).
     pub damping_beta: f64,
+    /// The Hertz damping factor `b` (module docs) by [`HertzDamping`]: `[-β, the b whose
+    /// clipped contact realises e]`.
+    pub hertz_damping_factor: [f64; 2],
     /// `(π / ln e)²` for the Hooke damping (∞ for e = 1, 0 for e = 0).
     pub hooke_pi_over_ln_e_sq: f64,
     /// `sqrt(S_t / S_n) = sqrt(4 G* / E*)`, so that `γ_t = γ_n sqrt(S_t / S_n)` costs no sqrt.
@@ -102,7 +247,7 @@ pub enum MaterialError {
     YoungModulus { index: usize, value: f64 },
     #[error("material {index}: Poisson ratio must lie in (-1, 0.5], found {value}")]
     PoissonRatio { index: usize, value: f64 },
-    #[error("materials ({a}, {b}): restitution must lie in [0, 1], found {value}")]
+    #[error("materials ({a}, {b}): restitution must lie in [{min}, 1], found {value}", min = MIN_RESTITUTION)]
     Restitution { a: usize, b: usize, value: f64 },
     #[error("materials ({a}, {b}): {what} must be finite and non-negative, found {value}")]
     Negative {
@@ -148,11 +293,21 @@ impl MaterialTable {
         }
         let n = materials.len();
         let mut pairs: Vec<Option<PairCoefficients>> = vec![None; n * n];
+        // One ODE solve per distinct restitution (pairs often share it).
+        let mut solved: Vec<(f64, f64)> = Vec::new();
+        let mut clipped_factor = |e: f64| {
+            if let Some(&(_, b)) = solved.iter().find(|(x, _)| *x == e) {
+                return b;
+            }
+            let b = clipped_hertz_damping_factor(e);
+            solved.push((e, b));
+            b
+        };
         for &(a, b, p) in interactions {
             if a >= n || b >= n {
                 return Err(MaterialError::MissingPair { a, b });
             }
-            if !(0.0..=1.0).contains(&p.restitution) {
+            if !(MIN_RESTITUTION..=1.0).contains(&p.restitution) {
                 return Err(MaterialError::Restitution {
                     a,
                     b,
@@ -178,9 +333,7 @@ impl MaterialTable {
                 / ma.young_modulus_pa
                 + 2.0 * (2.0 - mb.poisson_ratio) * (1.0 + mb.poisson_ratio) / mb.young_modulus_pa;
             let ln_e = p.restitution.ln();
-            let (beta, pi_ln_sq) = if p.restitution <= 0.0 {
-                (-1.0, 0.0)
-            } else if p.restitution >= 1.0 {
+            let (beta, pi_ln_sq) = if p.restitution >= 1.0 {
                 (0.0, f64::INFINITY)
             } else {
                 let pi = std::f64::consts::PI;
@@ -190,6 +343,7 @@ impl MaterialTable {
                 effective_young_modulus_pa: 1.0 / inv_e,
                 effective_shear_modulus_pa: 1.0 / inv_g,
                 damping_beta: beta,
+                hertz_damping_factor: [-beta, clipped_factor(p.restitution)],
                 hooke_pi_over_ln_e_sq: pi_ln_sq,
                 sqrt_tangential_over_normal_stiffness: (4.0 * inv_e / inv_g).sqrt(),
                 properties: p,
@@ -237,12 +391,36 @@ pub enum NormalModel {
     },
 }
 
-/// Normal and tangential damping. One law for now (the slot exists so that the case file names it).
+/// Normal and tangential damping from the restitution coefficient (module docs).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub enum DampingModel {
-    /// `γ` from the restitution coefficient in the LIGGGHTS/EDEM form (module docs).
+    /// The damping whose realised restitution equals the input under the chosen
+    /// [`NormalAttraction`] (Hertz: `b = -β` if the force may pull, the clipped ODE's `b` if
+    /// not; Hooke: the linear-oscillator `γ_n` either way).
     #[default]
     FromRestitution,
+    /// LIGGGHTS' `b = -β` whatever the clipping (`limitForce on` realises a higher e: 0.55 for
+    /// 0.5). For comparisons with LIGGGHTS runs.
+    LiggghtsBeta,
+}
+
+/// Which of [`PairCoefficients::hertz_damping_factor`] a Hertz kernel reads (the index).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum HertzDamping {
+    /// `b = -β`.
+    Liggghts = 0,
+    /// `b` from the clipped ODE.
+    ClippedExact = 1,
+}
+
+impl HertzDamping {
+    pub(crate) fn of(model: &ContactModel) -> Self {
+        match (model.damping, model.attraction) {
+            (DampingModel::FromRestitution, NormalAttraction::ClippedAtZero) => Self::ClippedExact,
+            (DampingModel::FromRestitution, NormalAttraction::Allowed)
+            | (DampingModel::LiggghtsBeta, _) => Self::Liggghts,
+        }
+    }
 }
 
 /// Tangential law. One law for now.
@@ -279,7 +457,7 @@ pub enum NormalAttraction {
     /// `F_n = max(F_n, 0)` (default; a dry contact never pulls).
     #[default]
     ClippedAtZero,
-    /// The damper may pull during unloading; restitution then matches its input more closely.
+    /// The damper may pull during unloading (LIGGGHTS' default, `limitForce off`).
     Allowed,
 }
 
@@ -408,7 +586,9 @@ pub(crate) trait AttractionLaw: Copy + Send + Sync {
 const TWO_SQRT_5_6: f64 = 1.825_741_858_350_553_7; // 2 sqrt(5/6)
 
 #[derive(Clone, Copy)]
-pub(crate) struct HertzLaw;
+pub(crate) struct HertzLaw {
+    pub damping: HertzDamping,
+}
 
 impl NormalLaw for HertzLaw {
     #[inline(always)]
@@ -417,8 +597,9 @@ impl NormalLaw for HertzLaw {
         let s_n = 2.0 * c.effective_young_modulus_pa * sqrt_rd;
         let s_t = 8.0 * c.effective_shear_modulus_pa * sqrt_rd;
         let secant = 2.0 / 3.0 * s_n;
-        let minus_beta = -c.damping_beta;
-        let damping_normal = TWO_SQRT_5_6 * minus_beta * (s_n * g.m_eff).sqrt();
+        // An indexed load rather than a branch per contact.
+        let b = c.hertz_damping_factor[self.damping as usize];
+        let damping_normal = TWO_SQRT_5_6 * b * (s_n * g.m_eff).sqrt();
         NormalResponse {
             elastic_force: secant * g.overlap,
             secant_stiffness: secant,

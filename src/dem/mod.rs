@@ -17,7 +17,8 @@
 //!   optionally translating;
 //! - time step: [`estimate_time_step`], [`check_time_step`] (Rayleigh and Hertz times);
 //! - filling: [`insert_without_overlap`], [`settle`], [`bed_report`]; sizes: [`SizeDistribution`]
-//!   with the seeded [`SplitMix64`].
+//!   (default: the paper's dose as a truncated log-normal by number, see [`sizes`]) with the
+//!   seeded [`SplitMix64`].
 //!
 //! The contact laws and their equations are documented in [`contact`]; the time-step limits in
 //! [`timestep`]; the integrator, neighbour search and determinism in [`pipeline`]; the verification
@@ -25,6 +26,7 @@
 //!
 //! References: Di Renzo & Di Maio, Chem. Eng. Sci. 59 (2004) 525 (Hertz-Mindlin in DEM);
 //! Tsuji, Tanaka & Ishida, Powder Technol. 71 (1992) 239 (damping ∝ δ^{1/4});
+//! Thornton, Cummins & Cleary, Powder Technol. 233 (2013) 30 (restitution of clipped contacts);
 //! Ai, Chen, Rotter & Ooi, Powder Technol. 206 (2011) 269 (CDT, EPSD rolling resistance);
 //! Chung & Ooi, Granular Matter 13 (2011) 643 (verification tests);
 //! LIGGGHTS documentation, `gran model hertz`, `tangential history`, `rolling_friction cdt/epsd`,
@@ -41,9 +43,10 @@ pub mod timestep;
 pub mod walls;
 
 pub use contact::{
-    CohesionModel, ContactModel, ContactState, DampingModel, InteractionProperties, Material,
-    MaterialError, MaterialTable, NormalAttraction, NormalModel, PairCoefficients, RollingModel,
-    TangentialModel,
+    CohesionModel, ContactModel, ContactState, DampingModel, InteractionProperties,
+    MIN_RESTITUTION, Material, MaterialError, MaterialTable, NormalAttraction, NormalModel,
+    PairCoefficients, RollingModel, TangentialModel, clipped_hertz_damping_factor,
+    clipped_hertz_restitution,
 };
 pub use fill::{
     BedReport, DoseAmount, FillError, Insertion, InsertionRegion, SettleCriterion, SettleReport,

@@ -891,7 +891,14 @@ fn kick(p: &mut ParticleSet, dt: f64) {
 /// `match` once on the model, then run the pass monomorphised for the chosen laws.
 fn dispatch(model: &ContactModel, input: &PassInput, target: Target<'_, '_>) {
     match model.normal {
-        NormalModel::Hertz => dispatch_rolling(HertzLaw, model, input, target),
+        NormalModel::Hertz => dispatch_rolling(
+            HertzLaw {
+                damping: HertzDamping::of(model),
+            },
+            model,
+            input,
+            target,
+        ),
         NormalModel::Hooke {
             characteristic_speed_m_s,
         } => dispatch_rolling(

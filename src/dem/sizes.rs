@@ -1,5 +1,19 @@
 //! Poly-disperse size sampling with a seeded generator.
 //!
+//! - Log-normal by number truncated to `[d_min, d_max]` (default): number density
+//!   `∝ exp(-(ln d - ln d_g)² / (2 ln² σ_g)) / d` between the bounds, zero outside, with `d_g` the
+//!   median and `σ_g` the geometric standard deviation of the untruncated parent. Sampled by
+//!   rejection from a proposal uniform in `ln d` over the bounds, accepted with probability
+//!   `exp(-((y - ln d_g)² - (y* - ln d_g)²) / (2 ln² σ_g))`, `y*` the point of the bounds nearest
+//!   `ln d_g` (one or more pairs of uniforms per diameter; exact, no special functions).
+//!   The paper's carriers (§2.2.2 and Appendix A: 10 mg are "~800 poly-disperse particles" in
+//!   212–355 um with a mean diameter "around 240 um") take `d_g` = 165 um, `σ_g` = 1.3: number
+//!   mean 244.3 um, `⟨d³⟩^{1/3}` = 247.7 um, so 10 mg at 1525 kg/m³ are 824 particles on average
+//!   (moments by quadrature). The two numbers of the paper cannot both hold exactly for a
+//!   unimodal dose in 212–355 um: a number mean of 240 um gives at least ~870 particles for any
+//!   truncated log-normal (the most spread one, nearly a truncated power law), and 800 particles
+//!   need a mean of ~246 um; these parameters split the difference (mean +1.8 %, count +3 %).
+//!   Uniform by number on the same bounds has a mean of 283.5 um and gives ~530 particles.
 //! - Uniform in diameter by number: `d = d_min + u (d_max - d_min)`.
 //! - Uniform in diameter by mass (equal mass in equal diameter bins): the number density is then
 //!   `∝ d^-3`, sampled by inverting its CDF, `d = (d_min^-2 - u (d_min^-2 - d_max^-2))^{-1/2}`.
@@ -36,13 +50,32 @@ impl SplitMix64 {
 }
 
 /// How the diameters are spread between the bounds.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub enum SizeWeighting {
+    /// Log-normal by number, truncated to the bounds (module docs): `median_diameter_m` and
+    /// `geometric_std` (σ_g > 1) of the untruncated parent.
+    LogNormalByNumber {
+        median_diameter_m: f64,
+        geometric_std: f64,
+    },
     /// Uniform in diameter by number of particles.
-    #[default]
     ByNumber,
     /// Uniform in diameter by mass.
     ByMass,
+}
+
+impl SizeWeighting {
+    /// The paper's carriers: `d_g` = 165 um, `σ_g` = 1.3 (module docs).
+    pub const PAPER_LOG_NORMAL: Self = Self::LogNormalByNumber {
+        median_diameter_m: 165e-6,
+        geometric_std: 1.3,
+    };
+}
+
+impl Default for SizeWeighting {
+    fn default() -> Self {
+        Self::PAPER_LOG_NORMAL
+    }
 }
 
 /// Diameter distribution between bounds (m).
@@ -54,26 +87,57 @@ pub struct SizeDistribution {
 }
 
 impl Default for SizeDistribution {
-    /// The paper's carriers: 212–355 um, uniform by number.
+    /// The paper's carriers: 212–355 um, log-normal by number with `d_g` = 165 um, `σ_g` = 1.3
+    /// (module docs: number mean 244.3 um, 824 particles in 10 mg).
     fn default() -> Self {
         Self {
             min_diameter_m: 212e-6,
             max_diameter_m: 355e-6,
-            weighting: SizeWeighting::ByNumber,
+            weighting: SizeWeighting::default(),
         }
     }
 }
 
 impl SizeDistribution {
+    /// Uniform by number between the bounds (m).
+    pub fn uniform_by_number(min_diameter_m: f64, max_diameter_m: f64) -> Self {
+        Self {
+            min_diameter_m,
+            max_diameter_m,
+            weighting: SizeWeighting::ByNumber,
+        }
+    }
+
     /// One diameter (m).
     pub fn sample(&self, rng: &mut SplitMix64) -> f64 {
         let (a, b) = (self.min_diameter_m, self.max_diameter_m);
-        let u = rng.next_f64();
         match self.weighting {
-            SizeWeighting::ByNumber => a + u * (b - a),
+            SizeWeighting::ByNumber => a + rng.next_f64() * (b - a),
             SizeWeighting::ByMass => {
                 let (ia, ib) = (a.powi(-2), b.powi(-2));
-                (ia - u * (ia - ib)).powf(-0.5).clamp(a, b)
+                (ia - rng.next_f64() * (ia - ib)).powf(-0.5).clamp(a, b)
+            }
+            SizeWeighting::LogNormalByNumber {
+                median_diameter_m,
+                geometric_std,
+            } => {
+                if a >= b {
+                    return a;
+                }
+                let (ya, yb, mu) = (a.ln(), b.ln(), median_diameter_m.ln());
+                let two_var = 2.0 * geometric_std.ln().powi(2);
+                let nearest = mu.clamp(ya, yb);
+                if !(two_var > 0.0) {
+                    // σ_g = 1: all at the median (within the bounds).
+                    return nearest.exp().clamp(a, b);
+                }
+                loop {
+                    let y = ya + rng.next_f64() * (yb - ya);
+                    let accept = (((nearest - mu).powi(2) - (y - mu).powi(2)) / two_var).exp();
+                    if rng.next_f64() < accept {
+                        return y.exp().clamp(a, b);
+                    }
+                }
             }
         }
     }
