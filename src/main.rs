@@ -1,5 +1,5 @@
 //! The `dpisim` command line (DESIGN.md §6): check, run, geometry, profile, feed, replay,
-//! fit-relaxation.
+//! fit-relaxation, estimate.
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -86,6 +86,15 @@ enum Command {
     /// a flow rate after a sudden constant pressure drop from rest (a run's series.csv); prints
     /// JSON (an object, or an array for several files) and a summary line per file on stderr.
     FitRelaxation(FitRelaxationArgs),
+    /// The paper's analytic estimates for the fines (§3.3, Fig. 10, Appendix C): the floor's
+    /// boundary layer (eq. 2), the forces on a fine at rest in it, the 1D residence times.
+    Estimate {
+        #[command(flatten)]
+        case: CaseArgs,
+        /// Print the report as JSON instead of tables.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Args)]
@@ -237,6 +246,7 @@ fn dispatch(command: Command) -> Result<ExitCode> {
         Command::Feed(args) => feed(&args),
         Command::Replay(args) => replay(args),
         Command::FitRelaxation(args) => fit_relaxation(&args),
+        Command::Estimate { case, json } => estimate(&load(&case)?, json),
     }
 }
 
@@ -569,6 +579,75 @@ fn profile(loaded: &LoadedCase, png: Option<&Path>, rows: usize) -> Result<ExitC
     let png = png.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(format!("{}_profile.png", loaded.case.case.name)));
     dpisim::profile::write_plot_png(&drive, t_end, Some((threshold_pa, trigger)), &png)?;
     println!("plot: {}", png.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Prints the analytic estimates of `dpisim::observe::estimate` as tables, or as JSON.
+fn estimate(loaded: &LoadedCase, json: bool) -> Result<ExitCode> {
+    if matches!(loaded.case.drive.profile, dpisim::profile::ProfileConfig::Live(_)) {
+        anyhow::bail!("{}: drive.profile.kind = \"live\": the profile arrives while the run goes; nothing to estimate", loaded.path.display());
+    }
+    let mut drive = dpisim::profile::build(&loaded.case.drive, &loaded.base_dir)?;
+    drive.extend_horizon(loaded.case.case.end_time_s.max(drive.suggested_duration_s()));
+    let r = dpisim::observe::estimate::estimate(&loaded.case, &drive);
+    if json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    let ms = |t: Option<f64>| t.map_or_else(|| "-".to_string(), |t| format!("{:.1}", t * 1e3));
+    println!("# {} ({}): {}", r.case_name, r.device, r.drive);
+    println!("# air {} kg/m^3, {} Pa s; fine d = {} um, {} kg/m^3; |g| = {} m/s^2 ({} m/s^2 into the floor)",
+        r.air_density_kg_m3, r.air_viscosity_pa_s, r.fine_diameter_um, r.fine_density_kg_m3, r.gravity_m_s2, r.gravity_into_floor_m_s2);
+    println!("dose protector: {}, trigger {} Pa reached at {} ms (paper's experiments: 45 ms)",
+        if r.dose_protector_enabled { "on" } else { "off" }, r.trigger_pressure_drop_pa, ms(r.trigger_time_s));
+    if let Some(rig) = &r.rig {
+        println!();
+        println!("## Boundary layer on the chamber floor at the cup centre (eq. 2), v_inf = Q / ({} x {} x {} mm^2), x = {} mm",
+            rig.inlet_count, rig.inlet_width_mm, rig.inlet_height_mm, rig.floor_length_mm);
+        println!("{:>10} {:>10} {:>10} {:>10} {:>12}", "t_ms", "Q_lpm", "v_inf_m_s", "Re_x", "delta_um");
+        let layer = |label: String, l: &dpisim::observe::estimate::LayerRow| {
+            let delta = l.thickness_um.map_or_else(|| "inf".to_string(), |d| format!("{d:.0}"));
+            println!("{label:>10} {:>10.2} {:>10.2} {:>10.0} {delta:>12}", l.flow_rate_lpm, l.free_stream_m_s, l.reynolds_x);
+        };
+        for l in &rig.boundary_layer {
+            layer(format!("{:.1}", l.time_s * 1e3), l);
+        }
+        layer("plateau".to_string(), &rig.plateau);
+        layer("paper w".to_string(), &rig.plateau_paper_inlet_width);
+        println!("(plateau at t = {} s; 'paper w': the paper's 1.5 mm inlet width on the rig's other dimensions; paper: ~{} um at 60 L/min)",
+            rig.plateau.time_s, rig.paper.boundary_layer_60lpm_um);
+        println!();
+        println!("## A fine at rest on the cup's top (Fig. 10 d): drag 1.7009 * 3 pi mu d v(d/2), lift 0.576 rho G^2 d^4, weight {:.3e} N",
+            rig.fine_at_rest.first().map_or(0.0, |f| f.weight_n));
+        println!("{:>10} {:>12} {:>12} {:>12} {:>12} {:>10} {:>10} {:>6}", "t_ms", "v(d/2)_m_s", "G_1_s", "drag_N", "lift_N", "drag/W", "lift/W", "lifts");
+        for f in &rig.fine_at_rest {
+            println!("{:>10.1} {:>12.4} {:>12.0} {:>12.3e} {:>12.3e} {:>10.1} {:>10.3} {:>6}", f.time_s * 1e3, f.speed_at_centre_m_s,
+                f.wall_shear_rate_1_s, f.drag_n, f.lift_n, f.drag_over_weight, f.lift_over_weight, if f.air_lifts_it { "yes" } else { "no" });
+        }
+        println!("drag exceeds the weight from {} ms; lift exceeds it from {} ms (adhesion not estimated)",
+            ms(rig.drag_exceeds_weight_from_s), ms(rig.lift_exceeds_weight_from_s));
+        println!();
+        println!("## 1D residence time to the outlet {} mm above the floor (Appendix C), Schiller-Naumann drag, tau_p = {:.1} us",
+            rig.outlet_height_mm, rig.fine_relaxation_time_s * 1e6);
+        println!("{:>6} {:>18} {:>10} {:>10} {:>10} {:>10} {:>10}  paper", "v_inf", "release", "t_rel_ms", "exit_ms", "exit_bl_ms", "resid_ms", "delay_ms");
+        for row in &rig.residence {
+            let release = match row.release {
+                dpisim::observe::estimate::Release::InhalationStart => "t = 0",
+                dpisim::observe::estimate::Release::ProtectorOpening => "protector opens",
+            };
+            let mark = if row.is_case_release { "*" } else { " " };
+            println!("{:>6} {:>17}{mark} {:>10.1} {:>10} {:>10} {:>10} {:>10}  {}", format!("x{}", row.attenuation), release,
+                row.release_time_s * 1e3, ms(row.exit_time_s), ms(row.exit_time_with_boundary_layer_s),
+                ms(row.residence_time_with_boundary_layer_s), row.boundary_layer_delay_ms.map_or_else(|| "-".to_string(), |d| format!("{d:.2}")), row.paper);
+        }
+        let p = &rig.paper;
+        println!("(* the case's own release; exit times from the start of the inhalation. Paper: measured emission peak {}-{} ms with the protector, simulated ~{} ms without)",
+            p.measured_emission_peak_with_protector_ms[0], p.measured_emission_peak_with_protector_ms[1], p.simulated_emission_peak_without_protector_ms);
+    }
+    println!();
+    for what in &r.not_estimated {
+        println!("not estimated: {what}");
+    }
     Ok(ExitCode::SUCCESS)
 }
 

@@ -207,3 +207,47 @@ fn run_reports_progress_lines_in_a_log() {
     assert!(!lines.is_empty() && lines.len() < rows, "{} progress lines for {rows} rows:\n{err}", lines.len());
     assert!(lines.iter().any(|l| l.contains(" of 1.4 s, Q ") && l.contains(" %), wall ") && l.contains("s left at this pace")), "{err}");
 }
+
+/// `dpisim estimate --json` on the paper's reference case: the report's keys and physically sane
+/// values (the paper's own ranges are checked by the library's unit tests in observe::estimate).
+#[test]
+fn estimate_prints_the_paper_estimates_as_json() {
+    let case = cases_dir().join("nexthaler_60lpm_0.3s.toml");
+    let o = dpisim(&["estimate", case.to_str().unwrap(), "--json"]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    let r: serde_json::Value = serde_json::from_str(&out).expect("the report is JSON");
+    assert_eq!(r["device"], "test_rig");
+    assert_eq!(r["dose_protector_enabled"], true);
+    let trigger = r["trigger_time_s"].as_f64().expect("trigger reached");
+    assert!(trigger > 0.0 && trigger < 0.1, "trigger at {trigger} s");
+    let rig = &r["rig"];
+    let plateau = &rig["plateau"];
+    let q = plateau["flow_rate_lpm"].as_f64().unwrap();
+    assert!((q - 60.0).abs() < 1.0, "plateau flow {q} L/min");
+    let delta = plateau["thickness_um"].as_f64().unwrap();
+    assert!(delta > 100.0 && delta < 1000.0, "plateau delta {delta} um");
+    // The layer thins as the flow grows.
+    let rows = rig["boundary_layer"].as_array().unwrap();
+    assert!(rows.len() >= 5);
+    let deltas: Vec<f64> = rows.iter().map(|l| l["thickness_um"].as_f64().unwrap()).collect();
+    assert!(deltas.windows(2).all(|w| w[1] <= w[0]), "delta not decreasing: {deltas:?}");
+    for f in rig["fine_at_rest"].as_array().unwrap() {
+        for key in ["drag_n", "lift_n", "weight_n", "drag_over_weight", "lift_over_weight"] {
+            let v = f[key].as_f64().unwrap_or(f64::NAN);
+            assert!(v.is_finite() && v > 0.0, "{key} = {v}");
+        }
+        assert!(f["air_lifts_it"].is_boolean());
+    }
+    let residence = rig["residence"].as_array().unwrap();
+    assert_eq!(residence.len(), 4);
+    for row in residence {
+        let release = row["release_time_s"].as_f64().unwrap();
+        let exit = row["exit_time_s"].as_f64().expect("exits");
+        let with_layer = row["exit_time_with_boundary_layer_s"].as_f64().expect("exits");
+        assert!(release < exit && exit <= with_layer && with_layer < 1.4, "{row}");
+        assert!(row["paper"].is_string());
+    }
+    assert_eq!(residence.iter().filter(|r| r["is_case_release"] == true).count(), 2);
+    assert!(r["not_estimated"].as_array().is_some_and(|n| !n.is_empty()));
+}

@@ -29,6 +29,7 @@
 //! length ([`OutletMonitor::take_interval`]), so its integral over the series (rows times their
 //! intervals) is the emitted mass, to round-off.
 
+pub mod estimate;
 pub mod relaxation;
 
 use crate::Vec3;
@@ -225,11 +226,29 @@ impl OutletMonitor {
     }
 }
 
+/// The time at which the emitted mass first reached `fraction` of `dose_kg` (the crossing that
+/// took it there), if it did.
+pub fn time_to_emitted_fraction(m: &OutletMonitor, dose_kg: f64, fraction: f64) -> Option<f64> {
+    let mut emitted = 0.0;
+    m.crossings.iter().filter(|c| c.emitted).find_map(|c| {
+        emitted += c.mass_kg;
+        (emitted >= fraction * dose_kg).then_some(c.time_s)
+    })
+}
+
 /// The outlet keys of summary.json: emitted mass (kg and mg) and particles, the emitted fraction
-/// of `dose_kg` (the bed handed to the run), the first emission time, the lost mass and
-/// particles with the patches they left through, and the monitor's `fluid(x)` evaluations.
+/// of `dose_kg` (the bed handed to the run), the first emission time and the times to 10, 50 and
+/// 90 % of the dose emitted, the mean speed of the emitted carriers where they crossed the
+/// outlet, the lost mass and particles with the patches they left through, and the monitor's
+/// `fluid(x)` evaluations.
 pub fn summarise_outlet(m: &OutletMonitor, dose_kg: f64, s: &mut crate::io::Summary) {
     let t = &m.totals;
+    for (key, f) in [("time_to_10_percent_emitted_s", 0.1), ("time_to_50_percent_emitted_s", 0.5), ("time_to_90_percent_emitted_s", 0.9)] {
+        s.set(key, time_to_emitted_fraction(m, dose_kg, f).map_or(serde_json::Value::Null, Into::into));
+    }
+    let speeds: Vec<f64> = m.crossings.iter().filter(|c| c.emitted).map(|c| c.velocity.norm()).collect();
+    let mean_speed = if speeds.is_empty() { serde_json::Value::Null } else { (speeds.iter().sum::<f64>() / speeds.len() as f64).into() };
+    s.set("emitted_mean_outlet_speed_m_s", mean_speed);
     s.set("emitted_mass_kg", t.emitted_mass_kg);
     s.set("emitted_mass_mg", t.emitted_mass_kg * 1e6);
     s.set("emitted_particles", t.emitted_particles);
