@@ -221,11 +221,12 @@ fn non_finite_field_stops_the_run_naming_field_cell_and_time() {
     let dir = scratch("nan");
     let loaded = loaded_short(&dir);
     // Mid-run: a NaN appearing in the velocity of an active face is caught by the next step.
-    let mut scene = FluidScene::new(&loaded.case, &loaded.base_dir).expect("scene");
-    scene.advance_to(1e-4).expect("first steps");
+    let mut sim = Simulation::new(&loaded.case, &loaded.base_dir).expect("simulation");
+    sim.step(1e-4).expect("first steps");
+    let scene = sim.fluid.as_mut().expect("a fluid scene");
     let f = (0..scene.state.u_face_x.len()).find(|f| scene.solver.is_active_face(0, *f) && scene.state.u_face_x[*f].abs() > 0.0).unwrap();
     scene.state.u_face_x[f] = f64::NAN;
-    let mid_run = scene.advance_to(2e-4).expect_err("NaN not caught").to_string();
+    let mid_run = sim.step(1e-4).expect_err("NaN not caught").to_string();
     let err = &mid_run;
     for needle in ["non-finite u_face_x", "x = ", "y = ", "z = ", " mm", "t = 1.000000e-4 s"] {
         assert!(err.contains(needle), "'{needle}' not in: {err}");

@@ -111,7 +111,8 @@ fn probe_records_every_step_the_solver_velocity_at_its_point() {
     let dir = scratch("run");
     // Where the points go: a cell centre and an x-face centre in the pipe, near its axis.
     let plain = short_rig(&dir, &[]);
-    let scene = FluidScene::new(&plain.case, &plain.base_dir).expect("scene");
+    let sim = Simulation::new(&plain.case, &plain.base_dir).expect("simulation");
+    let scene = sim.fluid.as_ref().expect("a fluid scene");
     let d = scene.solver.domain();
     let h = d.cell_size_m;
     let cell = |x: f64, y: f64, z: f64| [0, 1, 2].map(|a| (([x, y, z][a] - d.origin_m[a]) / h).floor() as usize);

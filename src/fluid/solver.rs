@@ -692,6 +692,20 @@ impl FluidSolver {
         }
     }
 
+    /// Sets the value of a pressure patch (Pa) for the steps to come: the drive of a run sets it
+    /// before each step to its value at the end of that step.
+    pub fn set_patch_pressure(&mut self, patch: u16, pressure_pa: f64) -> Result<(), FluidError> {
+        match self.domain.patches.get_mut(patch as usize) {
+            Some(PatchBc::Pressure { pressure_pa: p }) if pressure_pa.is_finite() => {
+                *p = pressure_pa;
+                self.patch_pressure_pa[patch as usize] = pressure_pa;
+                Ok(())
+            }
+            Some(PatchBc::Pressure { .. }) => Err(FluidError::InvalidParams(format!("pressure {pressure_pa} Pa on patch {patch} is not finite"))),
+            other => Err(FluidError::InvalidDomain(format!("patch {patch} is {other:?}, not a pressure patch"))),
+        }
+    }
+
     /// Makes a pressure patch follow `p(t)` (Pa), evaluated at the end time of each step.
     pub fn set_pressure_function(
         &mut self,

@@ -76,6 +76,9 @@ pub struct DemScene {
     pub state: DemState,
     pipeline: DemPipeline,
     walls: WallSet,
+    /// The device walls of `walls` (sampled over the cup, exact elsewhere), which the fines
+    /// rebound on too.
+    pub wall_sdf: Arc<DeviceWalls>,
     pub params: DemParams,
     pub setup: DemSetup,
     frame: BedFrame,
@@ -103,11 +106,10 @@ fn rotation_from_z(axis: Vec3) -> nalgebra::UnitQuaternion<f64> {
 }
 
 impl DemScene {
-    /// Builds the walls and the bed (module doc). `bed_csv`: where to write the bed handed to the
-    /// run.
-    pub fn new(case: &Case, base_dir: &std::path::Path, bed_csv: &std::path::Path) -> Result<Self, SimError> {
+    /// Builds the walls and the bed (module doc) in the run's `device` (`sim::build`). `bed_csv`:
+    /// where to write the bed handed to the run.
+    pub fn new(case: &Case, device: Arc<crate::geometry::Device>, base_dir: &std::path::Path, bed_csv: &std::path::Path) -> Result<Self, SimError> {
         let c = &case.carriers;
-        let device = Arc::new(crate::geometry::build(&case.geometry, base_dir).map_err(dem_err)?);
         let rig = device.rig.clone();
         let coupled = case.fluid.enabled.then(|| case.fluid.dt_max_s / f64::from(c.substeps));
         let time_step = c.time_step(coupled).map_err(dem_err)?;
@@ -182,8 +184,9 @@ impl DemScene {
                 (DeviceWalls::sampled(device.clone(), normal_range, &sample_box, h), Some(h))
             }
         };
+        let wall_sdf = Arc::new(wall_sdf);
         let mut walls = WallSet::new();
-        walls.push(WallShape::Sdf(Arc::new(wall_sdf)), WALL_MATERIAL);
+        walls.push(WallShape::Sdf(wall_sdf.clone()), WALL_MATERIAL);
         let wall_setup_wall_time_s = started.elapsed().as_secs_f64();
 
         // The initial particles.
@@ -261,6 +264,7 @@ impl DemScene {
             state,
             pipeline,
             walls,
+            wall_sdf,
             params,
             setup: DemSetup {
                 inserted,
@@ -350,6 +354,12 @@ impl DemScene {
         })();
         self.run_wall_time_s += started.elapsed().as_secs_f64();
         result.map_err(dem_err)
+    }
+
+    /// Moves the DEM clock to `t_s` without stepping: the bed held in place (behind a closed dose
+    /// protector) while the fluid sees it.
+    pub fn hold_to(&mut self, t_s: f64) {
+        self.state.time_s = self.state.time_s.max(t_s);
     }
 
     /// Collisions and outlet crossings of the interval that ends now, at the output time `t_s`

@@ -133,7 +133,6 @@ pub struct FluidScene {
     dt_cap_s: f64,
     /// `fluid.initial_perturbation_m_s` (reported in summary.json).
     initial_perturbation_m_s: f64,
-    drive: Drive,
     mode: DriveMode,
     fidelity: Fidelity,
     /// Steady mode: the held drive value (Pa or m^3/s).
@@ -152,6 +151,8 @@ pub struct FluidScene {
     pub dp_window_stats_pa: Option<(f64, f64, f64)>,
     inlets: Vec<OpenPatch>,
     outlets: Vec<OpenPatch>,
+    /// The cap on the steps of the output interval being stepped (`begin_interval`).
+    interval_cap_s: f64,
     sound_speed_m_s: f64,
     /// Cells whose centre is in the fluid, and their fluid fraction.
     fluid_cells: Vec<(u32, f64)>,
@@ -276,8 +277,10 @@ fn open_patches(domain: &FluidDomain, voxels: &crate::geometry::Voxels, kind: Pa
 }
 
 impl FluidScene {
-    /// Builds the grid, the solver and the drive of a fluid-only case.
-    pub fn new(case: &Case, base_dir: &Path) -> Result<FluidScene, SimError> {
+    /// Builds the solver on the case's voxels (`sim::build`: the one voxelisation of the run),
+    /// driven by the run's one `drive` (which the fluid borrows at every step, so a live input
+    /// drives it too).
+    pub fn new(case: &Case, voxels: &crate::geometry::Voxels, drive: &Drive) -> Result<FluidScene, SimError> {
         let setup = std::time::Instant::now();
         let cfg = &case.fluid;
         if cfg.fidelity == Fidelity::QuasiSteady {
@@ -285,17 +288,7 @@ impl FluidScene {
                 "fluid.fidelity = \"quasi_steady\" is not built yet: use \"transient\" or \"steady\"".into(),
             ));
         }
-        let geo = |e: crate::geometry::GeometryError| SimError::Fluid(format!("geometry: {e}"));
-        let device = crate::geometry::build(&case.geometry, base_dir).map_err(geo)?;
-        let mut problems = crate::case::Problems::default();
-        case.output.validate_probes("output", &device, &mut problems);
-        if !problems.is_empty() {
-            return Err(SimError::Fluid(problems.to_string()));
-        }
         let h = case.geometry.cell_size_mm * 1e-3;
-        let voxels = device.voxelise(h).map_err(geo)?;
-        let mut drive = crate::profile::build(&case.drive, base_dir)?;
-        drive.extend_horizon(case.case.end_time_s);
         let mode = case.drive.mode;
         let t_end = case.case.end_time_s;
         let held_value = (cfg.fidelity == Fidelity::Steady).then(|| match mode {
@@ -326,7 +319,7 @@ impl FluidScene {
                 )));
             }
         }
-        let mut solver = FluidSolver::new(&domain).map_err(|e| SimError::Fluid(format!("fluid solver: {e}")))?;
+        let solver = FluidSolver::new(&domain).map_err(|e| SimError::Fluid(format!("fluid solver: {e}")))?;
         let pressure_tolerance = if cfg.fidelity == Fidelity::Steady { cfg.steady_pressure_tolerance } else { cfg.pressure_tolerance };
         let params = FluidParams {
             density_kg_m3: cfg.density_kg_m3,
@@ -338,19 +331,6 @@ impl FluidScene {
             pressure: PoissonParams { relative_tolerance: pressure_tolerance, max_iterations: 500, ..Default::default() },
             ..FluidParams::default()
         };
-        if mode == DriveMode::Pressure {
-            let outlet_ids: Vec<u16> = outlets.iter().map(|p| p.id).collect();
-            for id in outlet_ids {
-                let f: Box<dyn Fn(f64) -> f64 + Send + Sync> = match held_value {
-                    Some(dp) => Box::new(move |_| -dp),
-                    None => {
-                        let d = drive.clone();
-                        Box::new(move |t| -d.pressure_drop_pa(t))
-                    }
-                };
-                solver.set_pressure_function(id, f).map_err(|e| SimError::Fluid(e.to_string()))?;
-            }
-        }
         let mut state = FluidState::at_rest(&domain);
         if cfg.initial_perturbation_m_s > 0.0 {
             solver.add_perturbation(&mut state, cfg.initial_perturbation_m_s);
@@ -359,7 +339,7 @@ impl FluidScene {
             Turbulence::Laminar => None,
             Turbulence::KOmegaSst => {
                 let inlet_area: f64 = inlets.iter().map(|p| p.area_m2).sum();
-                let u = Self::speed_scale(mode, &drive, held_value, t_end, inlet_area, cfg.density_kg_m3);
+                let u = Self::speed_scale(mode, drive, held_value, t_end, inlet_area, cfg.density_kg_m3);
                 let u = if u > 0.0 { u } else { 1.0 };
                 let k0 = 1.5 * (cfg.inlet_turbulence_intensity * u).powi(2);
                 let omega0 = k0.sqrt() / (CMU_QUARTER * cfg.inlet_length_scale_mm * 1e-3);
@@ -388,7 +368,6 @@ impl FluidScene {
             params,
             dt_cap_s: cfg.dt_max_s,
             initial_perturbation_m_s: cfg.initial_perturbation_m_s,
-            drive,
             mode,
             fidelity: cfg.fidelity,
             held_value,
@@ -401,6 +380,7 @@ impl FluidScene {
             dp_window_stats_pa: None,
             inlets,
             outlets,
+            interval_cap_s: cfg.dt_max_s,
             sound_speed_m_s: cfg.sound_speed_m_s,
             fluid_cells,
             wall_cells,
@@ -423,7 +403,7 @@ impl FluidScene {
             peak_mach_number: 0.0,
             mach_warning_at_s: None,
         };
-        scene.set_outlet_flow(0.0)?;
+        scene.set_outlet_flow(0.0, drive)?;
         scene.setup_wall_time_s = setup.elapsed().as_secs_f64();
         Ok(scene)
     }
@@ -508,7 +488,7 @@ impl FluidScene {
         self.peak_max_velocity_m_s = c.peak_max_velocity_m_s;
         self.peak_mach_number = c.peak_mach_number;
         self.mach_warning_at_s = c.mach_warning_at_s;
-        self.set_outlet_flow(self.state.time_s)
+        Ok(())
     }
 
     /// The drive's speed scale (m/s) at `t`: `sqrt(2 dp / rho)` under pressure driving,
@@ -525,11 +505,11 @@ impl FluidScene {
     }
 
     /// Flow driving: the outlet faces carry `Q / A_out` outward at `t` (or the held value).
-    fn set_outlet_flow(&mut self, t: f64) -> Result<(), SimError> {
+    fn set_outlet_flow(&mut self, t: f64, drive: &Drive) -> Result<(), SimError> {
         if self.mode != DriveMode::Flow {
             return Ok(());
         }
-        let q = self.held_value.unwrap_or_else(|| self.drive.flow_rate_m3_s(t));
+        let q = self.held_value.unwrap_or_else(|| drive.flow_rate_m3_s(t));
         let area: f64 = self.outlets.iter().map(|p| p.area_m2).sum();
         for p in &self.outlets {
             let side = p.sides[0];
@@ -569,49 +549,88 @@ impl FluidScene {
         Ok(())
     }
 
-    /// Advances the fluid to `t_s` (s) in adaptive steps evened out to land on it; in steady mode
-    /// stops early once converged.
-    pub fn advance_to(&mut self, t_s: f64) -> Result<(), SimError> {
-        if self.converged() {
-            return Ok(());
-        }
-        let started = std::time::Instant::now();
+    /// The solver's parameters (air properties, limits).
+    pub fn params(&self) -> &FluidParams {
+        &self.params
+    }
+
+    /// Starts the output interval that ends at `t_s`: the cap on its steps, `courant_max h / U`
+    /// with `U` the drive's speed scale at `t_s` (module doc), and `fluid.dt_max_s`.
+    pub fn begin_interval(&mut self, t_s: f64, drive: &Drive) {
         let h = self.solver.domain().cell_size_m;
-        let u_ref = Self::speed_scale(self.mode, &self.drive, self.held_value, t_s, self.inlet_area_m2(), self.params.density_kg_m3);
-        let cap = if u_ref > 0.0 { self.dt_cap_s.min(self.params.cfl * h / u_ref) } else { self.dt_cap_s };
+        let u_ref = Self::speed_scale(self.mode, drive, self.held_value, t_s, self.inlet_area_m2(), self.params.density_kg_m3);
+        self.interval_cap_s = if u_ref > 0.0 { self.dt_cap_s.min(self.params.cfl * h / u_ref) } else { self.dt_cap_s };
+    }
+
+    /// Whether the fluid needs another step to reach `t_s`: it is short of it and, in steady
+    /// mode, not converged.
+    pub fn needs_step_to(&self, t_s: f64) -> bool {
+        !self.converged() && t_s - self.state.time_s > 1e-12 * t_s.abs().max(1e-9)
+    }
+
+    /// One adaptive fluid step towards `t_s`, the steps evened out to land on it (capped by
+    /// `begin_interval`), with the boundary values of `drive` (the outlet pressure at the end of
+    /// the step, the outlet flow at its start), then the SST update with the step's dt. In
+    /// steady mode it records convergence. Returns the step.
+    pub fn step_towards(&mut self, t_s: f64, drive: &Drive) -> Result<StepInfo, SimError> {
+        let started = std::time::Instant::now();
         let nu = self.params.kinematic_viscosity_m2_s();
-        let result = (|| -> Result<(), SimError> {
-            while t_s - self.state.time_s > 1e-12 * t_s.abs().max(1e-9) {
-                self.set_outlet_flow(self.state.time_s)?;
-                let remaining = t_s - self.state.time_s;
-                self.params.dt_max_s = cap;
-                let (dt, _, _) = self.solver.stable_dt(&self.state, &self.params);
-                let pieces = (remaining / dt).ceil().max(1.0);
-                self.params.dt_max_s = remaining / pieces;
-                let info = self.solver.step(&mut self.state, &self.params).map_err(|e| fluid_error(e, self.steps + 1))?;
-                if let Some(t) = self.turbulence.as_mut() {
-                    t.model.update(&self.state, &mut t.state, info.dt_s, nu).map_err(|e| fluid_error(e, self.steps + 1))?;
-                    self.solver.set_eddy_viscosity(t.model.eddy_viscosity()).map_err(|e| fluid_error(e, self.steps + 1))?;
-                }
-                self.steps += 1;
-                self.probes.record(self.solver.domain(), &self.state);
-                self.pressure_iterations += info.pressure_iterations as u64;
-                self.first_dt_s.get_or_insert(info.dt_s);
-                self.last_step = Some(info);
-                if self.is_steady() {
-                    self.last_residual_per_s = self.solver.change_rate_per_s(&self.state, info.dt_s);
-                    if self.last_residual_per_s < self.steady_tolerance_per_s {
-                        self.converged_at_s = Some(self.state.time_s);
-                        self.converged_by = Some("residual");
-                        return Ok(());
-                    }
+        let result = (|| -> Result<StepInfo, SimError> {
+            self.set_outlet_flow(self.state.time_s, drive)?;
+            let remaining = t_s - self.state.time_s;
+            self.params.dt_max_s = self.interval_cap_s;
+            let (dt, _, _) = self.solver.stable_dt(&self.state, &self.params);
+            let pieces = (remaining / dt).ceil().max(1.0);
+            self.params.dt_max_s = remaining / pieces;
+            self.set_outlet_pressure(drive)?;
+            let info = self.solver.step(&mut self.state, &self.params).map_err(|e| fluid_error(e, self.steps + 1))?;
+            if let Some(t) = self.turbulence.as_mut() {
+                t.model.update(&self.state, &mut t.state, info.dt_s, nu).map_err(|e| fluid_error(e, self.steps + 1))?;
+                self.solver.set_eddy_viscosity(t.model.eddy_viscosity()).map_err(|e| fluid_error(e, self.steps + 1))?;
+            }
+            self.steps += 1;
+            self.probes.record(self.solver.domain(), &self.state);
+            self.pressure_iterations += info.pressure_iterations as u64;
+            self.first_dt_s.get_or_insert(info.dt_s);
+            self.last_step = Some(info);
+            if self.is_steady() {
+                self.last_residual_per_s = self.solver.change_rate_per_s(&self.state, info.dt_s);
+                if self.last_residual_per_s < self.steady_tolerance_per_s {
+                    self.converged_at_s = Some(self.state.time_s);
+                    self.converged_by = Some("residual");
                 }
             }
-            self.state.time_s = t_s;
-            Ok(())
+            Ok(info)
         })();
         self.step_wall_time_s += started.elapsed().as_secs_f64();
         result
+    }
+
+    /// Ends the output interval at `t_s`: the clock lands on it exactly (the last step ended
+    /// within round-off of it), unless a steady run converged before.
+    pub fn end_interval(&mut self, t_s: f64) {
+        if !self.converged() {
+            self.state.time_s = t_s;
+        }
+    }
+
+    /// Pressure driving: every outlet at `-dp` at the end of the coming step (the step that
+    /// `solver.step` will take with `params`: the one `stable_dt` gives), or at the held value.
+    fn set_outlet_pressure(&mut self, drive: &Drive) -> Result<(), SimError> {
+        if self.mode != DriveMode::Pressure {
+            return Ok(());
+        }
+        let dp = match self.held_value {
+            Some(dp) => dp,
+            None => {
+                let (dt, _, _) = self.solver.stable_dt(&self.state, &self.params);
+                drive.pressure_drop_pa(self.state.time_s + dt)
+            }
+        };
+        for p in &self.outlets {
+            self.solver.set_patch_pressure(p.id, -dp).map_err(|e| SimError::Fluid(e.to_string()))?;
+        }
+        Ok(())
     }
 
     /// Steady mode at the end of the run: an error naming the residual if not converged.
