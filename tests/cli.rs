@@ -142,17 +142,6 @@ fn syntax_error_names_the_file() {
     assert_refused(&o, "case.toml");
 }
 
-#[test]
-fn run_refuses_naming_the_missing_stages() {
-    let case = cases_dir().join("nexthaler_60lpm_0.3s.toml");
-    let out = tempfile::tempdir().expect("temp dir");
-    let o = dpisim(&["run", case.to_str().unwrap(), "--out", out.path().to_str().unwrap()]);
-    let (_, err) = text(&o);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains("fluid") && err.contains("coupling_to_particles") && err.contains("tracers"), "{err}");
-    assert!(std::fs::read_dir(out.path()).unwrap().next().is_none(), "a refused run writes nothing");
-}
-
 /// The drive-only scene runs today: series.csv and summary.json follow the output contract, the
 /// dose protector opens when eq. (A2) at 60 L/min / 0.3 s reaches 2 kPa (38.1 ms, the paper's
 /// Table B.1 fit; ±0.1 ms since the instant is found by bisection, not at the 1 ms output step),

@@ -189,19 +189,6 @@ fn too_large_dem_step_is_refused_at_check_with_the_rayleigh_time() {
 }
 
 #[test]
-fn coupled_paper_case_still_refuses_naming_coupling_and_tracers() {
-    let out = scratch("coupled");
-    let o = dpisim(&["run", &case("nexthaler_60lpm_0.3s.toml"), "--out", out.to_str().unwrap()]);
-    let err = stderr(&o);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    for stage in ["- coupling_to_particles:", "- coupling_to_fluid:", "- tracers:"] {
-        assert!(err.contains(stage), "{stage} not named in: {err}");
-    }
-    assert!(!err.contains("- dem:") && !err.contains("- fluid:"), "the DEM and fluid stages exist now: {err}");
-    assert!(std::fs::read_dir(&out).unwrap().next().is_none(), "a refused run writes nothing");
-}
-
-#[test]
 fn absurd_speed_stops_the_run_naming_the_particle_and_keeps_the_outputs() {
     let out = scratch("abort");
     // The dropped sphere passes 0.05 m/s after 5.1 ms of free fall.

@@ -126,6 +126,9 @@ impl Case {
         if checkpoints > 0.0 && self.carriers.enabled {
             p.push("output.checkpoint_interval_s", "0 for a case with carriers (the DEM state is not checkpointed)", checkpoints);
         }
+        if checkpoints > 0.0 && self.fluid.enabled && self.fines.enabled {
+            p.push("output.checkpoint_interval_s", "0 for a case with fines (the tracers are not checkpointed)", checkpoints);
+        }
         if checkpoints > 0.0 && matches!(self.drive.profile, crate::profile::ProfileConfig::Live(_)) {
             p.push("output.checkpoint_interval_s", "0 for a live drive (its input cannot be replayed on resuming)", checkpoints);
         }

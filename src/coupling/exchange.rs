@@ -20,7 +20,7 @@ pub const FLUID_FRACTION_MIN: f64 = 0.3;
 /// Convergence control of the implicit smoothing `(I - l_s^2 lap) phi = phi_raw`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct SmoothingParams {
-    /// Stop when `||r||_2 <= relative_tolerance ||b||_2`. Default 1e-10.
+    /// Stop when `||r||_2 <= relative_tolerance ||b||_2`. Default 1e-6: the smoothed field to about 1e-6 of its size, far below the model error, at half the iterations of 1e-10 (measured on the 60/0.3 case); conservation does not depend on it (the flux form).
     pub relative_tolerance: f64,
     /// Default 500.
     pub max_iterations: usize,
@@ -28,7 +28,7 @@ pub struct SmoothingParams {
 
 impl Default for SmoothingParams {
     fn default() -> Self {
-        SmoothingParams { relative_tolerance: 1e-10, max_iterations: 500 }
+        SmoothingParams { relative_tolerance: 1e-6, max_iterations: 500 }
     }
 }
 

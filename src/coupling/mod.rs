@@ -33,7 +33,7 @@
 //! ```
 //!
 //! `A_cn` the aperture of the face between two fluid cells (zero flux to cells without fluid and
-//! through non-periodic box sides). Solved by Jacobi-preconditioned CG to `||r|| <= 1e-10 ||b||`
+//! through non-periodic box sides). Solved by Jacobi-preconditioned CG to `||r|| <= 1e-6 ||b||`
 //! (`SmoothingParams`), from `phi_raw`; the result is then written in flux form,
 //! `phi = phi_raw - (l_s^2 h / V_c) L x`, which conserves `sum phi V` to round-off whatever the
 //! iterate `x`. CG started from `phi_raw` reaches one more cell per iteration, so `phi` is

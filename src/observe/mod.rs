@@ -29,6 +29,7 @@
 //! length ([`OutletMonitor::take_interval`]), so its integral over the series (rows times their
 //! intervals) is the emitted mass, to round-off.
 
+pub mod carriers;
 pub mod estimate;
 pub mod relaxation;
 

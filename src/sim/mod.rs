@@ -202,6 +202,19 @@ pub enum SimError {
     Stopped(&'static str),
 }
 
+/// What the coupled scene observes of its carriers between rows (`observe::carriers`).
+#[derive(Debug, Clone, Default)]
+struct CarrierObservations {
+    /// Sums over the interval's fluid steps of the eq. (3) averages (slip speed, k), and the
+    /// number of steps with carriers.
+    slip_sum_m_s: f64,
+    k_sum_m2_s2: f64,
+    steps: u64,
+    /// Largest solid fraction of a cell in the interval.
+    max_solid_fraction: f64,
+    profile: crate::observe::carriers::SpeedProfile,
+}
+
 /// Set by [`request_stop`].
 static STOP_REQUESTED: AtomicBool = AtomicBool::new(false);
 
@@ -271,6 +284,8 @@ pub struct Simulation {
     pub tracers: Option<TracerScene>,
     /// The fluid-particle exchange of a coupled scene (`coupling::Exchange`).
     pub coupling: Option<crate::coupling::Exchange>,
+    /// The coupled scene's carrier observations (`observe::carriers`).
+    carrier_obs: CarrierObservations,
     pub clock: Clock,
     pub state: DriveState,
     pub observed: Observed,
@@ -323,6 +338,7 @@ impl Simulation {
             dem: None,
             tracers,
             coupling,
+            carrier_obs: CarrierObservations::default(),
             fluid,
             clock: Clock::default(),
             state: DriveState::default(),
@@ -380,6 +396,13 @@ impl Simulation {
         "lost_mass_kg",
     ];
 
+    /// The columns of a coupled scene: the paper's eq. (3) averages over the carriers (slip speed
+    /// and k weighted by the solid fraction), means over the interval's fluid steps; the carrier
+    /// mass left in the cup; the largest solid fraction of a cell in the interval
+    /// (`observe::carriers`).
+    pub const COUPLED_SERIES_COLUMNS: [&'static str; 4] =
+        ["carrier_weighted_slip_m_s", "carrier_weighted_k_m2_s2", "cup_mass_kg", "max_solid_fraction"];
+
     /// Every column this scene writes.
     pub fn series_columns(&self) -> Vec<&'static str> {
         let mut c = Self::SERIES_COLUMNS.to_vec();
@@ -388,6 +411,9 @@ impl Simulation {
         }
         if self.schedule.stages.contains(&Stage::Fluid) {
             c.extend(FluidScene::SERIES_COLUMNS);
+        }
+        if self.coupling.is_some() {
+            c.extend(Self::COUPLED_SERIES_COLUMNS);
         }
         if self.tracers.is_some() {
             c.extend(TracerScene::SERIES_COLUMNS);
@@ -422,6 +448,16 @@ impl Simulation {
         }
         if let Some(fluid) = &self.fluid {
             row.extend(fluid.series_row());
+        }
+        if self.coupling.is_some() {
+            let o = &mut self.carrier_obs;
+            let mean = |sum: f64| if o.steps > 0 { sum / o.steps as f64 } else { 0.0 };
+            let cup = self.dem.as_ref().map_or(0.0, |d| crate::observe::carriers::cup_mass_kg(&d.state.particles));
+            row.extend([mean(o.slip_sum_m_s), mean(o.k_sum_m2_s2), cup, o.max_solid_fraction]);
+            if let Some(dem) = &self.dem {
+                o.profile.record(&dem.state.particles);
+            }
+            (o.slip_sum_m_s, o.k_sum_m2_s2, o.steps, o.max_solid_fraction) = (0.0, 0.0, 0, 0.0);
         }
         if let Some(tracers) = self.tracers.as_mut() {
             row.extend(tracers.series_row(self.clock.time_s));

@@ -116,6 +116,15 @@ impl Simulation {
             let probes = fluid.probes.finish(out).map_err(SimError::from);
             stepped = stepped.and(probes);
         }
+        // The run plots (plot_*.png) of the rows written: also of a stopped or failed run. A plot
+        // that cannot be drawn is reported in summary.json, not as the run's failure.
+        let plots = if self.dem.is_some() || self.fluid.is_some() {
+            let title = &self.case.case.name;
+            crate::io::run_plots::write_run_plots(&out.file("series.csv"), &out.path, title, self.state.dose_protector_opened_s)
+                .map_err(|e| e.to_string())
+        } else {
+            Ok(Vec::new())
+        };
         self.control.finish(self.status_snapshot());
         // Finished also on error: the workers flush and join, and what was sent stays sent.
         let stream_stats = sinks.finish();
@@ -136,6 +145,10 @@ impl Simulation {
             }
         }
         self.fill_summary(&mut summary, wall, &stream_stats);
+        match plots {
+            Ok(files) => summary.set("plots", files.iter().filter_map(|f| f.file_name()).map(|f| f.to_string_lossy().into_owned()).collect::<Vec<_>>()),
+            Err(e) => summary.set("plots_error", e),
+        }
         summary.write(&out.file("summary.json"))?;
         stepped.map(|()| summary)
     }
@@ -311,6 +324,9 @@ impl Simulation {
         if let Some(dem) = &self.dem {
             crate::io::bed::write_bed_csv(&out.file("particles.csv"), &dem.bed()).map_err(|e| SimError::Dem(e.to_string()))?;
             crate::observe::write_crossings_csv(&out.file("crossings.csv"), &dem.outlet).map_err(SimError::Dem)?;
+            if self.coupling.is_some() {
+                self.carrier_obs.profile.write_csv(&out.file("carrier_speed_profile.csv")).map_err(SimError::Dem)?;
+            }
         }
         Ok(())
     }

@@ -47,7 +47,7 @@ impl Simulation {
     /// The fluid steps of one output interval, each with the stages that follow it.
     fn fluid_steps_to(&mut self, t_next: f64) -> Result<(), SimError> {
         let four_way = self.schedule.stages.contains(&Stage::CouplingToFluid);
-        let Self { fluid, dem, tracers, coupling, drive, timers, device, .. } = self;
+        let Self { fluid, dem, tracers, coupling, carrier_obs, drive, timers, device, .. } = self;
         let Some(fluid) = fluid.as_mut() else { return Err(SimError::Fluid("the fluid stage ran without a fluid scene".into())) };
         fluid.begin_interval(t_next, drive);
         while fluid.needs_step_to(t_next) {
@@ -63,7 +63,18 @@ impl Simulation {
                 let started = std::time::Instant::now();
                 let result = exchange.to_particles(&fluid.solver, &fluid.state, fluid.params(), &mut dem.state.particles);
                 timers.add(Stage::CouplingToParticles, started.elapsed().as_secs_f64());
-                result.map_err(|e| SimError::Coupling(format!("{e} at t = {t:.6e} s")))?;
+                let report = result.map_err(|e| SimError::Coupling(format!("{e} at t = {t:.6e} s")))?;
+                carrier_obs.max_solid_fraction = carrier_obs.max_solid_fraction.max(report.max_solid_fraction);
+                let started = std::time::Instant::now();
+                let flow = crate::tracers::GridFlow { domain: fluid.solver.domain(), state: &fluid.state, turbulence: fluid.turbulence.as_ref().map(|t| &t.state) };
+                let seen: Vec<crate::Vec3> = exchange.particles().iter().map(|e| e.fluid_velocity_m_s).collect();
+                use crate::tracers::FlowField;
+                if let Some((slip, k)) = crate::observe::carriers::solid_weighted_averages(&dem.state.particles, &seen, |x| flow.k_omega(x).0) {
+                    carrier_obs.slip_sum_m_s += slip;
+                    carrier_obs.k_sum_m2_s2 += k;
+                    carrier_obs.steps += 1;
+                }
+                timers.add(Stage::Observe, started.elapsed().as_secs_f64());
             }
             if let Some(dem) = dem.as_mut() {
                 let started = std::time::Instant::now();

@@ -11,8 +11,11 @@
 //! an STL device without carriers has no cup to release in and is refused.
 //!
 //! ## Walls
-//! The carriers' device walls (`DemScene::wall_sdf`: sampled over the cup, exact elsewhere) when
-//! the scene has carriers, the exact device SDF otherwise.
+//! The exact device SDF, the same body as the exit test (`Device::fluid`). Not the carriers'
+//! sampled grid over the cup: its trilinear interpolation (25 um nodes) misplaces a wall by a few
+//! um near the cup's edges, more than a fine's 1.5 um radius, so fines crossed the walls there
+//! and were counted lost through a wall (207 of 1000 in the first 26 ms after release on the
+//! 60/0.3 case, `dpisim run cases/nexthaler_60lpm_0.3s.toml`, 2026-12-25).
 
 use std::sync::Arc;
 
@@ -69,10 +72,7 @@ impl TracerScene {
             return Ok(());
         }
         let r = 0.5 * self.stepper.params.diameter_m;
-        let walls = match dem {
-            Some(d) => d.wall_sdf.clone(),
-            None => Arc::new(DeviceWalls::exact(device.clone(), 4.0 * r)),
-        };
+        let walls = Arc::new(DeviceWalls::exact(device.clone(), 4.0 * r));
         let points = match dem.filter(|d| !d.state.particles.is_empty()) {
             Some(d) => on_carriers(d, &walls, self.count, r, seed)?,
             None => {
@@ -137,6 +137,14 @@ impl TracerScene {
         s.set("fines_in_device", e.counts.in_device);
         s.set("fines_emitted", e.counts.emitted);
         s.set("fines_lost", e.counts.lost);
+        let mut by_reason = serde_json::Map::new();
+        for d in &self.set.departed {
+            if let tracers::Fate::Lost { reason, .. } = d.fate {
+                let n = by_reason.entry(format!("{reason:?}").to_lowercase()).or_insert(serde_json::Value::from(0u64));
+                *n = (n.as_u64().unwrap_or(0) + 1).into();
+            }
+        }
+        s.set("fines_lost_by_reason", serde_json::Value::Object(by_reason));
         s.set("fines_release_time_s", or_null(self.released_at_s));
         s.set("fines_emission_bin_width_s", e.bin_width_s);
         s.set("fines_peak_time_s", or_null(e.peak_time_s));
