@@ -23,7 +23,7 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use dpisim::sim::{FluidScene, Simulation};
+use dpisim::sim::Simulation;
 
 const SHORT_RIG: &str = r#"
 [case]

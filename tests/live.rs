@@ -12,7 +12,9 @@
 //! out of order, malformed) are rejected, counted and published as events, and leave that
 //! series untouched; a silent source is handled as the case says (stop: outputs complete up to
 //! the last time computed; hold; ramp to zero over ramp_s); a subscriber attaching late starts
-//! from the first sample it gets. The tests fail if samples are lost, reordered or altered, if a
+//! from the first sample it gets. A live pressure drop drives the air of the test rig: the
+//! fluid's measured drop is the interpolated samples (1e-9 relative), its flow starts and grows,
+//! and the run is bitwise the one driven by the CSV of the same samples. The tests fail if samples are lost, reordered or altered, if a
 //! bad sample reaches the drive, if a policy does something else, if pause does not stop the
 //! clock, or if a stopped run loses its outputs. They need `python3 -m pip install
 //! eclipse-zenoh==1.10.2` (.ci/run does it); without it they fail.
@@ -56,11 +58,16 @@ struct Bench {
 
 impl Bench {
     fn start(port: u16, csv: &Path, dir: &Path, extra: &[&str]) -> Bench {
+        Bench::start_for(RUN, port, csv, dir, extra)
+    }
+
+    /// The bench of the run named `run`.
+    fn start_for(run: &str, port: u16, csv: &Path, dir: &Path, extra: &[&str]) -> Bench {
         let out = dir.join("bench.jsonl");
         let ready = dir.join("bench.ready");
         let mut child = Command::new(python())
             .arg(repo("viz/zenoh_bench.py"))
-            .args(["--listen", &format!("tcp/127.0.0.1:{port}"), "--run", RUN, "--timeout", "40"])
+            .args(["--listen", &format!("tcp/127.0.0.1:{port}"), "--run", run, "--timeout", "40"])
             .arg("--csv")
             .arg(csv)
             .arg("--out")
@@ -290,6 +297,63 @@ fn late_attaching_live_input_starts_from_the_first_sample_it_gets() {
     assert_same_column(&live, &reference, "pressure_drop_pa", k + 50..1401);
     let held = reference.series["pressure_drop_pa"][k];
     assert!(live.series["pressure_drop_pa"][..k].iter().all(|&dp| (dp - held).abs() <= 1e-9 * held), "the first value is held before it");
+}
+
+/// A live pressure drop drives the air of the test rig (cases/rig_transient_60lpm_0.3s.toml,
+/// fluid only, 1 mm grid, its first 20 ms): the outlet sits at -dp(t) of the samples, so the
+/// measured pressure drop of every row (inlets at ambient, the outlet's prescribed value) is the
+/// samples interpolated at the row's time to 1e-9 relative, the flow starts and grows with the
+/// ramp, and the run is bitwise the run driven by the CSV file of the same samples. Before
+/// e19910c the fluid ignored the live input: its flow was 0 in every row.
+#[test]
+fn live_pressure_drop_drives_the_fluid() {
+    const RIG: &str = "rig_transient_60lpm_0.3s";
+    let dir = tempfile::tempdir().expect("temp dir");
+    let csv = profile_csv(dir.path());
+    let drive = reference_drive();
+    let samples: Vec<(f64, f64)> = (0..=280).map(|k| (k as f64 * H_S, drive.pressure_drop_pa(k as f64 * H_S))).collect();
+    let port = free_port();
+    let bench = Bench::start_for(RIG, port, &csv, dir.path(), &[]);
+    let short = ["case.end_time_s=0.02", "output.section_interval_s=0"];
+    let mut sets: Vec<String> = vec![
+        "stream.zenoh.enabled=true".into(),
+        "stream.zenoh.listen=[]".into(),
+        format!("stream.zenoh.connect=[\"tcp/127.0.0.1:{port}\"]"),
+        "drive.profile={kind=\"live\",quantity=\"pressure_drop\",source=\"zenoh\",pacing=\"live\",timeout_s=10.0,on_timeout=\"stop\"}".into(),
+    ];
+    sets.extend(short.iter().map(|s| s.to_string()));
+    let started = Instant::now();
+    let live = dpisim_run(&repo("cases/rig_transient_60lpm_0.3s.toml"), &dir.path().join("live"), &sets);
+    let live_wall = started.elapsed().as_secs_f64();
+    let records = bench.records();
+    succeeded(&live);
+    assert_eq!(live.summary["status"], "completed", "{}", live.summary);
+    let finished = records.iter().any(|r| r["key"] == format!("dpisim/{RIG}/events") && r["value"]["event"] == "run_finished");
+    assert!(finished, "the bench saw the run finish");
+    let (t, dp, q) = (&live.series["time_s"], &live.series["pressure_drop_pa"], &live.series["flow_rate_lpm"]);
+    assert_eq!(t.len(), 101, "rows every 0.2 ms to 20 ms");
+    for (i, (&t, &dp)) in t.iter().zip(dp).enumerate() {
+        let k = samples.partition_point(|s| s.0 <= t).clamp(1, samples.len() - 1);
+        let ((t0, v0), (t1, v1)) = (samples[k - 1], samples[k]);
+        let expected = v0 + (v1 - v0) * (t - t0) / (t1 - t0);
+        assert!((dp - expected).abs() <= 1e-9 * expected.abs().max(1.0), "row {i}, t = {t}: dp {dp} Pa, the samples give {expected} Pa");
+    }
+    // The flow starts and grows with the ramp (a fluid that ignores the input stays at rest).
+    let ms = |t_ms: f64| (t_ms * 5.0).round() as usize;
+    assert!(q[ms(5.0)..].iter().all(|&q| q > 0.0), "flow > 0 from 5 ms on: {:?}", &q[ms(5.0)..]);
+    assert!(q[ms(20.0)] > 2.0 * q[ms(10.0)] && q[ms(10.0)] > 0.0, "the flow grows: {} L/min at 10 ms, {} at 20 ms", q[ms(10.0)], q[ms(20.0)]);
+    // The same samples from the CSV file: the same fluid, bitwise.
+    let csv_set = vec![format!("drive.profile={{kind=\"csv\",path=\"{}\"}}", csv.display())];
+    let from_csv = dpisim_run(&repo("cases/rig_transient_60lpm_0.3s.toml"), &dir.path().join("csv"), &[csv_set, short.iter().map(|s| s.to_string()).collect()].concat());
+    succeeded(&from_csv);
+    for name in ["pressure_drop_pa", "flow_rate_lpm", "max_velocity_m_s", "fluid_dt_s"] {
+        let same = live.series[name].iter().zip(&from_csv.series[name]).all(|(a, b)| a.to_bits() == b.to_bits());
+        assert!(same, "{name}: the live run is not the CSV run");
+    }
+    println!(
+        "live dp drives the rig: dp {:.3} Pa and Q {:.4} L/min at 10 ms, {:.3} Pa and {:.4} L/min at 20 ms; {} samples accepted; {live_wall:.1} s wall",
+        dp[ms(10.0)], q[ms(10.0)], dp[ms(20.0)], q[ms(20.0)], live.summary["input_samples_accepted"]
+    );
 }
 
 fn control_replies<'a>(records: &'a [Value], cmd: &str) -> Vec<&'a Value> {

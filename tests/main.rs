@@ -4,6 +4,8 @@
 mod checkpoint;
 mod cli;
 mod common;
+// Coupled CFD-DEM runs: thread independence, the dose protector, one-way vs four-way, the stop.
+mod coupled;
 mod dem;
 mod dem_scene;
 mod fluid;
