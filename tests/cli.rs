@@ -142,15 +142,22 @@ fn syntax_error_names_the_file() {
     assert_refused(&o, "case.toml");
 }
 
+/// Every stage exists since e19910c: the paper's coupled case is no longer refused (exit code 2,
+/// "this build lacks stages"); it runs, naming its stages. Shortened to 0.5 ms with 5 inserted
+/// carriers and 5 fines (the case itself would fill the cup and run up to 1.4 s).
 #[test]
-fn run_refuses_naming_the_missing_stages() {
+fn run_of_the_coupled_case_names_its_stages() {
     let case = cases_dir().join("nexthaler_60lpm_0.3s.toml");
     let out = tempfile::tempdir().expect("temp dir");
-    let o = dpisim(&["run", case.to_str().unwrap(), "--out", out.path().to_str().unwrap()]);
+    let mut args = vec!["run", case.to_str().unwrap(), "--out", out.path().to_str().unwrap()];
+    for set in ["carriers.initial=insert", "carriers.insertion.count=5", "fines.count=5", "case.end_time_s=0.0005", "output.interval_s=0.0005", "output.section_interval_s=0"] {
+        args.extend(["--set", set]);
+    }
+    let o = dpisim(&args);
     let (_, err) = text(&o);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    assert!(err.contains("fluid") && err.contains("coupling_to_particles") && err.contains("tracers"), "{err}");
-    assert!(std::fs::read_dir(out.path()).unwrap().next().is_none(), "a refused run writes nothing");
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("(stages: drive, fluid, coupling_to_particles, dem, coupling_to_fluid, tracers, observe)"), "{err}");
+    assert!(out.path().join("series.csv").is_file() && out.path().join("particles.csv").is_file());
 }
 
 /// The drive-only scene runs today: series.csv and summary.json follow the output contract, the

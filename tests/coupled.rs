@@ -24,7 +24,7 @@
 //!   differs by at most that fraction of its slip, so the two trajectories agree to 2e-3 of the
 //!   distance travelled and the velocities to 2e-3 of the speed (a margin of ~4 over the
 //!   estimate). One-way leaves the fluid untouched, so its fluid columns are bitwise the same
-//!   whatever the carriers do; four-way with the full 10 mg dose (824 carriers inserted in the
+//!   whatever the carriers do; four-way with the full 10 mg dose (822 carriers inserted in the
 //!   cup) changes the flow rate by more than 1e-3 relative within 2 ms (sanity that the reaction
 //!   acts). A reaction applied in one-way, or a sign or factor error in the exchange large
 //!   enough to matter, fails it.
@@ -255,7 +255,7 @@ fn one_way_and_four_way_agree_at_vanishing_particle_volume() {
     }
     let (last, _) = (one_way.last().unwrap(), ());
     assert!((last.0 - start).norm() > 1e-3 && last.1.norm() > 0.5, "the carrier is carried: {:?} m/s", last.1);
-    // The full dose (10 mg, 824 carriers inserted in the cup and the chamber above it): four-way
+    // The full dose (10 mg, 822 carriers inserted in the cup and the chamber above it): four-way
     // changes the flow; one-way leaves it bitwise that of the single carrier's one-way run.
     let full = |mode: &str| {
         let m = format!("coupling.mode={mode}");

@@ -14,8 +14,8 @@
 //! - a DEM step above 0.2 × the Rayleigh time is refused by `dpisim check`, naming the Rayleigh
 //!   time computed here independently (3 significant digits, as printed), and one just below it
 //!   is accepted;
-//! - a coupled case still refuses to run, naming the coupling and tracer stages (the fluid stage
-//!   exists now, for fluid-only scenes);
+//! - the coupled paper case schedules every stage in step order, none missing (it runs now:
+//!   tests/coupled.rs);
 //! - a carrier above `abort_speed_m_s` stops the run with its id, position and time, exit code
 //!   non-zero, the series rows and summary written so far kept;
 //! - a sphere dropped on the cup floor hits at sqrt(2 g h) (1e-3) and the next two impacts are
@@ -189,16 +189,16 @@ fn too_large_dem_step_is_refused_at_check_with_the_rayleigh_time() {
 }
 
 #[test]
-fn coupled_paper_case_still_refuses_naming_coupling_and_tracers() {
-    let out = scratch("coupled");
-    let o = dpisim(&["run", &case("nexthaler_60lpm_0.3s.toml"), "--out", out.to_str().unwrap()]);
-    let err = stderr(&o);
-    assert_eq!(o.status.code(), Some(2), "{err}");
-    for stage in ["- coupling_to_particles:", "- coupling_to_fluid:", "- tracers:"] {
-        assert!(err.contains(stage), "{stage} not named in: {err}");
-    }
-    assert!(!err.contains("- dem:") && !err.contains("- fluid:"), "the DEM and fluid stages exist now: {err}");
-    assert!(std::fs::read_dir(&out).unwrap().next().is_none(), "a refused run writes nothing");
+fn coupled_paper_case_schedules_every_stage_in_step_order() {
+    // Every stage exists since e19910c: the paper's case is no longer refused, it runs (its
+    // coupled behaviour is in tests/coupled.rs). Only the schedule is checked here: running the
+    // case itself would fill the cup and simulate up to 1.4 s.
+    use dpisim::sim::{Schedule, Stage};
+    let loaded = dpisim::case::load(Path::new(&case("nexthaler_60lpm_0.3s.toml")), &[]).expect("the paper's case loads");
+    let schedule = Schedule::for_case(&loaded.case);
+    let expected = [Stage::Drive, Stage::Fluid, Stage::CouplingToParticles, Stage::Dem, Stage::CouplingToFluid, Stage::Tracers, Stage::Observe];
+    assert_eq!(schedule.stages, expected);
+    assert!(schedule.missing().is_empty(), "missing stages: {:?}", schedule.missing());
 }
 
 #[test]
