@@ -34,7 +34,7 @@
 //!   and series.csv's last row at that time; with `case.stop_when_done = false` it runs to the
 //!   end time and its rows up to that time are bitwise those of the run that stopped.
 //!
-//! Each run takes 10-35 s of one loaded core.
+//! Each test takes 15-50 s on a loaded two-core machine.
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -176,9 +176,9 @@ fn dose_protector_holds_the_bed_until_the_trigger_pressure_drop() {
     let k = c["time_s"].iter().position(|&t| t >= opened).unwrap();
     assert!(c["pressure_drop_pa"][k - 1] < trigger_pa && c["pressure_drop_pa"][k] >= trigger_pa);
     eprintln!(
-        "dose protector: opened at {:.6} ms (eq. A2 at {trigger_pa} Pa: {:.6} ms; at 2 kPa: {:.4} ms), KE = 0 in {before} rows, \
+        "dose protector: opened at {:.9} ms (eq. A2 at {trigger_pa} Pa: {:.9} ms, {:.1e} s apart; at 2 kPa: {:.4} ms), KE = 0 in {before} rows, \
          {:.3e} J {:.1} ms after; {:.1} s wall",
-        opened * 1e3, expected * 1e3, paper * 1e3, c["kinetic_energy_j"].last().unwrap(), (c["time_s"].last().unwrap() - opened) * 1e3, run.wall_s
+        opened * 1e3, expected * 1e3, (opened - expected).abs(), paper * 1e3, c["kinetic_energy_j"].last().unwrap(), (c["time_s"].last().unwrap() - opened) * 1e3, run.wall_s
     );
 }
 
@@ -253,7 +253,7 @@ fn one_way_and_four_way_agree_at_vanishing_particle_volume() {
         worst_x = worst_x.max(dx);
         worst_v = worst_v.max(dv);
     }
-    let (last, _) = (one_way.last().unwrap(), ());
+    let last = one_way.last().unwrap();
     assert!((last.0 - start).norm() > 1e-3 && last.1.norm() > 0.5, "the carrier is carried: {:?} m/s", last.1);
     // The full dose (10 mg, 822 carriers inserted in the cup and the chamber above it): four-way
     // changes the flow; one-way leaves it bitwise that of the single carrier's one-way run.
