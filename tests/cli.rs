@@ -142,6 +142,24 @@ fn syntax_error_names_the_file() {
     assert_refused(&o, "case.toml");
 }
 
+/// Every stage exists since e19910c: the paper's coupled case is no longer refused (exit code 2,
+/// "this build lacks stages"); it runs, naming its stages. Shortened to 0.5 ms with 5 inserted
+/// carriers and 5 fines (the case itself would fill the cup and run up to 1.4 s).
+#[test]
+fn run_of_the_coupled_case_names_its_stages() {
+    let case = cases_dir().join("nexthaler_60lpm_0.3s.toml");
+    let out = tempfile::tempdir().expect("temp dir");
+    let mut args = vec!["run", case.to_str().unwrap(), "--out", out.path().to_str().unwrap()];
+    for set in ["carriers.initial=insert", "carriers.insertion.count=5", "fines.count=5", "case.end_time_s=0.0005", "output.interval_s=0.0005", "output.section_interval_s=0"] {
+        args.extend(["--set", set]);
+    }
+    let o = dpisim(&args);
+    let (_, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("(stages: drive, fluid, coupling_to_particles, dem, coupling_to_fluid, tracers, observe)"), "{err}");
+    assert!(out.path().join("series.csv").is_file() && out.path().join("particles.csv").is_file());
+}
+
 /// The drive-only scene runs today: series.csv and summary.json follow the output contract, the
 /// dose protector opens when eq. (A2) at 60 L/min / 0.3 s reaches 2 kPa (38.1 ms, the paper's
 /// Table B.1 fit; ±0.1 ms since the instant is found by bisection, not at the 1 ms output step),

@@ -14,8 +14,8 @@
 //! - a DEM step above 0.2 × the Rayleigh time is refused by `dpisim check`, naming the Rayleigh
 //!   time computed here independently (3 significant digits, as printed), and one just below it
 //!   is accepted;
-//! - a coupled case still refuses to run, naming the coupling and tracer stages (the fluid stage
-//!   exists now, for fluid-only scenes);
+//! - the coupled paper case schedules every stage in step order, none missing (it runs now:
+//!   tests/coupled.rs);
 //! - a carrier above `abort_speed_m_s` stops the run with its id, position and time, exit code
 //!   non-zero, the series rows and summary written so far kept;
 //! - a sphere dropped on the cup floor hits at sqrt(2 g h) (1e-3) and the next two impacts are
@@ -186,6 +186,19 @@ fn too_large_dem_step_is_refused_at_check_with_the_rayleigh_time() {
     let fine = format!("carriers.dt_s={:e}", 0.19 * t_r);
     let o = dpisim(&["check", case.as_str(), "--set", fine.as_str()]);
     assert!(o.status.success(), "a step of 0.19 T_R was refused: {}", stderr(&o));
+}
+
+#[test]
+fn coupled_paper_case_schedules_every_stage_in_step_order() {
+    // Every stage exists since e19910c: the paper's case is no longer refused, it runs (its
+    // coupled behaviour is in tests/coupled.rs). Only the schedule is checked here: running the
+    // case itself would fill the cup and simulate up to 1.4 s.
+    use dpisim::sim::{Schedule, Stage};
+    let loaded = dpisim::case::load(Path::new(&case("nexthaler_60lpm_0.3s.toml")), &[]).expect("the paper's case loads");
+    let schedule = Schedule::for_case(&loaded.case);
+    let expected = [Stage::Drive, Stage::Fluid, Stage::CouplingToParticles, Stage::Dem, Stage::CouplingToFluid, Stage::Tracers, Stage::Observe];
+    assert_eq!(schedule.stages, expected);
+    assert!(schedule.missing().is_empty(), "missing stages: {:?}", schedule.missing());
 }
 
 #[test]

@@ -12,7 +12,11 @@
 //! out of order, malformed) are rejected, counted and published as events, and leave that
 //! series untouched; a silent source is handled as the case says (stop: outputs complete up to
 //! the last time computed; hold; ramp to zero over ramp_s); a subscriber attaching late starts
-//! from the first sample it gets. The tests fail if samples are lost, reordered or altered, if a
+//! from the first sample it gets. A live pressure drop drives the air of the test rig: the
+//! fluid's measured drop is the interpolated samples (1e-9 relative), its flow starts and grows,
+//! and the CSV run of the same samples has the same drop bitwise and the same flow to 1 % (the
+//! SST's initial k and omega, taken from the drive's speed at the end time, which a live drive
+//! does not know when the fluid is built, differ). The tests fail if samples are lost, reordered or altered, if a
 //! bad sample reaches the drive, if a policy does something else, if pause does not stop the
 //! clock, or if a stopped run loses its outputs. They need `python3 -m pip install
 //! eclipse-zenoh==1.10.2` (.ci/run does it); without it they fail.
@@ -56,11 +60,16 @@ struct Bench {
 
 impl Bench {
     fn start(port: u16, csv: &Path, dir: &Path, extra: &[&str]) -> Bench {
+        Bench::start_for(RUN, port, csv, dir, extra)
+    }
+
+    /// The bench of the run named `run`.
+    fn start_for(run: &str, port: u16, csv: &Path, dir: &Path, extra: &[&str]) -> Bench {
         let out = dir.join("bench.jsonl");
         let ready = dir.join("bench.ready");
         let mut child = Command::new(python())
             .arg(repo("viz/zenoh_bench.py"))
-            .args(["--listen", &format!("tcp/127.0.0.1:{port}"), "--run", RUN, "--timeout", "40"])
+            .args(["--listen", &format!("tcp/127.0.0.1:{port}"), "--run", run, "--timeout", "40"])
             .arg("--csv")
             .arg(csv)
             .arg("--out")
@@ -290,6 +299,73 @@ fn late_attaching_live_input_starts_from_the_first_sample_it_gets() {
     assert_same_column(&live, &reference, "pressure_drop_pa", k + 50..1401);
     let held = reference.series["pressure_drop_pa"][k];
     assert!(live.series["pressure_drop_pa"][..k].iter().all(|&dp| (dp - held).abs() <= 1e-9 * held), "the first value is held before it");
+}
+
+/// A live pressure drop drives the air of the test rig (cases/rig_transient_60lpm_0.3s.toml,
+/// fluid only, 1 mm grid, its first 10 ms): the outlet sits at -dp(t) of the samples, so the
+/// measured pressure drop of every row (inlets at ambient, the outlet's prescribed value) is the
+/// samples interpolated at the row's time to 1e-9 relative, the flow starts and grows with the
+/// ramp, and the run driven by the CSV file of the same samples has bitwise the same pressure
+/// drop and the same flow to 1 % (the SST's initial state differs, see below). Before
+/// e19910c the fluid ignored the live input: its flow was 0 in every row.
+#[test]
+fn live_pressure_drop_drives_the_fluid() {
+    const RIG: &str = "rig_transient_60lpm_0.3s";
+    let dir = tempfile::tempdir().expect("temp dir");
+    let csv = profile_csv(dir.path());
+    let drive = reference_drive();
+    let samples: Vec<(f64, f64)> = (0..=280).map(|k| (k as f64 * H_S, drive.pressure_drop_pa(k as f64 * H_S))).collect();
+    let port = free_port();
+    let bench = Bench::start_for(RIG, port, &csv, dir.path(), &[]);
+    let short = ["case.end_time_s=0.01", "output.section_interval_s=0"];
+    let mut sets: Vec<String> = vec![
+        "stream.zenoh.enabled=true".into(),
+        "stream.zenoh.listen=[]".into(),
+        format!("stream.zenoh.connect=[\"tcp/127.0.0.1:{port}\"]"),
+        "drive.profile={kind=\"live\",quantity=\"pressure_drop\",source=\"zenoh\",pacing=\"live\",timeout_s=10.0,on_timeout=\"stop\"}".into(),
+    ];
+    sets.extend(short.iter().map(|s| s.to_string()));
+    let started = Instant::now();
+    let live = dpisim_run(&repo("cases/rig_transient_60lpm_0.3s.toml"), &dir.path().join("live"), &sets);
+    let live_wall = started.elapsed().as_secs_f64();
+    let records = bench.records();
+    succeeded(&live);
+    assert_eq!(live.summary["status"], "completed", "{}", live.summary);
+    let finished = records.iter().any(|r| r["key"] == format!("dpisim/{RIG}/events") && r["value"]["event"] == "run_finished");
+    assert!(finished, "the bench saw the run finish");
+    let (t, dp, q) = (&live.series["time_s"], &live.series["pressure_drop_pa"], &live.series["flow_rate_lpm"]);
+    assert_eq!(t.len(), 51, "rows every 0.2 ms to 10 ms");
+    for (i, (&t, &dp)) in t.iter().zip(dp).enumerate() {
+        let k = samples.partition_point(|s| s.0 <= t).clamp(1, samples.len() - 1);
+        let ((t0, v0), (t1, v1)) = (samples[k - 1], samples[k]);
+        let expected = v0 + (v1 - v0) * (t - t0) / (t1 - t0);
+        assert!((dp - expected).abs() <= 1e-9 * expected.abs().max(1.0), "row {i}, t = {t}: dp {dp} Pa, the samples give {expected} Pa");
+    }
+    // The flow starts and grows with the ramp (a fluid that ignores the input stays at rest).
+    let ms = |t_ms: f64| (t_ms * 5.0).round() as usize;
+    assert!(q[1] > 0.0, "the flow starts in the first step: {} L/min", q[1]);
+    assert!(q.windows(2).all(|w| w[1] > w[0]), "the flow grows row by row over the first 10 ms: {q:?}");
+    assert!(q[ms(10.0)] > 2.0 * q[ms(5.0)], "{} L/min at 5 ms, {} at 10 ms", q[ms(5.0)], q[ms(10.0)]);
+    // The same samples from the CSV file: the same boundary values, bitwise, and the same flow
+    // to 1 %, not bitwise: the SST's initial k and omega come from the drive's speed scale at
+    // the end time (`FluidScene::new`), which a live drive does not know when the fluid is built
+    // (no sample yet: the 1 m/s fallback, k = 0.0036 m^2/s^2 against 1.14 from the CSV's
+    // dp(10 ms)); measured 0.37 % at most over the rows (the flow at 0.2 ms).
+    let mut csv_sets = vec![format!("drive.profile={{kind=\"csv\",path=\"{}\"}}", csv.display())];
+    csv_sets.extend(short.iter().map(|s| s.to_string()));
+    let started = Instant::now();
+    let from_csv = dpisim_run(&repo("cases/rig_transient_60lpm_0.3s.toml"), &dir.path().join("csv"), &csv_sets);
+    succeeded(&from_csv);
+    let csv_wall = started.elapsed().as_secs_f64();
+    let same = live.series["pressure_drop_pa"].iter().zip(&from_csv.series["pressure_drop_pa"]).all(|(a, b)| a.to_bits() == b.to_bits());
+    assert!(same, "pressure_drop_pa: the live run's boundary values are not the CSV run's");
+    let worst = q.iter().zip(&from_csv.series["flow_rate_lpm"]).skip(1).map(|(a, b)| (a - b).abs() / b.abs()).fold(0.0, f64::max);
+    assert!(worst <= 1e-2, "the live run's flow differs from the CSV run's by {worst:e} relative");
+    println!(
+        "live dp drives the rig: dp {:.3} Pa and Q {:.4} L/min at 5 ms, {:.3} Pa and {:.4} L/min at 10 ms; {} samples accepted; \
+         flow within {worst:.2e} of the CSV run's; {live_wall:.1} s wall (the CSV run: {csv_wall:.1} s)",
+        dp[ms(5.0)], q[ms(5.0)], dp[ms(10.0)], q[ms(10.0)], live.summary["input_samples_accepted"]
+    );
 }
 
 fn control_replies<'a>(records: &'a [Value], cmd: &str) -> Vec<&'a Value> {
