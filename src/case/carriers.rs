@@ -398,6 +398,12 @@ pub struct CarriersConfig {
     pub substeps: u32,
     /// Gravity, m/s^2. Default [0, 0, -9.81] (the paper: pipe horizontal, gravity along -z).
     pub gravity_m_s2: [f64; 3],
+    /// Gravity while the bed is filled and settled before t = 0, m/s^2: the device held as the
+    /// dose is metered, e.g. [0, -9.81, 0] for the test rig upright (its cup opens along +y), so
+    /// the dose settles into the cup and not against the side the inhalation's gravity points
+    /// to. Default: not given, `gravity_m_s2`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fill_gravity_m_s2: Option<[f64; 3]>,
     /// Velocity every carrier starts the run with at t = 0 (after the bed is built), m/s.
     /// Default [0, 0, 0] (at rest). A bed launched this way is not the bed of `bed.csv` (which
     /// holds no velocities): a run from that file starts at rest.
@@ -444,6 +450,7 @@ impl Default for CarriersConfig {
             wall_poisson_ratio: 0.45,
             substeps: 10,
             gravity_m_s2: [0.0, 0.0, -9.81],
+            fill_gravity_m_s2: None,
             initial_velocity_m_s: [0.0; 3],
             dt_s: None,
             rayleigh_fraction: 0.2,
@@ -504,15 +511,18 @@ impl CarriersConfig {
         if self.gravity_m_s2.iter().any(|g| !g.is_finite()) {
             p.push(join(at, "gravity_m_s2"), "finite components", format!("{:?}", self.gravity_m_s2));
         }
+        if self.fill_gravity_m_s2.is_some_and(|g| g.iter().any(|g| !g.is_finite())) {
+            p.push(join(at, "fill_gravity_m_s2"), "finite components", format!("{:?}", self.fill_gravity_m_s2));
+        }
         if self.initial_velocity_m_s.iter().any(|v| !v.is_finite()) {
             p.push(join(at, "initial_velocity_m_s"), "finite components", format!("{:?}", self.initial_velocity_m_s));
         }
         if self.initial == InitialBed::Fill
             && self.settle.kinetic_energy_threshold_j.is_none()
-            && self.gravity_m_s2.iter().all(|g| *g == 0.0)
+            && self.fill_gravity().iter().all(|g| *g == 0.0)
         {
             p.push(
-                join(at, "gravity_m_s2"),
+                join(at, if self.fill_gravity_m_s2.is_some() { "fill_gravity_m_s2" } else { "gravity_m_s2" }),
                 "non-zero gravity for initial = \"fill\" (the settle threshold is relative to Σ m g d), or settle.kinetic_energy_threshold_j",
                 "[0, 0, 0]",
             );
@@ -610,6 +620,11 @@ impl CarriersConfig {
 
     pub fn gravity(&self) -> Vec3 {
         Vec3::from(self.gravity_m_s2)
+    }
+
+    /// Gravity of the filling before t = 0 (`fill_gravity_m_s2`, else `gravity_m_s2`).
+    pub fn fill_gravity(&self) -> Vec3 {
+        Vec3::from(self.fill_gravity_m_s2.unwrap_or(self.gravity_m_s2))
     }
 
     /// The DEM step (module doc) checked by [`dem::check_time_step`] on the smallest carrier

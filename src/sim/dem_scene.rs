@@ -142,7 +142,7 @@ impl DemScene {
                     let ins = &c.insertion;
                     let lo = Vec3::from(ins.box_min_mm) * mm;
                     let hi = Vec3::from(ins.box_max_mm) * mm;
-                    (InsertionRegion::Box { lo, hi }, None, Self::gravity_frame(c.gravity()))
+                    (InsertionRegion::Box { lo, hi }, None, Self::gravity_frame(c.fill_gravity()))
                 }
                 InsertionRegionKind::Cylinder => {
                     let ins = &c.insertion;
@@ -153,7 +153,7 @@ impl DemScene {
                             height_m: ins.cylinder_height_mm * mm,
                         },
                         Some((Vec3::from(ins.cylinder_base_centre_mm) * mm, rotation_from_z(Vec3::from(ins.cylinder_axis)))),
-                        Self::gravity_frame(c.gravity()),
+                        Self::gravity_frame(c.fill_gravity()),
                     )
                 }
             };
@@ -231,7 +231,7 @@ impl DemScene {
         let mut pipeline = DemPipeline::new();
         let started = Instant::now();
         let (settle, settled_info) = if c.initial == InitialBed::Fill {
-            let g = params.gravity_m_s2.norm();
+            let g = c.fill_gravity().norm();
             let p = &state.particles;
             let lift_energy: f64 = (0..p.len()).map(|i| p.mass[i] * g * 2.0 * p.radius[i]).sum();
             let relative = match c.settle.kinetic_energy_threshold_j {
@@ -243,7 +243,8 @@ impl DemScene {
                 max_steps: (c.settle.max_time_s / params.dt_s).ceil().max(1.0) as u64,
                 check_every: c.settle.check_every_steps,
             };
-            let report = dem::settle(&mut pipeline, &mut state, &walls, &params, &criterion).map_err(dem_err)?;
+            let fill_params = DemParams { gravity_m_s2: c.fill_gravity(), ..params.clone() };
+            let report = dem::settle(&mut pipeline, &mut state, &walls, &fill_params, &criterion).map_err(dem_err)?;
             (Some(report), Some(report.last_step))
         } else {
             (None, None)

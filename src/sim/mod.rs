@@ -215,6 +215,23 @@ struct CarrierObservations {
     profile: crate::observe::carriers::SpeedProfile,
 }
 
+impl CarrierObservations {
+    /// After the coupling to particles of a fluid step: the eq. (3) averages from the air
+    /// velocity each carrier sees (`Exchange::particles`, the same order as `particles`) and k at
+    /// its centre, and the step's largest solid fraction.
+    fn record_step(&mut self, exchange: &crate::coupling::Exchange, fluid: &FluidScene, particles: &crate::dem::ParticleSet) {
+        use crate::tracers::FlowField;
+        self.max_solid_fraction = self.max_solid_fraction.max(exchange.report().max_solid_fraction);
+        let flow = crate::tracers::GridFlow { domain: fluid.solver.domain(), state: &fluid.state, turbulence: fluid.turbulence.as_ref().map(|t| &t.state) };
+        let seen: Vec<crate::Vec3> = exchange.particles().iter().map(|e| e.fluid_velocity_m_s).collect();
+        if let Some((slip, k)) = crate::observe::carriers::solid_weighted_averages(particles, &seen, |x| flow.k_omega(x).0) {
+            self.slip_sum_m_s += slip;
+            self.k_sum_m2_s2 += k;
+            self.steps += 1;
+        }
+    }
+}
+
 /// Set by [`request_stop`].
 static STOP_REQUESTED: AtomicBool = AtomicBool::new(false);
 

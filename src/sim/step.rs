@@ -63,17 +63,9 @@ impl Simulation {
                 let started = std::time::Instant::now();
                 let result = exchange.to_particles(&fluid.solver, &fluid.state, fluid.params(), &mut dem.state.particles);
                 timers.add(Stage::CouplingToParticles, started.elapsed().as_secs_f64());
-                let report = result.map_err(|e| SimError::Coupling(format!("{e} at t = {t:.6e} s")))?;
-                carrier_obs.max_solid_fraction = carrier_obs.max_solid_fraction.max(report.max_solid_fraction);
+                result.map_err(|e| SimError::Coupling(format!("{e} at t = {t:.6e} s")))?;
                 let started = std::time::Instant::now();
-                let flow = crate::tracers::GridFlow { domain: fluid.solver.domain(), state: &fluid.state, turbulence: fluid.turbulence.as_ref().map(|t| &t.state) };
-                let seen: Vec<crate::Vec3> = exchange.particles().iter().map(|e| e.fluid_velocity_m_s).collect();
-                use crate::tracers::FlowField;
-                if let Some((slip, k)) = crate::observe::carriers::solid_weighted_averages(&dem.state.particles, &seen, |x| flow.k_omega(x).0) {
-                    carrier_obs.slip_sum_m_s += slip;
-                    carrier_obs.k_sum_m2_s2 += k;
-                    carrier_obs.steps += 1;
-                }
+                carrier_obs.record_step(exchange, fluid, &dem.state.particles);
                 timers.add(Stage::Observe, started.elapsed().as_secs_f64());
             }
             if let Some(dem) = dem.as_mut() {
