@@ -35,7 +35,10 @@ use std::time::Duration;
 
 use serde_json::Value;
 
-use crate::common::{json_lines, python, read_columns, repo, wait_for_success, wait_until_ready};
+use crate::common::{
+    COUPLED_CASE, SHORT_COUPLED, assert_carriers_leave, assert_clouds_follow_the_carriers, json_lines, python, read_columns, repo,
+    wait_for_success, wait_until_ready,
+};
 
 fn dpisim() -> Command {
     Command::new(env!("CARGO_BIN_EXE_dpisim"))
@@ -240,6 +243,35 @@ fn mcap_recording_of_a_dem_scene_holds_the_particle_clouds_and_replays_them() {
         let (rs, cs) = (rp["speed"].as_f64().unwrap(), cp["speed"].as_f64().unwrap());
         assert!((rs - cs).abs() <= f64::from(f32::EPSILON) * cs.abs(), "speed within 1 f32 ulp: {rs} vs {cs}");
     }
+}
+
+/// The short coupled run (fluid, carriers, fines; tests/common.rs `SHORT_COUPLED`): 17 frames at
+/// 0.25 ms, a cloud each (4000 Hz), as the recording holds them: every row on every scalar
+/// topic (the pressure drop, the outlet mass flow and the emitted mass bit for bit), a cloud per
+/// row at the row's time with a point per carrier in the device.
+#[test]
+fn mcap_recording_of_a_coupled_run_holds_its_series_and_carrier_clouds() {
+    let started = std::time::Instant::now();
+    let mut sets = SHORT_COUPLED.to_vec();
+    sets.push("stream.particle_rate_hz=4000");
+    let run = run(COUPLED_CASE, &sets);
+    let wall_s = started.elapsed().as_secs_f64();
+    assert_carriers_leave(&run.series, &run.summary);
+    let d = dump(&run.dir.path().join("run.mcap"));
+    let rows = run.column("time_s").len();
+    assert_layout(&d, &run, rows as u64);
+    assert_values(&d, &run);
+    assert_eq!(values(&d, "/dpisim/emitted_mass"), run.column("emitted_mass_kg"), "emitted mass vs series.csv");
+    assert_eq!(values(&d, "/dpisim/outlet_mass_flow"), run.column("outlet_mass_flow_kg_s"), "outlet mass flow vs series.csv");
+    let t = run.column("time_s");
+    let clouds: Vec<(usize, &Value)> = messages(&d, "/dpisim/particles").iter().enumerate().map(|(k, c)| (k, c)).collect();
+    for (k, c) in &clouds {
+        assert_eq!(c["log_time"].as_u64(), Some(time_ns(t[*k])), "cloud {k} at row {k}'s time");
+        assert!((c["value"]["stamp_s"].as_f64().unwrap() - t[*k]).abs() < 1e-9, "cloud {k}: header.stamp = simulated time");
+    }
+    let values: Vec<(usize, &Value)> = clouds.iter().map(|(k, c)| (*k, &c["value"])).collect();
+    assert_clouds_follow_the_carriers(&values, &run.series, &run.summary);
+    eprintln!("coupled run recorded: {rows} rows, {} clouds of {:?} carriers; {wall_s:.1} s wall", clouds.len(), run.column("particles"));
 }
 
 /// The Python zenoh subscriber, listening on a free loopback port, until `run_finished`.

@@ -34,7 +34,10 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::common::{free_port, json_lines, python, read_columns, wait_for_success, wait_until_ready};
+use crate::common::{
+    COUPLED_CASE, COUPLED_RUN, SHORT_COUPLED, assert_carriers_leave, assert_clouds_follow_the_carriers, free_port, json_lines, python,
+    read_columns, repo, wait_for_success, wait_until_ready,
+};
 
 
 fn subscriber_script() -> PathBuf {
@@ -89,9 +92,13 @@ struct Run {
 }
 
 fn dpisim_run(sets: &[String]) -> Run {
+    dpisim_run_case(&lumped_case(), sets)
+}
+
+fn dpisim_run_case(case: &Path, sets: &[String]) -> Run {
     let dir = tempfile::tempdir().expect("temp dir");
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_dpisim"));
-    cmd.arg("run").arg(lumped_case()).arg("--out").arg(dir.path());
+    cmd.arg("run").arg(case).arg("--out").arg(dir.path());
     for s in sets {
         cmd.args(["--set", s]);
     }
@@ -121,12 +128,17 @@ fn zenoh_sets(extra: &[String]) -> Vec<String> {
     sets
 }
 
-/// Checks every received scalar against series.csv; returns the number of pressure_drop samples.
+/// Checks every received scalar of run `RUN` against series.csv; returns the number of
+/// pressure_drop samples.
 fn assert_scalars_match_series(received: &[Value], run: &Run) -> usize {
+    assert_scalars_of_run_match_series(received, run, RUN)
+}
+
+fn assert_scalars_of_run_match_series(received: &[Value], run: &Run, name: &str) -> usize {
     let dp = &run.series["pressure_drop_pa"];
     let t = &run.series["time_s"];
     let q_lpm = &run.series["flow_rate_lpm"];
-    let pressure = samples(received, &format!("dpisim/{RUN}/pressure_drop"));
+    let pressure = samples(received, &format!("dpisim/{name}/pressure_drop"));
     let mut last_step = None;
     for s in &pressure {
         let step = s["step"].as_u64().expect("attachment step") as usize;
@@ -136,7 +148,7 @@ fn assert_scalars_match_series(received: &[Value], run: &Run) -> usize {
         assert!(last_step.is_none_or(|l| l < step), "samples in step order: {last_step:?} then {step}");
         last_step = Some(step);
     }
-    for s in samples(received, &format!("dpisim/{RUN}/flow_rate")) {
+    for s in samples(received, &format!("dpisim/{name}/flow_rate")) {
         let step = s["step"].as_u64().expect("attachment step") as usize;
         let q_m3_s = s["value"].as_f64().expect("a number");
         let expected = q_lpm[step] / 60_000.0;
@@ -187,6 +199,55 @@ fn zenoh_peer_receives_the_pressure_drop_series_of_the_run() {
         assert_eq!(s["value"]["step"], s["step"], "status step vs attachment");
         assert_eq!(s["value"]["sim_time_s"], s["time_s"], "status time vs attachment");
     }
+}
+
+#[test]
+fn zenoh_peer_receives_every_frame_of_a_coupled_run_as_series_csv_has_it() {
+    let port = free_port();
+    let peer = Peer::listen(port, COUPLED_RUN);
+    let mut sets = zenoh_sets(&[
+        "stream.zenoh.listen=[]".into(),
+        format!("stream.zenoh.connect=[\"tcp/127.0.0.1:{port}\"]"),
+        // A cloud every frame (0.25 ms).
+        "stream.particle_rate_hz=4000".into(),
+    ]);
+    sets.extend(SHORT_COUPLED.iter().map(|s| s.to_string()));
+    let run = dpisim_run_case(&repo(COUPLED_CASE), &sets);
+    let received = peer.received();
+    assert_carriers_leave(&run.series, &run.summary);
+    let rows = run.series["time_s"].len();
+    // A coupled frame takes the solver ~0.2 s: the channel never fills, every frame goes out.
+    assert_eq!((u64_of(&run.summary, "stream_frames_sent"), u64_of(&run.summary, "stream_frames_dropped")), (rows as u64, 0));
+    assert_eq!(u64_of(&run.summary, "stream_zenoh_particle_frames_sent"), rows as u64, "a cloud per frame");
+    let n = assert_scalars_of_run_match_series(&received, &run, COUPLED_RUN);
+    assert_eq!(n, rows, "the pressure drop of every row arrived");
+    let key = |topic: &str| format!("dpisim/{COUPLED_RUN}/{topic}");
+    for (topic, column) in [("outlet/mass_flow", "outlet_mass_flow_kg_s"), ("outlet/emitted_mass", "emitted_mass_kg")] {
+        let got: Vec<(Option<u64>, Option<f64>)> = samples(&received, &key(topic)).iter().map(|s| (s["step"].as_u64(), s["value"].as_f64())).collect();
+        let want: Vec<(Option<u64>, Option<f64>)> = run.series[column].iter().enumerate().map(|(k, v)| (Some(k as u64), Some(*v))).collect();
+        assert_eq!(got, want, "{topic}: one sample per row, series.csv's {column} bit for bit");
+    }
+    let clouds: Vec<(usize, &Value)> = samples(&received, &key("state/particles"))
+        .into_iter()
+        .map(|c| (c["step"].as_u64().expect("attachment step") as usize, &c["value"]))
+        .collect();
+    assert_eq!(clouds.iter().map(|(k, _)| *k).collect::<Vec<_>>(), (0..rows).collect::<Vec<_>>(), "a cloud per row, in order");
+    for (k, c) in &clouds {
+        assert!((c["stamp_s"].as_f64().expect("stamp") - run.series["time_s"][*k]).abs() < 1e-9, "cloud {k}: stamp = the row's time");
+    }
+    assert_clouds_follow_the_carriers(&clouds, &run.series, &run.summary);
+    let events: Vec<&Value> = samples(&received, &key("events")).into_iter().map(|s| &s["value"]).collect();
+    let names: Vec<&str> = events.iter().map(|e| e["event"].as_str().unwrap_or("?")).collect();
+    assert_eq!(names, ["dose_protector_opened", "run_finished"], "{events:?}");
+    assert_eq!(events[0]["time_s"], run.summary["dose_protector_time_s"]);
+    assert_eq!(events[1]["step"].as_u64(), Some(u64_of(&run.summary, "drive_steps")));
+    eprintln!(
+        "coupled run over zenoh: {rows} frames, {} clouds of {:?} carriers, emitted {:.4e} kg; {:.1} s wall",
+        clouds.len(),
+        run.series["particles"],
+        run.series["emitted_mass_kg"].last().unwrap(),
+        run.wall.as_secs_f64()
+    );
 }
 
 #[test]
