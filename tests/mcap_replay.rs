@@ -11,7 +11,9 @@
 //! within 1e-12 relative for the flow rate and the inhaled volume (one unit conversion: L/min,
 //! L in the CSV; m^3/s, m^3 on the topic); log_time is the simulated time in ns. A DEM scene
 //! also records `/dpisim/outlet_mass_flow` and `/dpisim/emitted_mass`, one per row, equal to
-//! series.csv bit for bit (a drive-only recording has no such channels).
+//! series.csv bit for bit (a drive-only recording has no such channels). A short coupled run
+//! (tests/common.rs `SHORT_COUPLED`) records the same, and a cloud per row at its time with a point
+//! per carrier in the device (5 down to 0 as they leave through the outlet).
 //!
 //! Contract of the replay: the peer receives the pressure drop of every frame, equal bit for bit
 //! to series.csv, with the step and time attachments of the live run; replayed status and

@@ -13,7 +13,10 @@
 //! radius = diameter / 2, exactly the f32 of the f64), and the device is a static mesh per patch
 //! whose triangles add up to those `dpisim geometry --stl` writes at the same resolution. The
 //! events are the dose-protector opening at summary.json's time, then `run_finished` with the step
-//! count. The file has its footer and a blueprint, and `rerun rrd verify` accepts it.
+//! count. The file has its footer and a blueprint, and `rerun rrd verify` accepts it. A short
+//! coupled run (tests/common.rs `SHORT_COUPLED`) records every row's pressure drop, outlet mass
+//! flow and emitted mass bit for bit, and a carriers row per frame with a point per carrier in
+//! the device, down to an empty row once all have left.
 //!
 //! A live viewer is stood in for by the rerun CLI itself (`rerun --save FILE`, which receives
 //! what an SDK sends over gRPC and writes it to disk, on 127.0.0.1): it must receive every frame
@@ -33,7 +36,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::common::{python, read_columns as read_series, repo as manifest};
+use crate::common::{COUPLED_CASE, SHORT_COUPLED, assert_carriers_leave, python, read_columns as read_series, repo as manifest};
 
 /// The `rerun` binary inside the rerun-sdk wheel of `python()`.
 fn rerun_cli() -> PathBuf {
@@ -232,6 +235,54 @@ fn the_recording_holds_every_frame_of_the_run_on_sim_time_and_step() {
     let o = Command::new(rerun_cli()).args(["rrd", "verify"]).arg(&rrd).output().expect("rerun runs");
     assert!(o.status.success(), "rerun rrd verify {}: {}{}", rrd.display(), String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
     eprintln!("recorded run in {:.2} s", run_wall.as_secs_f64());
+}
+
+/// The short coupled run (tests/common.rs `SHORT_COUPLED`: fluid, carriers, fines; 17 frames at
+/// 0.25 ms) recorded with carriers every frame: each scalar series has a row per series.csv
+/// row at its step and time, the pressure drop, the outlet mass flow and the emitted mass bit for
+/// bit, and `device/carriers` a row per frame with a point per carrier in the device (5 down to
+/// 0 as they leave: an empty row, not a stale cloud, once they are gone).
+#[test]
+fn the_recording_of_a_coupled_run_holds_its_series_and_the_carriers_of_every_frame() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let mut sets: Vec<String> = SHORT_COUPLED.iter().map(|s| s.to_string()).collect();
+    sets.extend(["output.rerun.enabled=true", "output.rerun.particle_interval_s=0.00025", "output.rerun.mesh_resolution_mm=1.0"].map(String::from));
+    let case = manifest(COUPLED_CASE);
+    let started = Instant::now();
+    let o = dpisim(&["run", case.to_str().expect("utf-8 path"), "--out", dir.path().to_str().expect("utf-8 path")], &sets);
+    assert!(o.status.success(), "dpisim run: {}", String::from_utf8_lossy(&o.stderr));
+    let wall_s = started.elapsed().as_secs_f64();
+    let summary = read_json(&dir.path().join("summary.json"));
+    let series = read_series(&dir.path().join("series.csv"));
+    assert_carriers_leave(&series, &summary);
+    let rows = series["time_s"].len() as u64;
+    assert_eq!([u64_of(&summary, "stream_rerun_frames_sent"), u64_of(&summary, "stream_rerun_frames_dropped")], [rows, 0]);
+    assert_eq!(u64_of(&summary, "stream_rerun_particle_frames_sent"), rows, "carriers every frame");
+    let rec = inspect(&dir.path().join("run.rrd"));
+    for (name, column) in [
+        ("pressure_drop_pa", "pressure_drop_pa"),
+        ("outlet_mass_flow_kg_s", "outlet_mass_flow_kg_s"),
+        ("emitted_mass_kg", "emitted_mass_kg"),
+    ] {
+        let s = &rec["series"][&format!("/series/{name}")];
+        let steps: Vec<u64> = s["step"].as_array().expect("steps").iter().map(|k| k.as_u64().expect("step")).collect();
+        assert_eq!(steps, (0..rows).collect::<Vec<_>>(), "{name}: a row per step, in order");
+        let values: Vec<f64> = s["values"].as_array().expect("values").iter().map(|v| v.as_f64().expect("a value")).collect();
+        assert_eq!(values, series[column], "{name}: series.csv's {column} bit for bit");
+        for (k, t_ns) in s["sim_time_ns"].as_array().expect("times").iter().enumerate() {
+            let t_ns = t_ns.as_i64().expect("sim_time") as f64;
+            assert!((t_ns - series["time_s"][k] * 1e9).abs() <= 0.5, "{name} step {k}: sim_time {t_ns} ns vs {} s", series["time_s"][k]);
+        }
+    }
+    let carriers = &rec["carriers"];
+    let steps: Vec<u64> = carriers["step"].as_array().expect("steps").iter().map(|k| k.as_u64().expect("step")).collect();
+    assert_eq!(steps, (0..rows).collect::<Vec<_>>(), "a carriers row per frame");
+    let points: Vec<f64> = carriers["points"].as_array().expect("points").iter().map(|n| n.as_u64().expect("a count") as f64).collect();
+    assert_eq!(points, series["particles"], "a point per carrier in the device, per row");
+    let events: Vec<Value> = rec["events"].as_array().unwrap().iter().map(|e| serde_json::from_str(e["text"].as_str().unwrap()).expect("JSON event")).collect();
+    let names: Vec<&str> = events.iter().map(|e| e["event"].as_str().unwrap_or("?")).collect();
+    assert_eq!(names, ["dose_protector_opened", "run_finished"], "{events:?}");
+    eprintln!("coupled run recorded to run.rrd: {rows} rows, carriers {points:?}; {wall_s:.1} s wall");
 }
 
 /// The rerun CLI receiving on a loopback port, writing what it gets to a file.

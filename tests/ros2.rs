@@ -16,6 +16,10 @@
 //!   particle of the run: stamp = a series.csv time, speed = sqrt(2 KE / m) from that row's
 //!   kinetic energy and the bed mass (relative 1e-6: the FLOAT32 rounding, 6e-8, with margin),
 //!   and the last cloud's position is particles.csv's, as FLOAT32;
+//! - a short coupled run (tests/common.rs `SHORT_COUPLED`, ~0.2 s of solver per frame: nothing
+//!   dropped) reaches the peer whole: every row's pressure drop, outlet mass flow and emitted
+//!   mass, series.csv's bit for bit in row order, and a cloud per row (by its stamp) with a point
+//!   per carrier in the device;
 //! - flow-rate samples the Python peer publishes (`std_msgs/Float64MultiArray`, `[time_s,
 //!   value]`) arrive through `spawn_input_source` as the same f64 values, in order, none lost
 //!   or added; a malformed sample (three values) arrives as an `Err` naming the topic, in its
@@ -48,7 +52,10 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::common::{json_lines, python, read_columns, wait_for_success, wait_until_ready};
+use crate::common::{
+    COUPLED_CASE, SHORT_COUPLED, assert_carriers_leave, assert_clouds_follow_the_carriers, json_lines, python, read_columns, repo,
+    wait_for_success, wait_until_ready,
+};
 
 
 fn peer_script() -> PathBuf {
@@ -59,11 +66,11 @@ fn case(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("cases").join(name)
 }
 
-/// A DDS domain for one test: 100..=231 (the highest usable id is 232), from the process id, `k`
-/// in 0..6 per test.
+/// A DDS domain for one test: 100..=225 (the highest usable id is 232), from the process id, `k`
+/// in 0..7 per test.
 fn domain(k: u32) -> u16 {
-    assert!(k < 6, "domain slot {k}: 0..6 per process");
-    (100 + (std::process::id() % 22) * 6 + k) as u16
+    assert!(k < 7, "domain slot {k}: 0..7 per process");
+    (100 + (std::process::id() % 18) * 7 + k) as u16
 }
 
 /// One DDS test at a time: a run, its Python peer and their discovery threads on two shared
@@ -262,6 +269,54 @@ fn ros2_peer_decodes_the_particle_cloud_of_a_dem_run() {
         let got = last[axis].as_f64().unwrap();
         assert_eq!(got, expected, "end position {axis}: cloud vs particles.csv (id,x_m,y_m,z_m,diameter_m) as FLOAT32");
     }
+}
+
+/// The short coupled run (tests/common.rs `SHORT_COUPLED`: 17 frames, a cloud each at 4000 Hz):
+/// a coupled frame takes the solver ~0.2 s, so nothing is dropped and, with reliable QoS and the
+/// wait for the peer's readers, the peer gets every row: the pressure drop, the outlet mass flow
+/// and the emitted mass equal to series.csv's columns bit for bit, in row order, and a cloud per
+/// row (matched by its stamp) with a point per carrier in the device.
+#[test]
+fn ros2_peer_receives_every_frame_of_a_coupled_run_as_series_csv_has_it() {
+    let _dds = one_at_a_time();
+    let d = domain(6);
+    let mut args = listen_args(d);
+    args.extend(["--scalars".into(), "pressure_drop,flow_rate,inhaled_volume,outlet_mass_flow,emitted_mass".into()]);
+    let peer = Peer::start(&args.iter().map(String::as_str).collect::<Vec<_>>());
+    let mut sets = ros2_sets(d);
+    sets.push("stream.ros2.particle_rate_hz=4000".into());
+    sets.extend(SHORT_COUPLED.iter().map(|s| s.to_string()));
+    let started = Instant::now();
+    let run = dpisim_run(&repo(COUPLED_CASE), &sets);
+    let wall_s = started.elapsed().as_secs_f64();
+    let received = peer.finish();
+    assert_carriers_leave(&run.series, &run.summary);
+    let rows = run.series["time_s"].len() as u64;
+    let stats = ["stream_ros2_frames_sent", "stream_ros2_frames_dropped", "stream_ros2_write_errors", "stream_ros2_particle_frames_sent"];
+    assert_eq!(stats.map(|k| u64_of(&run.summary, k)), [rows, 0, 0, rows], "{}", run.summary);
+    for (topic, column) in [
+        ("/dpisim/pressure_drop", "pressure_drop_pa"),
+        ("/dpisim/outlet_mass_flow", "outlet_mass_flow_kg_s"),
+        ("/dpisim/emitted_mass", "emitted_mass_kg"),
+    ] {
+        let got: Vec<f64> = on(&received, topic).iter().map(|v| v.as_f64().expect("a number")).collect();
+        assert_eq!(got, run.series[column], "{topic}: every row, series.csv's {column} bit for bit");
+    }
+    let times = &run.series["time_s"];
+    let clouds: Vec<(usize, &Value)> = on(&received, "/dpisim/particles")
+        .into_iter()
+        .map(|c| {
+            let stamp = c["stamp_s"].as_f64().expect("stamp");
+            (times.iter().position(|t| (t - stamp).abs() < 1e-9).unwrap_or_else(|| panic!("stamp {stamp} is no series.csv time")), c)
+        })
+        .collect();
+    assert_eq!(clouds.iter().map(|(k, _)| *k).collect::<Vec<_>>(), (0..rows as usize).collect::<Vec<_>>(), "a cloud per row, in order");
+    assert_clouds_follow_the_carriers(&clouds, &run.series, &run.summary);
+    let events = on(&received, "/dpisim/events");
+    let names: Vec<&str> = events.iter().map(|e| e["event"].as_str().unwrap_or("?")).collect();
+    assert_eq!(names, ["dose_protector_opened", "run_finished"], "{events:?}");
+    assert_eq!(events[1]["step"].as_u64(), Some(u64_of(&run.summary, "drive_steps")));
+    eprintln!("coupled run over DDS: {rows} frames, {} clouds of {:?} carriers; {wall_s:.1} s wall (discovery included)", clouds.len(), run.series["particles"]);
 }
 
 #[test]

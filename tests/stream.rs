@@ -22,6 +22,13 @@
 //! the peer decodes each cloud from its own field table, and every value must be the f32 of ours;
 //! the same frames' `outlet/emitted_mass` arrives on its key, exact (f64).
 //!
+//! A coupled run through `dpisim run` (the paper's case shortened to 4 ms, tests/common.rs
+//! `SHORT_COUPLED`: fluid, 5 carriers that leave through the outlet, 5 fines) is slow enough per
+//! frame (~0.2 s) that nothing is dropped: the peer gets every row's `pressure_drop`,
+//! `outlet/mass_flow` and `outlet/emitted_mass`, each series.csv's value bit for bit at its step,
+//! and a cloud per row with a point per carrier in the device, the row's emitted mass being the
+//! departed carriers' share of the bed's mass (1e-6: FLOAT32 diameters).
+//!
 //! These fail if a payload layout changes without the decoder, if frames are mislabelled,
 //! reordered or lost between sink and peer, if events are lost, or if the solver blocks on the
 //! network. They need `python3 -m pip install eclipse-zenoh==1.10.2` (.ci/run does it); without
