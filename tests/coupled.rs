@@ -332,3 +332,31 @@ fn coupled_run_stops_when_the_dose_has_left() {
         emitted.unwrap(), lost.unwrap(), s["first_emission_time_s"].as_f64().unwrap_or(f64::NAN) * 1e3, t_stop * 1e3, stopped.wall_s, full.wall_s
     );
 }
+
+/// A bed in the cup under a drop too weak to lift it (10 Pa): nothing leaves, and the run stops
+/// as trapped once nothing has left for `case.trapped_after_s` (3 ms here) after the powder was
+/// exposed at t = 0, long before its end time; with `case.stop_when_done = false` it runs on.
+#[test]
+fn coupled_run_stops_as_trapped_when_nothing_leaves_for_trapped_after_s() {
+    let sets = [
+        "dose_protector.enabled=false",
+        "fines.enabled=false",
+        "carriers.initial=insert",
+        "carriers.insertion.count=10",
+        "case.trapped_after_s=0.003",
+        "output.interval_s=0.0005",
+        "drive.profile={kind=\"constant\",quantity=\"pressure_drop\",value_kpa=0.01}",
+    ];
+    let mut stopping = sets.to_vec();
+    stopping.push("case.end_time_s=0.02");
+    let run = dpisim_run("trapped", &stopping, 1);
+    let s = &run.summary;
+    assert_eq!((s["status"].as_str(), s["end_reason"].as_str()), (Some("completed"), Some("trapped")), "{s}");
+    let t_stop = s["sim_time_s"].as_f64().unwrap();
+    assert!((t_stop - 0.003).abs() < 1e-9, "stopped at {t_stop} s: the first row 3 ms after the exposure at t = 0");
+    assert_eq!((s["emitted_particles"].as_u64(), s["lost_particles"].as_u64(), s["final_particles"].as_u64()), (Some(0), Some(0), Some(10)));
+    let mut on = sets.to_vec();
+    on.extend(["case.stop_when_done=false", "case.end_time_s=0.004"]);
+    let full = dpisim_run("trapped_to_end", &on, 1);
+    assert_eq!(full.summary["end_reason"], "end_time");
+}

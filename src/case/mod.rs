@@ -89,7 +89,6 @@ impl Case {
             p.push("case.name", "a non-empty name", "\"\"");
         }
         p.positive("case", "end_time_s", self.case.end_time_s);
-        p.non_negative("case", "trapped_speed_m_s", self.case.trapped_speed_m_s);
         p.positive("case", "trapped_after_s", self.case.trapped_after_s);
         self.geometry.validate("geometry", base_dir, &mut p);
         self.drive.validate("drive", base_dir, &mut p);

@@ -25,26 +25,19 @@ pub struct CaseInfo {
     /// The one seed of every random choice (cup filling, turbulent dispersion). Default 1.
     #[serde(default = "default_seed")]
     pub seed: u64,
-    /// A scene with particles stops by itself, before `end_time_s`, once it no longer needs
-    /// stepping: every carrier and fine has left the device (`end_reason = "dose_emitted"`), or
-    /// those left have all moved slower than `trapped_speed_m_s` for `trapped_after_s` since the
-    /// powder was exposed (`"trapped"`). Default true.
+    /// A coupled scene (fluid and particles) stops by itself, before `end_time_s`, once it no
+    /// longer needs stepping: every carrier and fine has left the device (`end_reason =
+    /// "dose_emitted"`), or none has left for `trapped_after_s` since the powder was exposed or
+    /// since the last departure (`"trapped"`: those left rest or orbit in the device). Default true.
     #[serde(default = "default_true")]
     pub stop_when_done: bool,
-    /// Speed below which a remaining particle counts as stalled, m/s. Default 0.01.
-    #[serde(default = "default_trapped_speed_m_s")]
-    pub trapped_speed_m_s: f64,
-    /// How long every remaining particle must have stalled (and the powder been exposed) for the
-    /// run to stop as trapped, s. Default 0.1.
+    /// How long without a carrier or fine leaving counts as trapped, s. Default 0.1.
     #[serde(default = "default_trapped_after_s")]
     pub trapped_after_s: f64,
 }
 
 fn default_true() -> bool {
     true
-}
-fn default_trapped_speed_m_s() -> f64 {
-    0.01
 }
 fn default_trapped_after_s() -> f64 {
     0.1

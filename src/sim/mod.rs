@@ -317,8 +317,6 @@ pub struct Simulation {
     stopped: Option<&'static str>,
     /// Why a completed run ended: "end_time", "steady_converged", "dose_emitted", "trapped".
     end_reason: &'static str,
-    /// Since when every remaining carrier has been slower than `case.trapped_speed_m_s`.
-    stalled_since_s: Option<f64>,
     /// series.csv rows written (by this run and, resumed, by the run before).
     series_rows: u64,
     /// The time of the checkpoint this run resumed from.
@@ -366,7 +364,6 @@ impl Simulation {
             pending_events: Vec::new(),
             stopped: None,
             end_reason: "end_time",
-            stalled_since_s: None,
             series_rows: 0,
             resumed_from_s: None,
             checkpoints_written: 0,

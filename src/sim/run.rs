@@ -288,11 +288,12 @@ impl Simulation {
     }
 
     /// Whether a coupled scene (fluid and particles) no longer needs stepping
-    /// (`case.stop_when_done`; a DEM-only scene runs to its end time): every
-    /// carrier and fine has left the device ("dose_emitted"), or the powder has been exposed for
-    /// `case.trapped_after_s` and every carrier and fine left has moved slower than
-    /// `case.trapped_speed_m_s` for that long ("trapped"). Checked at each output row.
-    fn scene_done(&mut self) -> Option<&'static str> {
+    /// (`case.stop_when_done`; a DEM-only scene runs to its end time): every carrier and fine
+    /// has left the device ("dose_emitted"), or none has left for `case.trapped_after_s`, counted
+    /// from the later of the powder's exposure and the last departure ("trapped": the ones left
+    /// rest in a corner or orbit without leaving, as the paper's carriers trapped at the step
+    /// edge). Checked at each output row.
+    fn scene_done(&self) -> Option<&'static str> {
         let c = &self.case.case;
         self.fluid.as_ref()?;
         let dem = self.dem.as_ref()?;
@@ -300,23 +301,17 @@ impl Simulation {
         if !c.stop_when_done {
             return None;
         }
-        let t = self.clock.time_s;
-        let p = &dem.state.particles;
-        let fines = self.tracers.as_ref().map(|f| (f.released_at_s.is_some(), &f.set));
-        if fines.is_some_and(|(released, _)| !released) {
+        let fines = self.tracers.as_ref();
+        if fines.is_some_and(|f| f.released_at_s.is_none()) {
             return None;
         }
-        if p.is_empty() && fines.is_none_or(|(_, set)| set.is_empty()) {
+        if dem.state.particles.is_empty() && fines.is_none_or(|f| f.set.is_empty()) {
             return Some("dose_emitted");
         }
-        let fines_velocity = fines.into_iter().flat_map(|(_, set)| set.velocity.iter());
-        let fastest = p.velocity.iter().chain(fines_velocity).map(|v| v.norm()).fold(0.0, f64::max);
-        if fastest >= c.trapped_speed_m_s {
-            self.stalled_since_s = None;
-            return None;
-        }
-        let since = *self.stalled_since_s.get_or_insert(t);
-        (t - since >= c.trapped_after_s && t - opened >= c.trapped_after_s).then_some("trapped")
+        let carrier_left = dem.outlet.crossings.last().map(|x| x.time_s);
+        let fines_left = fines.into_iter().flat_map(|f| f.set.departed.iter().filter_map(|d| d.fate.time_s()));
+        let since = carrier_left.into_iter().chain(fines_left).fold(opened, f64::max);
+        (self.clock.time_s - since >= c.trapped_after_s).then_some("trapped")
     }
 
     /// The outputs of the end state: a DEM scene's `particles.csv` and `crossings.csv`.

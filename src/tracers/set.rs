@@ -45,6 +45,16 @@ pub enum Fate {
     },
 }
 
+impl Fate {
+    /// When it left the device (`None` while in it), s.
+    pub fn time_s(&self) -> Option<f64> {
+        match *self {
+            Fate::InDevice => None,
+            Fate::Emitted { time_s, .. } | Fate::Lost { time_s, .. } => Some(time_s),
+        }
+    }
+}
+
 /// A tracer that left the domain, as last seen (outside).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Departure {
