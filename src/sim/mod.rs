@@ -281,11 +281,11 @@ pub struct Observed {
 
 /// A simulation: plain state (clock, drive state, diagnostics) and the case it runs.
 ///
-/// Only the stages that exist in this build can be scheduled: [`Simulation::new`] refuses a case
-/// whose [`Schedule`] holds a missing one. Today that leaves the drive-only scene (fluid,
-/// carriers and fines off; the device is the lumped model dp = (R Q)^2 (+ I dQ/dt)), the
-/// DEM-only scene (fluid and fines off, carriers on: [`DemScene`]) and the fluid-only scene
-/// (carriers and fines off: [`FluidScene`]).
+/// The stages of its [`Schedule`] (every one exists in this build; [`Simulation::new`] would
+/// refuse one that did not): the drive-only scene (the lumped device model dp = (R Q)^2
+/// (+ I dQ/dt)), the DEM-only scene ([`DemScene`]), the fluid-only scene ([`FluidScene`]) and the
+/// coupled scene (the fluid with carriers and fines, [`crate::coupling::Exchange`],
+/// [`TracerScene`]), all stepped by [`Simulation::step`].
 pub struct Simulation {
     case: Case,
     base_dir: std::path::PathBuf,

@@ -90,8 +90,9 @@ impl Simulation {
         }
     }
 
-    /// Runs to `case.end_time_s`, one drive step per output interval (the DEM sub-cycles inside
-    /// it), writing series.csv as it goes and summary.json at the end. A DEM scene first builds
+    /// Runs to `case.end_time_s` (a coupled scene may stop before: `scene_done`), one
+    /// [`Simulation::step`] per output interval, writing series.csv as it goes and summary.json
+    /// and the run plots at the end. A DEM scene first builds
     /// its bed (`bed.csv`, `bed.png`). On a failure the rows written so far stay, and summary.json
     /// is written with `status = "failed"` and the error, before the error is returned.
     pub fn run(&mut self, out: &crate::io::OutputDir) -> Result<crate::io::Summary, SimError> {
