@@ -17,17 +17,17 @@ use crate::dem::ParticleSet;
 pub const PROFILE_BIN_M: f64 = 1e-3;
 
 /// The eq. (3) averages of the carriers: `(slip speed, k)` weighted by particle volume, from
-/// the air velocity each carrier sees (`fluid_velocity[i]`, same order as `particles`) and `k` at
-/// a point. `None` without carriers.
-pub fn solid_weighted_averages(particles: &ParticleSet, fluid_velocity: &[Vec3], k_at: impl Fn(&Vec3) -> f64) -> Option<(f64, f64)> {
-    if particles.is_empty() || fluid_velocity.len() != particles.len() {
+/// the air velocity carrier `i` sees (`fluid_velocity(i)`) and `k` at a point. `None` without
+/// carriers.
+pub fn solid_weighted_averages(particles: &ParticleSet, fluid_velocity: impl Fn(usize) -> Vec3, k_at: impl Fn(&Vec3) -> f64) -> Option<(f64, f64)> {
+    if particles.is_empty() {
         return None;
     }
     let (mut w, mut slip, mut k) = (0.0, 0.0, 0.0);
     for i in 0..particles.len() {
         let v = particles.radius[i].powi(3);
         w += v;
-        slip += v * (fluid_velocity[i] - particles.velocity[i]).norm();
+        slip += v * (fluid_velocity(i) - particles.velocity[i]).norm();
         k += v * k_at(&particles.position[i]);
     }
     Some((slip / w, k / w))
@@ -90,7 +90,7 @@ mod tests {
         p.add_sphere(SphereSpec::at_rest(Vec3::new(0.0, 5e-4, 1e-3), 2e-4, 1500.0, 0));
         let air = [Vec3::new(9.0, 0.0, 0.0), Vec3::new(0.0, 0.0, 0.0)];
         p.velocity[1] = Vec3::new(-3.0, 0.0, 0.0);
-        let (slip, k) = solid_weighted_averages(&p, &air, |x| if x.y < 0.0 { 1.0 } else { 10.0 }).unwrap();
+        let (slip, k) = solid_weighted_averages(&p, |i| air[i], |x| if x.y < 0.0 { 1.0 } else { 10.0 }).unwrap();
         assert!((slip - (9.0 + 8.0 * 3.0) / 9.0).abs() < 1e-12, "{slip}");
         assert!((k - (1.0 + 80.0) / 9.0).abs() < 1e-12, "{k}");
         assert!((cup_mass_kg(&p) - p.mass[0]).abs() == 0.0);

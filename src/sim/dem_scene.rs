@@ -76,9 +76,6 @@ pub struct DemScene {
     pub state: DemState,
     pipeline: DemPipeline,
     walls: WallSet,
-    /// The device walls of `walls` (sampled over the cup, exact elsewhere), which the fines
-    /// rebound on too.
-    pub wall_sdf: Arc<DeviceWalls>,
     pub params: DemParams,
     pub setup: DemSetup,
     frame: BedFrame,
@@ -184,9 +181,8 @@ impl DemScene {
                 (DeviceWalls::sampled(device.clone(), normal_range, &sample_box, h), Some(h))
             }
         };
-        let wall_sdf = Arc::new(wall_sdf);
         let mut walls = WallSet::new();
-        walls.push(WallShape::Sdf(wall_sdf.clone()), WALL_MATERIAL);
+        walls.push(WallShape::Sdf(Arc::new(wall_sdf)), WALL_MATERIAL);
         let wall_setup_wall_time_s = started.elapsed().as_secs_f64();
 
         // The initial particles.
@@ -265,7 +261,6 @@ impl DemScene {
             state,
             pipeline,
             walls,
-            wall_sdf,
             params,
             setup: DemSetup {
                 inserted,

@@ -223,8 +223,11 @@ impl CarrierObservations {
         use crate::tracers::FlowField;
         self.max_solid_fraction = self.max_solid_fraction.max(exchange.report().max_solid_fraction);
         let flow = crate::tracers::GridFlow { domain: fluid.solver.domain(), state: &fluid.state, turbulence: fluid.turbulence.as_ref().map(|t| &t.state) };
-        let seen: Vec<crate::Vec3> = exchange.particles().iter().map(|e| e.fluid_velocity_m_s).collect();
-        if let Some((slip, k)) = crate::observe::carriers::solid_weighted_averages(particles, &seen, |x| flow.k_omega(x).0) {
+        let seen = exchange.particles();
+        if seen.len() != particles.len() {
+            return;
+        }
+        if let Some((slip, k)) = crate::observe::carriers::solid_weighted_averages(particles, |i| seen[i].fluid_velocity_m_s, |x| flow.k_omega(x).0) {
             self.slip_sum_m_s += slip;
             self.k_sum_m2_s2 += k;
             self.steps += 1;
