@@ -28,7 +28,7 @@ use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-use crate::common::{free_port, json_lines, python, read_columns, repo, wait_for_success, wait_until_ready};
+use crate::common::{COUPLED_CASE, SHORT_COUPLED, assert_carriers_leave, free_port, json_lines, python, read_columns, repo, wait_for_success, wait_until_ready};
 
 /// Sample spacing of the profile CSV, s.
 const H_S: f64 = 0.005;
@@ -365,6 +365,57 @@ fn live_pressure_drop_drives_the_fluid() {
         "live dp drives the rig: dp {:.3} Pa and Q {:.4} L/min at 5 ms, {:.3} Pa and {:.4} L/min at 10 ms; {} samples accepted; \
          flow within {worst:.2e} of the CSV run's; {live_wall:.1} s wall (the CSV run: {csv_wall:.1} s)",
         dp[ms(5.0)], q[ms(5.0)], dp[ms(10.0)], q[ms(10.0)], live.summary["input_samples_accepted"]
+    );
+}
+
+/// The coupled run fed live by `dpisim feed` (the real command a bench would run): the paper's
+/// case (tests/common.rs `SHORT_COUPLED`: fluid, 5 carriers launched into the pipe, 5 fines, 4 ms)
+/// with its drive replaced by the live pressure drop that `dpisim feed` publishes from the same
+/// case's eq. (A2) profile at 1000 Hz. The run's measured pressure drop is, at every row, the
+/// linear interpolation of the fed samples (1e-9 relative: one interpolation's rounding), and
+/// the carriers leave through the outlet (every row present, the emitted mass the bed's). A
+/// coupled scene that ignored the live drive, or lost or reordered samples, fails here.
+#[test]
+fn coupled_run_fed_live_follows_the_fed_pressure_drop_and_its_carriers_leave() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let port = free_port();
+    let (rate_hz, duration_s) = (1000.0, 0.006);
+    let feed = Command::new(env!("CARGO_BIN_EXE_dpisim"))
+        .arg("feed")
+        .arg(repo(COUPLED_CASE))
+        .args(["--zenoh", "--quantity", "pressure_drop", "--rate-hz", "1000", "--duration-s", "0.006", "--wait-s", "60"])
+        .args(["--listen", &format!("tcp/127.0.0.1:{port}")])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("dpisim feed starts");
+    let mut sets: Vec<String> = vec![
+        "stream.zenoh.enabled=true".into(),
+        "stream.zenoh.listen=[]".into(),
+        format!("stream.zenoh.connect=[\"tcp/127.0.0.1:{port}\"]"),
+        "drive.profile={kind=\"live\",quantity=\"pressure_drop\",source=\"zenoh\",pacing=\"live\",timeout_s=30.0,on_timeout=\"stop\"}".into(),
+    ];
+    sets.extend(SHORT_COUPLED.iter().map(|s| s.to_string()));
+    let run = dpisim_run(&repo(COUPLED_CASE), dir.path(), &sets);
+    wait_for_success(feed, "dpisim feed", Duration::from_secs(60));
+    succeeded(&run);
+    assert_eq!(run.summary["status"], "completed", "{}", run.summary);
+    let loaded = dpisim::case::load(&repo(COUPLED_CASE), &[]).expect("the coupled case");
+    let drive = dpisim::profile::build(&loaded.case.drive, &loaded.base_dir).expect("its drive");
+    let samples = dpisim::io::live::feed::samples(&drive, dpisim::profile::Quantity::PressureDrop, rate_hz, duration_s);
+    for (i, (&t, &dp)) in run.series["time_s"].iter().zip(&run.series["pressure_drop_pa"]).enumerate() {
+        let k = samples.partition_point(|s| s.time_s <= t).clamp(1, samples.len() - 1);
+        let (a, b) = (&samples[k - 1], &samples[k]);
+        let expected = a.value + (b.value - a.value) * (t - a.time_s) / (b.time_s - a.time_s);
+        assert!((dp - expected).abs() <= 1e-9 * expected.abs().max(1.0), "row {i}, t = {t}: dp {dp} Pa, the fed samples give {expected} Pa");
+    }
+    assert!(run.series["flow_rate_lpm"].iter().skip(1).all(|q| *q > 0.0), "the fed drop moves the air: {:?}", run.series["flow_rate_lpm"]);
+    assert_carriers_leave(&run.series, &run.summary);
+    println!(
+        "coupled run fed live: {} samples accepted, dp {:.3} Pa at 4 ms, {} of 5 carriers out",
+        run.summary["input_samples_accepted"],
+        run.series["pressure_drop_pa"].last().unwrap(),
+        run.summary["emitted_particles"]
     );
 }
 
