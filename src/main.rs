@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use clap::{Args, Parser, Subcommand};
 
 use dpisim::case::{self, LoadedCase};
@@ -94,6 +94,9 @@ enum Command {
         /// Print the report as JSON instead of tables.
         #[arg(long)]
         json: bool,
+        /// A run's output folder: its measured values (summary.json) printed beside the estimates.
+        #[arg(long)]
+        run: Option<PathBuf>,
     },
 }
 
@@ -246,7 +249,7 @@ fn dispatch(command: Command) -> Result<ExitCode> {
         Command::Feed(args) => feed(&args),
         Command::Replay(args) => replay(args),
         Command::FitRelaxation(args) => fit_relaxation(&args),
-        Command::Estimate { case, json } => estimate(&load(&case)?, json),
+        Command::Estimate { case, json, run } => estimate(&load(&case)?, json, run.as_deref()),
     }
 }
 
@@ -583,15 +586,28 @@ fn profile(loaded: &LoadedCase, png: Option<&Path>, rows: usize) -> Result<ExitC
 }
 
 /// Prints the analytic estimates of `dpisim::observe::estimate` as tables, or as JSON.
-fn estimate(loaded: &LoadedCase, json: bool) -> Result<ExitCode> {
+fn estimate(loaded: &LoadedCase, json: bool, run: Option<&Path>) -> Result<ExitCode> {
     if matches!(loaded.case.drive.profile, dpisim::profile::ProfileConfig::Live(_)) {
         anyhow::bail!("{}: drive.profile.kind = \"live\": the profile arrives while the run goes; nothing to estimate", loaded.path.display());
     }
     let mut drive = dpisim::profile::build(&loaded.case.drive, &loaded.base_dir)?;
     drive.extend_horizon(loaded.case.case.end_time_s.max(drive.suggested_duration_s()));
     let r = dpisim::observe::estimate::estimate(&loaded.case, &drive);
+    let beside = match run {
+        Some(dir) => {
+            let path = dir.join("summary.json");
+            let text = std::fs::read_to_string(&path).with_context(|| format!("--run: {}", path.display()))?;
+            let summary: serde_json::Value = serde_json::from_str(&text).with_context(|| format!("--run: {} is not JSON", path.display()))?;
+            Some(dpisim::observe::estimate::beside_run(&r, &summary, loaded.case.geometry.cell_size_mm))
+        }
+        None => None,
+    };
     if json {
-        println!("{}", serde_json::to_string_pretty(&r)?);
+        let mut value = serde_json::to_value(&r)?;
+        if let Some(beside) = &beside {
+            value["beside_run"] = serde_json::to_value(beside)?;
+        }
+        println!("{}", serde_json::to_string_pretty(&value)?);
         return Ok(ExitCode::SUCCESS);
     }
     let ms = |t: Option<f64>| t.map_or_else(|| "-".to_string(), |t| format!("{:.1}", t * 1e3));
@@ -643,6 +659,15 @@ fn estimate(loaded: &LoadedCase, json: bool) -> Result<ExitCode> {
         let p = &rig.paper;
         println!("(* the case's own release; exit times from the start of the inhalation. Paper: measured emission peak {}-{} ms with the protector, simulated ~{} ms without)",
             p.measured_emission_peak_with_protector_ms[0], p.measured_emission_peak_with_protector_ms[1], p.simulated_emission_peak_without_protector_ms);
+    }
+    if let (Some(rows), Some(dir)) = (&beside, run) {
+        println!();
+        println!("## Beside the run in {} (summary.json)", dir.display());
+        println!("{:<48} {:>5} {:>10} {:>10}  note", "quantity", "unit", "estimate", "simulated");
+        let value = |v: Option<f64>| v.map_or_else(|| "-".to_string(), |v| format!("{v:.1}"));
+        for b in rows {
+            println!("{:<48} {:>5} {:>10} {:>10}  {}", b.quantity, b.unit, value(b.estimate), value(b.simulated), b.note);
+        }
     }
     println!();
     for what in &r.not_estimated {

@@ -258,3 +258,21 @@ fn estimate_prints_the_paper_estimates_as_json() {
     assert_eq!(residence.iter().filter(|r| r["is_case_release"] == true).count(), 2);
     assert!(r["not_estimated"].as_array().is_some_and(|n| !n.is_empty()));
 }
+
+/// `dpisim estimate --run DIR` prints a run's measured values beside the estimates, and a
+/// folder without summary.json is refused by name.
+#[test]
+fn estimate_beside_a_run_prints_its_measured_values_and_names_a_missing_summary() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let case = cases_dir().join("nexthaler_60lpm_0.3s.toml");
+    let missing = dpisim(&["estimate", case.to_str().unwrap(), "--run", dir.path().to_str().unwrap()]);
+    let (_, err) = text(&missing);
+    assert!(!missing.status.success() && err.contains("summary.json") && !err.contains("panicked"), "{err}");
+    std::fs::write(dir.path().join("summary.json"), r#"{"dose_protector_time_s": 0.0381, "fines_peak_time_s": 0.0535}"#).unwrap();
+    let o = dpisim(&["estimate", case.to_str().unwrap(), "--run", dir.path().to_str().unwrap()]);
+    let (out, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    let beside = out.split("## Beside the run").nth(1).expect("the beside-the-run table");
+    assert!(beside.lines().any(|l| l.starts_with("dose protector opens") && l.contains("38.1")), "{beside}");
+    assert!(beside.lines().any(|l| l.starts_with("fines exit") && l.contains("53.5")), "{beside}");
+}

@@ -643,3 +643,84 @@ mod tests {
         assert!(drag_from < trigger, "drag exceeds the weight from {drag_from} s");
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Beside a run.
+
+/// One estimate beside what a run of the case measured (`dpisim estimate --run DIR`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct BesideRun {
+    pub quantity: String,
+    pub unit: &'static str,
+    pub estimate: Option<f64>,
+    /// From the run's summary.json; None where the run did not measure it.
+    pub simulated: Option<f64>,
+    pub note: String,
+}
+
+/// The estimates of `report` beside the run's `summary` (its summary.json): the protector's
+/// opening, the fines' exit (the 1D rows of the case's own release against the simulated
+/// emission peak and median), and the floor's boundary layer against the run's cell size.
+pub fn beside_run(report: &EstimateReport, summary: &serde_json::Value, cell_size_mm: f64) -> Vec<BesideRun> {
+    let ms = |key: &str| summary.get(key).and_then(serde_json::Value::as_f64).map(|t| t * 1e3);
+    let mut rows = vec![BesideRun {
+        quantity: "dose protector opens".into(),
+        unit: "ms",
+        estimate: report.dose_protector_enabled.then_some(report.trigger_time_s).flatten().map(|t| t * 1e3),
+        simulated: ms("dose_protector_time_s"),
+        note: "estimate: the drive's pressure drop reaches the trigger; simulated: the fluid's measured drop".into(),
+    }];
+    let Some(rig) = &report.rig else { return rows };
+    for r in rig.residence.iter().filter(|r| r.is_case_release) {
+        let estimate = r.exit_time_with_boundary_layer_s.map(|t| t * 1e3);
+        rows.push(BesideRun {
+            quantity: format!("fines exit, 1D v_inf x{} (Appendix C)", r.attenuation),
+            unit: "ms",
+            estimate,
+            simulated: ms("fines_peak_time_s"),
+            note: "simulated: the outlet emission peak".into(),
+        });
+        rows.push(BesideRun {
+            quantity: format!("fines exit, 1D v_inf x{} (Appendix C)", r.attenuation),
+            unit: "ms",
+            estimate,
+            simulated: ms("fines_time_to_50_percent_emitted_s"),
+            note: "simulated: half of the released fines out".into(),
+        });
+    }
+    rows.push(BesideRun {
+        quantity: "boundary layer at the cup centre, plateau (eq. 2)".into(),
+        unit: "um",
+        estimate: rig.plateau.thickness_um,
+        simulated: None,
+        note: format!(
+            "not resolved: the run's cells are {:.0} um, the first face {:.0} um off the floor; the wall function models the layer",
+            cell_size_mm * 1e3,
+            cell_size_mm * 5e2
+        ),
+    });
+    rows
+}
+
+#[cfg(test)]
+mod beside_tests {
+    use super::*;
+
+    /// The rows read the run's own numbers (s -> ms) and keep the estimate's, with the case's
+    /// release only.
+    #[test]
+    fn beside_run_reads_the_summary_in_ms_next_to_the_case_release_rows() {
+        let loaded = crate::case::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/cases/nexthaler_60lpm_0.3s.toml")), &[]).expect("case");
+        let mut drive = crate::profile::build(&loaded.case.drive, &loaded.base_dir).expect("drive");
+        drive.extend_horizon(loaded.case.case.end_time_s);
+        let report = estimate(&loaded.case, &drive);
+        let summary = serde_json::json!({"dose_protector_time_s": 0.0381, "fines_peak_time_s": 0.0535, "fines_time_to_50_percent_emitted_s": 0.06});
+        let rows = beside_run(&report, &summary, 1.0);
+        assert_eq!(rows.len(), 1 + 2 * 2 + 1, "opening, two case-release rows twice, the layer: {rows:?}");
+        assert!((rows[0].simulated.unwrap() - 38.1).abs() < 1e-9 && (rows[0].estimate.unwrap() - 38.1).abs() < 0.1, "{:?}", rows[0]);
+        assert!((rows[1].simulated.unwrap() - 53.5).abs() < 1e-9 && (rows[2].simulated.unwrap() - 60.0).abs() < 1e-9);
+        let case_rows: Vec<_> = report.rig.as_ref().unwrap().residence.iter().filter(|r| r.is_case_release).collect();
+        assert_eq!(rows[1].estimate, case_rows[0].exit_time_with_boundary_layer_s.map(|t| t * 1e3));
+        assert_eq!(rows[5].simulated, None);
+    }
+}
