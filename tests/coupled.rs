@@ -360,3 +360,24 @@ fn coupled_run_stops_as_trapped_when_nothing_leaves_for_trapped_after_s() {
     let full = dpisim_run("trapped_to_end", &on, 1);
     assert_eq!(full.summary["end_reason"], "end_time");
 }
+
+/// The fines alone (carriers off: released in the cup at the exposure) obey the same stop rule:
+/// under a drop too weak to carry them out in 3 ms (10 Pa) none leaves, and the run ends as
+/// trapped 3 ms after the exposure at t = 0 with every fine still in the device.
+#[test]
+fn fines_only_run_stops_as_trapped_when_no_fine_leaves_for_trapped_after_s() {
+    let sets = [
+        "dose_protector.enabled=false",
+        "carriers.enabled=false",
+        "fines.count=20",
+        "case.trapped_after_s=0.003",
+        "case.end_time_s=0.02",
+        "output.interval_s=0.0005",
+        "drive.profile={kind=\"constant\",quantity=\"pressure_drop\",value_kpa=0.01}",
+    ];
+    let run = dpisim_run("fines_trapped", &sets, 1);
+    let s = &run.summary;
+    assert_eq!((s["status"].as_str(), s["end_reason"].as_str()), (Some("completed"), Some("trapped")), "{s}");
+    assert!((s["sim_time_s"].as_f64().unwrap() - 0.003).abs() < 1e-9, "{s}");
+    assert_eq!((s["fines_in_device"].as_u64(), s["fines_emitted"].as_u64(), s["fines_lost"].as_u64()), (Some(20), Some(0), Some(0)), "{s}");
+}

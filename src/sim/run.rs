@@ -288,7 +288,7 @@ impl Simulation {
         self.write_end_state(out)
     }
 
-    /// Whether a coupled scene (fluid and particles) no longer needs stepping
+    /// Whether a scene of the air and its particles (carriers, fines or both) no longer needs stepping
     /// (`case.stop_when_done`; a DEM-only scene runs to its end time): every carrier and fine
     /// has left the device ("dose_emitted"), or none has left for `case.trapped_after_s`, counted
     /// from the later of the powder's exposure and the last departure ("trapped": the ones left
@@ -297,19 +297,21 @@ impl Simulation {
     fn scene_done(&self) -> Option<&'static str> {
         let c = &self.case.case;
         self.fluid.as_ref()?;
-        let dem = self.dem.as_ref()?;
+        let (dem, fines) = (self.dem.as_ref(), self.tracers.as_ref());
+        if dem.is_none() && fines.is_none() {
+            return None;
+        }
         let opened = self.state.dose_protector_opened_s?;
         if !c.stop_when_done {
             return None;
         }
-        let fines = self.tracers.as_ref();
         if fines.is_some_and(|f| f.released_at_s.is_none()) {
             return None;
         }
-        if dem.state.particles.is_empty() && fines.is_none_or(|f| f.set.is_empty()) {
+        if dem.is_none_or(|d| d.state.particles.is_empty()) && fines.is_none_or(|f| f.set.is_empty()) {
             return Some("dose_emitted");
         }
-        let carrier_left = dem.outlet.crossings.last().map(|x| x.time_s);
+        let carrier_left = dem.and_then(|d| d.outlet.crossings.last().map(|x| x.time_s));
         let fines_left = fines.into_iter().flat_map(|f| f.set.departed.iter().filter_map(|d| d.fate.time_s()));
         let since = carrier_left.into_iter().chain(fines_left).fold(opened, f64::max);
         (self.clock.time_s - since >= c.trapped_after_s).then_some("trapped")
