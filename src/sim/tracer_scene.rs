@@ -38,12 +38,13 @@ pub struct TracerScene {
     count: usize,
     /// When the fines were released, s.
     pub released_at_s: Option<f64>,
-    /// Sum over fluid steps of the mean k at the fines, and the number of steps with fines.
+    /// The k the fines feel, weighted by residence: the sum over fluid steps of (mean k at the
+    /// fines) x (fines in the device) x dt, and of (fines in the device) x dt (fine-seconds).
     k_sum: f64,
-    k_steps: u64,
-    /// Sum and number over the output interval (for the series row).
+    fine_seconds: f64,
+    /// The same over the output interval (for the series row).
     interval_k_sum: f64,
-    interval_k_steps: u64,
+    interval_fine_seconds: f64,
     pub impacts: u64,
     pub wall_time_s: f64,
 }
@@ -58,9 +59,9 @@ impl TracerScene {
             count: case.fines.count as usize,
             released_at_s: None,
             k_sum: 0.0,
-            k_steps: 0,
+            fine_seconds: 0.0,
             interval_k_sum: 0.0,
-            interval_k_steps: 0,
+            interval_fine_seconds: 0.0,
             impacts: 0,
             wall_time_s: 0.0,
         }
@@ -101,13 +102,14 @@ impl TracerScene {
         let flow = GridFlow { domain: fluid.solver.domain(), state: &fluid.state, turbulence: fluid.turbulence.as_ref().map(|t| &t.state) };
         let domain = DeviceDomain::new(device, walls);
         let t0 = fluid.state.time_s - dt_s;
+        let weight = self.set.len() as f64 * dt_s;
         let report = self.stepper.step(&mut self.set, &flow, &domain, t0, dt_s).map_err(|e| SimError::Tracers(e.to_string()))?;
         self.impacts += report.impacts;
         if let Some(k) = report.mean_k_m2_s2 {
-            self.k_sum += k;
-            self.k_steps += 1;
-            self.interval_k_sum += k;
-            self.interval_k_steps += 1;
+            self.k_sum += k * weight;
+            self.fine_seconds += weight;
+            self.interval_k_sum += k * weight;
+            self.interval_fine_seconds += weight;
         }
         self.wall_time_s += started.elapsed().as_secs_f64();
         Ok(())
@@ -117,14 +119,14 @@ impl TracerScene {
     pub const SERIES_COLUMNS: [&'static str; 5] =
         ["fines_in_device", "fines_emitted", "fines_lost", "fines_emitted_in_interval", "fines_mean_k_m2_s2"];
 
-    /// The row at the end of an output interval (the interval's emitted count and mean k at the
-    /// fines over its fluid steps, 0 without fines in the device).
+    /// The row at the end of an output interval (the interval's emitted count and the mean k at
+    /// the fines over its fluid steps, weighted by fines x dt; 0 without fines in the device).
     pub fn series_row(&mut self, time_s: f64) -> Vec<f64> {
         let c = self.set.counts();
         let i = self.set.take_interval(time_s);
-        let k = if self.interval_k_steps > 0 { self.interval_k_sum / self.interval_k_steps as f64 } else { 0.0 };
+        let k = if self.interval_fine_seconds > 0.0 { self.interval_k_sum / self.interval_fine_seconds } else { 0.0 };
         self.interval_k_sum = 0.0;
-        self.interval_k_steps = 0;
+        self.interval_fine_seconds = 0.0;
         vec![c.in_device as f64, c.emitted as f64, c.lost as f64, i.emitted as f64, k]
     }
 
@@ -152,7 +154,10 @@ impl TracerScene {
         s.set("fines_time_to_10_percent_emitted_s", or_null(e.t10_s));
         s.set("fines_time_to_50_percent_emitted_s", or_null(e.t50_s));
         s.set("fines_time_to_90_percent_emitted_s", or_null(e.t90_s));
-        s.set("fines_mean_k_m2_s2", if self.k_steps > 0 { (self.k_sum / self.k_steps as f64).into() } else { serde_json::Value::Null });
+        // The mean k a fine feels over its residence (the paper's Fig. 9 averaged over the
+        // fines' time in the device): each fine-second counts once, so the last few fines that
+        // linger in a corner weigh as little as they are few.
+        s.set("fines_mean_k_m2_s2", if self.fine_seconds > 0.0 { (self.k_sum / self.fine_seconds).into() } else { serde_json::Value::Null });
         s.set("fines_wall_impacts", self.impacts);
         s.set("tracers_wall_time_s", self.wall_time_s);
     }
