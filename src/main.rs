@@ -98,6 +98,34 @@ enum Command {
         #[arg(long)]
         run: Option<PathBuf>,
     },
+    /// Run the headline claims of VALIDATION.md that need a full run (cases/validate.toml) and
+    /// check each against its tolerance; exits 1 when one fails.
+    Validate(ValidateArgs),
+}
+
+#[derive(Args)]
+struct ValidateArgs {
+    /// The claims file.
+    #[arg(default_value = "cases/validate.toml")]
+    claims: PathBuf,
+    /// Only the claims whose name contains this (repeatable).
+    #[arg(long)]
+    only: Vec<String>,
+    /// Print the claims and their commands; run nothing.
+    #[arg(long)]
+    list: bool,
+    /// Runs at once.
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
+    /// Threads per run (default: the cores divided by --jobs).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// The validation folder (a folder per run, validate.json).
+    #[arg(long, default_value = "out/validate")]
+    out: PathBuf,
+    /// Take a run folder that already completed as it is.
+    #[arg(long)]
+    reuse: bool,
 }
 
 #[derive(Args)]
@@ -250,7 +278,50 @@ fn dispatch(command: Command) -> Result<ExitCode> {
         Command::Replay(args) => replay(args),
         Command::FitRelaxation(args) => fit_relaxation(&args),
         Command::Estimate { case, json, run } => estimate(&load(&case)?, json, run.as_deref()),
+        Command::Validate(args) => validate(&args),
     }
+}
+
+/// `dpisim validate`: runs the claims, prints the table, writes validate.json.
+fn validate(args: &ValidateArgs) -> Result<ExitCode> {
+    use dpisim::validate;
+    let (file, base) = validate::load(&args.claims)?;
+    let claims: Vec<validate::Claim> =
+        file.claim.into_iter().filter(|c| args.only.is_empty() || args.only.iter().any(|o| c.name.contains(o.as_str()))).collect();
+    if claims.is_empty() {
+        anyhow::bail!("{}: no claim's name contains any of {:?}", args.claims.display(), args.only);
+    }
+    if args.list {
+        for c in &claims {
+            let mut line = format!("{:<28} dpisim run {}", c.name, base.join(&c.case).display());
+            for o in &c.set {
+                line.push_str(&format!(" --set '{o}'"));
+            }
+            println!("{line}    # {}", c.claim);
+        }
+        return Ok(ExitCode::SUCCESS);
+    }
+    let jobs = args.jobs.max(1);
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let threads = args.threads.unwrap_or((cores / jobs).max(1));
+    let opts = validate::Options { exe: std::env::current_exe()?, out: args.out.clone(), jobs, threads, reuse: args.reuse };
+    let results = validate::run(&claims, &base, &opts)?;
+    let json = args.out.join("validate.json");
+    std::fs::write(&json, serde_json::to_string_pretty(&results)?).with_context(|| json.display().to_string())?;
+    println!("{:<28} {:>12} {:>12} {:>9} {:>9}  result", "claim", "measured", "reference", "error", "tolerance");
+    for r in &results {
+        let value = r.measured.map_or_else(|| "-".to_string(), |v| format!("{v:.6}"));
+        let err = r.relative_error.map_or_else(|| "-".to_string(), |e| format!("{:+.2} %", 100.0 * e));
+        let verdict = match (&r.error, r.passed) {
+            (Some(e), _) => format!("FAIL: {e}"),
+            (None, true) => "ok".to_string(),
+            (None, false) => "FAIL: outside the tolerance".to_string(),
+        };
+        println!("{:<28} {value:>12} {:>12} {err:>9} {:>8.1}%  {verdict}", r.name, r.reference, 100.0 * r.tolerance);
+    }
+    let failed = results.iter().filter(|r| !r.passed).count();
+    println!("{} of {} claims hold; results in {}", results.len() - failed, results.len(), json.display());
+    Ok(if failed == 0 { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }
 
 /// `dpisim fit-relaxation`: eq. (1) fitted to each series.

@@ -276,3 +276,40 @@ fn estimate_beside_a_run_prints_its_measured_values_and_names_a_missing_summary(
     assert!(beside.lines().any(|l| l.starts_with("dose protector opens") && l.contains("38.1")), "{beside}");
     assert!(beside.lines().any(|l| l.starts_with("fines exit") && l.contains("53.5")), "{beside}");
 }
+
+/// `dpisim validate` exits 0 when every claim holds and 1 when one leaves its tolerance, naming
+/// it; here on the lumped 60/0.3 case (milliseconds): its final pressure drop is eq. (A2)'s
+/// plateau 3 p0 = 4.53 kPa, a claim of 4.53 kPa +-1 % holds, one of 4.0 kPa +-1 % does not.
+#[test]
+fn validate_exits_one_when_a_claim_leaves_its_tolerance() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let lumped = cases_dir().join("lumped_60lpm_0.3s.toml");
+    let claims = |reference: f64| {
+        format!(
+            "[[claim]]\nname = \"plateau\"\nclaim = \"eq. (A2) plateau\"\ncase = \"{}\"\nmeasure = {{ summary = \"final_pressure_drop_pa\" }}\n\
+             reference = {reference:?}\nreference_source = \"Table B.1\"\ntolerance = 0.01\n\n\
+             [[claim]]\nname = \"peak_flow\"\nclaim = \"Q_max\"\ncase = \"{}\"\nmeasure = {{ series_at = {{ column = \"flow_rate_lpm\", time_s = 1.4 }} }}\n\
+             reference = 60.0\nreference_source = \"the profile\"\ntolerance = 0.01\n",
+            lumped.display(),
+            lumped.display()
+        )
+    };
+    for (reference, code) in [(4530.0, 0), (4000.0, 1)] {
+        let file = dir.path().join(format!("claims_{code}.toml"));
+        std::fs::write(&file, claims(reference)).unwrap();
+        let out = dir.path().join(format!("out_{code}"));
+        let o = dpisim(&["validate", file.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+        let (stdout, err) = text(&o);
+        assert_eq!(o.status.code(), Some(code), "reference {reference}: {stdout}{err}");
+        let results: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(out.join("validate.json")).unwrap()).unwrap();
+        assert_eq!(results[0]["passed"], code == 0, "{results}");
+        assert_eq!(results[1]["passed"], true, "{results}");
+        let line = stdout.lines().find(|l| l.starts_with("plateau")).expect("the claim's line");
+        assert!(line.ends_with(if code == 0 { "ok" } else { "FAIL: outside the tolerance" }), "{line}");
+    }
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, claims(4530.0).replace("tolerance = 0.01\n\n", "tolerance = 3.0\n\n")).unwrap();
+    let o = dpisim(&["validate", bad.to_str().unwrap()]);
+    let (_, err) = text(&o);
+    assert!(!o.status.success() && err.contains("bad.toml") && err.contains("tolerance") && !err.contains("panicked"), "{err}");
+}
