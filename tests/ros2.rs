@@ -9,9 +9,10 @@
 //!   `pressure_drop_pa` of a series.csv row, in row order (DDS carries no step number, so the
 //!   samples are matched to rows as an in-order subsequence; CSV prints the shortest round-trip
 //!   decimal, so equality is exact); the `/dpisim/flow_rate` sample of the same frame is that
-//!   row's L/min in m^3/s (one division: 1e-12 relative); the peer gets every frame the sink sent
-//!   (reliable QoS, and the run waits for the peer's subscriptions before its first frame);
-//!   exactly one dose-protector event with summary.json's time, `run_finished` last;
+//!   row's L/min in m^3/s (one division: 1e-12 relative); of a drive-only run's thousands of
+//!   frames a second the sink sends at least 8 and the peer receives at least 8, never more than
+//!   were sent (a Python reader on two loaded cores falls behind); exactly one dose-protector
+//!   event with summary.json's time, `run_finished` last;
 //! - the `/dpisim/particles` clouds of a DEM run decode, from their own field table, to the
 //!   particle of the run: stamp = a series.csv time, speed = sqrt(2 KE / m) from that row's
 //!   kinetic energy and the bed mass (relative 1e-6: the FLOAT32 rounding, 6e-8, with margin),
@@ -175,7 +176,7 @@ fn listen_args(d: u16) -> Vec<String> {
 }
 
 #[test]
-fn ros2_peer_receives_the_pressure_drop_series_of_the_run() {
+fn ros2_peer_receives_an_ordered_exact_subset_of_the_pressure_drop_series_under_overload() {
     let _dds = one_at_a_time();
     let d = domain(0);
     let args = listen_args(d);
@@ -196,12 +197,13 @@ fn ros2_peer_receives_the_pressure_drop_series_of_the_run() {
     // samples under load (DESIGN §7; a drive-only run writes thousands of frames a second and a
     // Python reader on two loaded cores falls behind), so what arrives must be a subset, in order
     // and exact (checked below), and some must arrive.
+    assert!(sent >= 8, "the sink sent frames: {sent} of {frames}");
     assert!(n <= sent, "no sample invented: {n} received of {sent} sent");
-    assert!(n >= 8.min(sent), "frames went out and arrived: {n} of {sent}");
+    assert!(n >= 8, "frames went out and arrived: {n} of {sent}");
     rows_of(&pressure, &run.series["pressure_drop_pa"], "pressure_drop");
     // The flow rates likewise (each topic may lose its own samples): an in-order subsequence of
     // the rows' L/min in m^3/s (one division: 1e-12 relative).
-    assert!(flow.len() as u64 <= sent && flow.len() as u64 >= 8.min(sent), "flow_rate samples: {} of {sent}", flow.len());
+    assert!(flow.len() as u64 <= sent && flow.len() >= 8, "flow_rate samples: {} of {sent}", flow.len());
     let mut next = 0;
     for (k, q) in flow.iter().enumerate() {
         let hit = run.series["flow_rate_lpm"][next..].iter().position(|lpm| (q - lpm / 60_000.0).abs() <= 1e-12 * q.abs().max(1e-30));

@@ -13,8 +13,10 @@
 //! few tens of ms), so the sink's bounded channel drops most of them and summary.json counts
 //! them; sent + dropped must account for every frame. The peer listens and dpisim connects:
 //! zenoh's open then waits for the peer's declarations, so the peer is attached before the first
-//! frame and must receive every frame the sink sent (no missed first frames in this direction).
-//! A peer that connects to dpisim's listen endpoint instead misses what was sent before it
+//! frame. Of thousands of frames a second, zenoh (congestion control `Drop`) and a Python reader
+//! on two cores may still lose some, so that test asserts an in-order, bit-exact subset of at
+//! least 200 samples, never more than were sent; the coupled run's frames (~0.2 s of solver each)
+//! must all arrive, every row counted. A peer that connects to dpisim's listen endpoint instead misses what was sent before it
 //! attached; the run here is too short to test that direction reliably. The solver never waits
 //! on the network: a run with nobody on its listen endpoint, or with a connect endpoint where
 //! nothing answers, still finishes and accounts for every frame. The particle layout
@@ -175,7 +177,7 @@ fn assert_events(received: &[Value], run: &Run) {
 }
 
 #[test]
-fn zenoh_peer_receives_the_pressure_drop_series_of_the_run() {
+fn zenoh_peer_receives_an_ordered_exact_subset_of_the_pressure_drop_series_under_overload() {
     let port = free_port();
     let peer = Peer::listen(port, RUN);
     // 1.4 s at 0.1 ms: 14 001 frames (step 0 included). The drive-only solver outruns the stream
@@ -367,10 +369,11 @@ fn zenoh_peer_decodes_the_particle_point_cloud() {
     }
 }
 
+/// Only in builds without some sink feature (`--no-default-features ...`): the default build has
+/// every sink, so there is nothing to refuse (tests/ros2.rs and tests/rerun.rs use them).
+#[cfg(not(all(feature = "ros2", feature = "rerun")))]
 #[test]
 fn a_sink_this_build_lacks_is_refused_before_any_output() {
-    // Only builds without some sink feature (`--no-default-features ...`) have one to refuse; the
-    // default build has them all and this test then checks nothing.
     let mut lacking = Vec::new();
     if cfg!(not(feature = "ros2")) {
         lacking.push(("stream.ros2.enabled=true", "ros2"));
