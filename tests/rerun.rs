@@ -240,10 +240,11 @@ fn the_recording_holds_every_frame_of_the_run_on_sim_time_and_step() {
 /// The short coupled run (tests/common.rs `SHORT_COUPLED`: fluid, carriers, fines; 17 frames at
 /// 0.25 ms) recorded with carriers every frame: each scalar series has a row per series.csv
 /// row at its step and time, the pressure drop, the outlet mass flow and the emitted mass bit for
-/// bit, and `device/carriers` a row per frame with a point per carrier in the device (5 down to
-/// 0 as they leave: an empty row, not a stale cloud, once they are gone).
+/// bit, `device/carriers` a row per frame with a point per carrier in the device (5 down to
+/// 0 as they leave: an empty row, not a stale cloud, once they are gone), and `device/fines` a row
+/// per frame with a point per fine in the device (series.csv's `fines_in_device`).
 #[test]
-fn the_recording_of_a_coupled_run_holds_its_series_and_the_carriers_of_every_frame() {
+fn the_recording_of_a_coupled_run_holds_its_series_and_the_carriers_and_fines_of_every_frame() {
     let dir = tempfile::tempdir().expect("temp dir");
     let mut sets: Vec<String> = SHORT_COUPLED.iter().map(|s| s.to_string()).collect();
     sets.extend(["output.rerun.enabled=true", "output.rerun.particle_interval_s=0.00025", "output.rerun.mesh_resolution_mm=1.0"].map(String::from));
@@ -279,6 +280,11 @@ fn the_recording_of_a_coupled_run_holds_its_series_and_the_carriers_of_every_fra
     assert_eq!(steps, (0..rows).collect::<Vec<_>>(), "a carriers row per frame");
     let points: Vec<f64> = carriers["points"].as_array().expect("points").iter().map(|n| n.as_u64().expect("a count") as f64).collect();
     assert_eq!(points, series["particles"], "a point per carrier in the device, per row");
+    let fines = &rec["fines"];
+    let steps: Vec<u64> = fines["step"].as_array().expect("fines steps").iter().map(|k| k.as_u64().expect("step")).collect();
+    assert_eq!(steps, (0..rows).collect::<Vec<_>>(), "a fines row per frame");
+    let fine_points: Vec<f64> = fines["points"].as_array().expect("points").iter().map(|n| n.as_u64().expect("a count") as f64).collect();
+    assert_eq!(fine_points, series["fines_in_device"], "a point per fine in the device, per row");
     let events: Vec<Value> = rec["events"].as_array().unwrap().iter().map(|e| serde_json::from_str(e["text"].as_str().unwrap()).expect("JSON event")).collect();
     let names: Vec<&str> = events.iter().map(|e| e["event"].as_str().unwrap_or("?")).collect();
     assert_eq!(names, ["dose_protector_opened", "run_finished"], "{events:?}");

@@ -10,7 +10,7 @@ Prints one JSON object:
   blueprint_entities           entity paths of the (first) blueprint store
   entities                     per entity path: rows, static, timelines, columns
   series                       per entity with a `Scalars:scalars` column: sim_time_ns, step, values
-  carriers                     rows, points per row, sim_time_ns per row, and the last row's
+  carriers, fines              rows, points per row, sim_time_ns per row, and the last row's
                                positions, radii and colours (packed RGBA u32)
   meshes                       per entity with a Mesh3D: vertices, triangles, albedo_factor
   events                       sim_time_ns, step, level, text of each TextLog row
@@ -62,6 +62,7 @@ def summarise(path):
         "entities": {},
         "series": {},
         "carriers": None,
+        "fines": None,
         "meshes": {},
         "events": [],
         "images": {},
@@ -106,9 +107,9 @@ def summarise(path):
                 "normals": len(first.get("Mesh3D:vertex_normals") or []),
                 "albedo_factor": (first.get("Mesh3D:albedo_factor") or [None])[0],
             }
-        if "Points3D:positions" in first and entity.endswith("/carriers"):
+        if "Points3D:positions" in first and (entity.endswith("/carriers") or entity.endswith("/fines")):
             last = rs[-1]
-            out["carriers"] = {
+            out[entity.rsplit("/", 1)[1]] = {
                 "rows": len(rs),
                 "points": [len(r["Points3D:positions"]) for r in rs],
                 "sim_time_ns": [r["sim_time_ns"] for r in rs],

@@ -369,6 +369,9 @@ impl Simulation {
                 frame.particles = Some(std::sync::Arc::new(crate::io::sinks::ParticleStates::from_set(&dem.state.particles)));
             }
         }
+        if let Some(fines) = self.tracers.as_ref().filter(|_| sinks.wants_particles(self.clock.time_s)) {
+            frame.fines = Some(std::sync::Arc::new(crate::io::sinks::ParticleStates::from_tracers(&fines.set, fines.diameter_m())));
+        }
         if let (Some(time_s), false) = (self.state.dose_protector_opened_s, *protector_announced) {
             frame.events.push(Event::DoseProtectorOpened { time_s });
             *protector_announced = true;

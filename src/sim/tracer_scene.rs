@@ -115,6 +115,11 @@ impl TracerScene {
         Ok(())
     }
 
+    /// The fines' diameter, m.
+    pub fn diameter_m(&self) -> f64 {
+        self.stepper.params.diameter_m
+    }
+
     /// The series.csv columns of the fines.
     pub const SERIES_COLUMNS: [&'static str; 5] =
         ["fines_in_device", "fines_emitted", "fines_lost", "fines_emitted_in_interval", "fines_mean_k_m2_s2"];

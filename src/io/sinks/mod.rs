@@ -129,6 +129,16 @@ impl ParticleStates {
         }
     }
 
+    /// The fines of a tracer set, all of `diameter_m`.
+    pub fn from_tracers(set: &crate::tracers::TracerSet, diameter_m: f64) -> Self {
+        Self {
+            id: set.id.iter().map(|&i| u64::from(i)).collect(),
+            position: set.position.clone(),
+            velocity: set.velocity.clone(),
+            diameter_m: vec![diameter_m; set.id.len()],
+        }
+    }
+
     pub fn len(&self) -> usize {
         self.id.len()
     }
@@ -199,8 +209,11 @@ pub struct Frame {
     /// Wall time since the run started, s.
     pub wall_time_s: f64,
     pub scalars: Vec<Scalar>,
-    /// Particle states; None when the scene has none or no sink is due for them.
+    /// Particle states (the carriers); None when the scene has none or no sink is due for them.
     pub particles: Option<Arc<ParticleStates>>,
+    /// The fines in the device, with the carriers' decimation; None as `particles`. Only the
+    /// rerun recording draws them so far (`device/fines`).
+    pub fines: Option<Arc<ParticleStates>>,
     /// Events since the previous frame.
     pub events: Vec<Event>,
     /// Lag behind a live input (published in `status`); None when the drive is not live.
@@ -221,7 +234,7 @@ pub struct InputLag {
 
 impl Frame {
     pub fn new(time_s: f64, step: u64, wall_time_s: f64) -> Self {
-        Self { time_s, step, wall_time_s, scalars: Vec::new(), particles: None, events: Vec::new(), input: None, section_images: Vec::new() }
+        Self { time_s, step, wall_time_s, scalars: Vec::new(), particles: None, fines: None, events: Vec::new(), input: None, section_images: Vec::new() }
     }
 
     pub fn with_scalar(mut self, quantity: Quantity, value: f64) -> Self {
@@ -353,6 +366,7 @@ impl Channel {
             wall_time_s: frame.wall_time_s,
             scalars: frame.scalars.clone(),
             particles: if with_particles { frame.particles.clone() } else { None },
+            fines: if with_particles { frame.fines.clone() } else { None },
             events,
             input: frame.input,
             section_images: frame.section_images.clone(),
@@ -383,7 +397,7 @@ impl Channel {
         // The flush may wait: the run is over, and the events must go out.
         if let (Some(tx), Some(last), false) = (&self.tx, last, self.pending_events.is_empty()) {
             let events = std::mem::take(&mut self.pending_events);
-            let _ = tx.send(Frame { scalars: Vec::new(), particles: None, events, section_images: Vec::new(), ..last.clone() });
+            let _ = tx.send(Frame { scalars: Vec::new(), particles: None, fines: None, events, section_images: Vec::new(), ..last.clone() });
         }
         drop(self.tx.take());
         let worker = match self.thread.take().map(JoinHandle::join) {

@@ -37,10 +37,8 @@
 //! width; in fluid scenes with sections above a tab per section field), on the right one
 //! time-series plot per quantity and the event log.
 //!
-//! ## Not recorded yet (hooks)
-//!
-//! - Fines: the tracers stage does not exist yet, and [`Frame`] carries no tracer states. When it
-//!   does, they go to [`ENTITY_FINES`] as `Points3D` beside the carriers.
+//! The fines of a frame ([`Frame::fines`], decimated as the carriers) go to [`ENTITY_FINES`] as
+//! `Points3D` in one colour, drawn at 40 um radius (their own 0.5-2.5 um would not show).
 
 use std::path::Path;
 use std::sync::Arc;
@@ -303,6 +301,15 @@ impl RerunSink {
     }
 }
 
+/// Radius the fines are drawn with, m: their own 0.5-2.5 um would not show beside 250 um carriers.
+const FINES_DRAWN_RADIUS_M: f32 = 40e-6;
+
+/// The fines as points, one colour, at [`FINES_DRAWN_RADIUS_M`].
+fn fines(f: &ParticleStates) -> Points3D {
+    let positions = f.position.iter().map(|x| [x.x as f32, x.y as f32, x.z as f32]);
+    Points3D::new(positions).with_radii([FINES_DRAWN_RADIUS_M]).with_colors([Color::from_rgb(255, 140, 0)])
+}
+
 impl Sink for RerunSink {
     fn name(&self) -> &'static str {
         self.name
@@ -322,6 +329,9 @@ impl Sink for RerunSink {
         }
         if let Some(p) = &frame.particles {
             rec.log(ENTITY_CARRIERS, &self.carriers(p)).map_err(rerr("logging the carriers"))?;
+        }
+        if let Some(f) = &frame.fines {
+            rec.log(ENTITY_FINES, &fines(f)).map_err(rerr("logging the fines"))?;
         }
         for png in &frame.section_images {
             let Some(entity) = section_entity(png) else { continue };
