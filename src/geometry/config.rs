@@ -95,9 +95,8 @@ pub struct TestRigConfig {
     pub pipe_diameter_mm: f64,
     /// Pipe diameter at the outlet end, mm; the pipe is a straight taper. Default 7.75: with the
     /// chamber and inlets 8 mm high and the inlets 3.3 mm wide, the device-resistance calibration
-    /// (issue 3 item 6; VALIDATION.md "Device resistance of the test rig: recalibration", and
-    /// "seeded" for the runs of the current case files), found by steady runs of
-    /// `cases/rig_steady_60lpm.toml` (flow-driven 60 L/min, k-omega SST, 1 mm grid, the
+    /// (issue 3 item 6; VALIDATION.md "Device resistance of the test rig: seeded"), found by
+    /// steady runs of `cases/rig_steady_60lpm.toml` (flow-driven 60 L/min, k-omega SST, 1 mm grid, the
     /// window-means criterion) so that the pressure drop of the state the flow settles in is the
     /// paper's 4.53 kPa: measured 4.422 kPa (-2.4 %); 3 mm wide inlets give 4.96-5.01 kPa. On
     /// the 1 mm grid these dimensions act in whole cells or nearly: the heights by cell rows
