@@ -98,7 +98,7 @@ enum Command {
         #[arg(long)]
         run: Option<PathBuf>,
     },
-    /// Run the headline claims of VALIDATION.md that need a full run (cases/validate.toml) and
+    /// Run the headline claims of VALIDATION.md that need a full run (cases/validate/claims.toml) and
     /// check each against its tolerance; exits 1 when one fails.
     Validate(ValidateArgs),
 }
@@ -106,7 +106,7 @@ enum Command {
 #[derive(Args)]
 struct ValidateArgs {
     /// The claims file.
-    #[arg(default_value = "cases/validate.toml")]
+    #[arg(default_value = "cases/validate/claims.toml")]
     claims: PathBuf,
     /// Only the claims whose name contains this (repeatable).
     #[arg(long)]
@@ -293,11 +293,7 @@ fn validate(args: &ValidateArgs) -> Result<ExitCode> {
     }
     if args.list {
         for c in &claims {
-            let mut line = format!("{:<28} dpisim run {}", c.name, base.join(&c.case).display());
-            for o in &c.set {
-                line.push_str(&format!(" --set '{o}'"));
-            }
-            println!("{line}    # {}", c.claim);
+            println!("{:<28} {}    # {}", c.name, validate::command_line(&base.join(&c.case), &c.set), c.claim);
         }
         return Ok(ExitCode::SUCCESS);
     }

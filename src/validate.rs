@@ -1,8 +1,8 @@
 //! `dpisim validate`: the headline claims of VALIDATION.md that need a full run, each checked
 //! against its tolerance, with a non-zero exit when one leaves it.
 //!
-//! A claims file (`cases/validate.toml`) lists `[[claim]]` tables: a case file (relative to the
-//! claims file), `--set` overrides, what to measure in the run's outputs, the reference value,
+//! A claims file (`cases/validate/claims.toml`) lists `[[claim]]` tables: a case file
+//! (relative to the claims file), `--set` overrides, what to measure in the run's outputs, the reference value,
 //! where the reference comes from and the relative tolerance. Claims on the same case and
 //! overrides share one run. Every run is a `dpisim run` process of this binary (its own output
 //! folder under the validation folder, `RAYON_NUM_THREADS` set so that `jobs` runs at once do not
@@ -187,9 +187,24 @@ struct RunKey {
     set: Vec<String>,
 }
 
+/// `a/b/../c` as `a/c` (lexically: the claims' cases are `../x.toml` beside the claims folder).
+pub fn tidy(path: &Path) -> PathBuf {
+    let mut out = PathBuf::new();
+    for c in path.components() {
+        match c {
+            std::path::Component::ParentDir if out.file_name().is_some() => {
+                out.pop();
+            }
+            std::path::Component::CurDir => {}
+            c => out.push(c),
+        }
+    }
+    out
+}
+
 /// The command line of a run, as a user would type it (for the report).
-fn command_line(case: &Path, set: &[String]) -> String {
-    let mut s = format!("dpisim run {}", case.display());
+pub fn command_line(case: &Path, set: &[String]) -> String {
+    let mut s = format!("dpisim run {}", tidy(case).display());
     for o in set {
         s.push_str(&format!(" --set '{o}'"));
     }
@@ -221,7 +236,7 @@ pub fn run(claims: &[Claim], base: &Path, opts: &Options) -> std::io::Result<Vec
                     let wall = started.elapsed().as_secs_f64();
                     eprintln!(
                         "dpisim validate: {} in {wall:.0} s: {}",
-                        command_line(&key.case, &key.set),
+                        command_line(&base.join(&key.case), &key.set),
                         result.as_ref().map_or_else(|e| format!("FAILED ({e})"), |_| "completed".into())
                     );
                     outcomes.lock().expect("no poisoned lock").insert(folder.clone(), (result, wall));
@@ -249,7 +264,7 @@ pub fn run(claims: &[Claim], base: &Path, opts: &Options) -> std::io::Result<Vec
             ClaimResult {
                 name: c.name.clone(),
                 claim: c.claim.clone(),
-                command: command_line(&c.case, &c.set),
+                command: command_line(&base.join(&c.case), &c.set),
                 measured,
                 reference: c.reference,
                 reference_source: c.reference_source.clone(),
@@ -336,10 +351,16 @@ mod tests {
         assert!((tau - 0.9).abs() < 1e-3, "tau* {tau} ms");
     }
 
+    #[test]
+    fn tidy_drops_parent_steps_lexically() {
+        assert_eq!(tidy(Path::new("cases/validate/../rig.toml")), PathBuf::from("cases/rig.toml"));
+        assert_eq!(tidy(Path::new("../x/./y.toml")), PathBuf::from("../x/y.toml"));
+    }
+
     /// The shipped claims file loads: unique names, existing cases, sane tolerances.
     #[test]
     fn shipped_claims_file_loads() {
-        let (file, _) = load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/cases/validate.toml"))).expect("cases/validate.toml");
+        let (file, _) = load(Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/cases/validate/claims.toml"))).expect("cases/validate/claims.toml");
         assert!(file.claim.len() >= 8, "{} claims", file.claim.len());
     }
 }

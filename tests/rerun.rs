@@ -291,6 +291,28 @@ fn the_recording_of_a_coupled_run_holds_its_series_and_the_carriers_and_fines_of
     eprintln!("coupled run recorded to run.rrd: {rows} rows, carriers {points:?}; {wall_s:.1} s wall");
 }
 
+/// Fines alone (the short coupled run with the carriers off): `device/fines` still gets a row per
+/// particle frame with a point per fine in the device, and no `device/carriers` entity exists.
+#[test]
+fn the_recording_of_a_fines_only_run_holds_the_fines_of_every_frame() {
+    let dir = tempfile::tempdir().expect("temp dir");
+    let mut sets: Vec<String> = SHORT_COUPLED.iter().filter(|s| !s.starts_with("carriers.")).map(|s| s.to_string()).collect();
+    sets.extend(["carriers.enabled=false", "output.rerun.enabled=true", "output.rerun.particle_interval_s=0.00025", "output.rerun.mesh_resolution_mm=1.0"].map(String::from));
+    let case = manifest(COUPLED_CASE);
+    let o = dpisim(&["run", case.to_str().expect("utf-8 path"), "--out", dir.path().to_str().expect("utf-8 path")], &sets);
+    assert!(o.status.success(), "dpisim run: {}", String::from_utf8_lossy(&o.stderr));
+    let series = read_series(&dir.path().join("series.csv"));
+    let rows = series["time_s"].len() as u64;
+    let rec = inspect(&dir.path().join("run.rrd"));
+    assert!(rec["carriers"].is_null(), "no carriers entity: {}", rec["carriers"]);
+    let fines = &rec["fines"];
+    let steps: Vec<u64> = fines["step"].as_array().expect("fines steps").iter().map(|k| k.as_u64().expect("step")).collect();
+    assert_eq!(steps, (0..rows).collect::<Vec<_>>(), "a fines row per frame");
+    let points: Vec<f64> = fines["points"].as_array().expect("points").iter().map(|n| n.as_u64().expect("a count") as f64).collect();
+    assert_eq!(points, series["fines_in_device"], "a point per fine in the device, per row");
+    assert!(points.iter().any(|n| *n > 0.0), "the fines are in the device: {points:?}");
+}
+
 /// The rerun CLI receiving on a loopback port, writing what it gets to a file.
 struct Receiver {
     child: Child,

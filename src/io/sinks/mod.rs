@@ -357,7 +357,7 @@ impl Channel {
 
     fn offer(&mut self, frame: &Frame, wait: bool) {
         let Some(tx) = &self.tx else { return };
-        let with_particles = frame.particles.is_some() && self.particles_due(frame.time_s);
+        let with_particles = (frame.particles.is_some() || frame.fines.is_some()) && self.particles_due(frame.time_s);
         let mut events = std::mem::take(&mut self.pending_events);
         events.extend_from_slice(&frame.events);
         let own = Frame {
