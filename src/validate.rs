@@ -151,10 +151,10 @@ fn interpolate(t: &[f64], v: &[f64], at: f64) -> Option<f64> {
     if at < first - 1e-12 || at > last + 1e-12 {
         return None;
     }
-    let k = t.partition_point(|x| *x < at).clamp(1, t.len().max(2) - 1);
     if t.len() == 1 {
         return Some(v[0]);
     }
+    let k = t.partition_point(|x| *x < at).clamp(1, t.len() - 1);
     let (t0, t1) = (t[k - 1], t[k]);
     Some(v[k - 1] + (v[k] - v[k - 1]) * ((at - t0) / (t1 - t0)).clamp(0.0, 1.0))
 }
@@ -180,7 +180,7 @@ pub struct Options {
     pub reuse: bool,
 }
 
-/// A distinct run: the case and its overrides, and the folder name.
+/// A distinct run: the case (relative to the claims file) and its overrides.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord)]
 struct RunKey {
     case: PathBuf,
