@@ -154,9 +154,7 @@ fn interpolate(t: &[f64], v: &[f64], at: f64) -> Option<f64> {
     if t.len() == 1 {
         return Some(v[0]);
     }
-    let k = t.partition_point(|x| *x < at).clamp(1, t.len() - 1);
-    let (t0, t1) = (t[k - 1], t[k]);
-    Some(v[k - 1] + (v[k] - v[k - 1]) * ((at - t0) / (t1 - t0)).clamp(0.0, 1.0))
+    crate::profile::series::interpolate(t, v, at.clamp(first, last))
 }
 
 /// Whether `measured` lies within the claim's tolerance, and its relative error.

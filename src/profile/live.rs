@@ -55,28 +55,13 @@ impl LiveTrace {
         self.time_s.last().copied()
     }
 
-    /// Index i of the segment [t_i, t_{i+1}] holding t, for t inside the samples.
-    fn segment(&self, t_s: f64) -> Option<usize> {
-        let n = self.time_s.len();
-        if n < 2 || !(t_s >= self.time_s[0] && t_s <= self.time_s[n - 1]) {
-            return None;
-        }
-        let i = self.time_s.partition_point(|&ti| ti <= t_s);
-        Some(i.saturating_sub(1).min(n - 2))
-    }
-
     /// The value at t, SI (module doc).
     pub fn value_at(&self, t_s: f64) -> f64 {
         if t_s < 0.0 || self.time_s.is_empty() {
             return 0.0;
         }
-        match self.segment(t_s) {
-            Some(i) => {
-                let (t0, t1) = (self.time_s[i], self.time_s[i + 1]);
-                let (v0, v1) = (self.value_si[i], self.value_si[i + 1]);
-                let w = (t_s - t0) / (t1 - t0);
-                (v0 + (v1 - v0) * w).clamp(v0.min(v1), v0.max(v1))
-            }
+        match super::series::interpolate(&self.time_s, &self.value_si, t_s) {
+            Some(v) => v,
             None if t_s < self.time_s[0] => self.value_si[0],
             None => self.value_si[self.value_si.len() - 1],
         }
@@ -84,7 +69,7 @@ impl LiveTrace {
 
     /// The slope of the segment holding t, SI per second; zero outside the samples.
     pub fn rate_at(&self, t_s: f64) -> f64 {
-        match self.segment(t_s) {
+        match super::series::segment(&self.time_s, t_s) {
             Some(i) if t_s >= 0.0 => (self.value_si[i + 1] - self.value_si[i]) / (self.time_s[i + 1] - self.time_s[i]),
             _ => 0.0,
         }

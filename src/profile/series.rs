@@ -128,31 +128,15 @@ impl Series {
         self.time_s[self.time_s.len() - 1]
     }
 
-    /// Index i of the segment [t_i, t_{i+1}] holding t; None outside [t_0, t_n].
-    fn segment(&self, t_s: f64) -> Option<usize> {
-        let n = self.time_s.len();
-        if !(t_s >= self.time_s[0] && t_s <= self.time_s[n - 1]) {
-            return None;
-        }
-        // First index whose time exceeds t, minus one; capped at the last segment for t = t_n.
-        let i = self.time_s.partition_point(|&ti| ti <= t_s);
-        Some(i.saturating_sub(1).min(n - 2))
-    }
-
     /// The interpolated value at t, SI.
     pub fn value_at(&self, t_s: f64) -> f64 {
         if t_s < 0.0 {
             return 0.0;
         }
-        match self.segment(t_s) {
+        match interpolate(&self.time_s, &self.value_si, t_s) {
             None if t_s < self.time_s[0] => self.value_si[0],
             None => self.value_si[self.value_si.len() - 1],
-            Some(i) => {
-                let (t0, t1) = (self.time_s[i], self.time_s[i + 1]);
-                let (v0, v1) = (self.value_si[i], self.value_si[i + 1]);
-                let w = (t_s - t0) / (t1 - t0);
-                (v0 + (v1 - v0) * w).clamp(v0.min(v1), v0.max(v1))
-            }
+            Some(v) => v,
         }
     }
 
@@ -161,7 +145,7 @@ impl Series {
         if t_s < 0.0 {
             return 0.0;
         }
-        match self.segment(t_s) {
+        match segment(&self.time_s, t_s) {
             None => 0.0,
             Some(i) => (self.value_si[i + 1] - self.value_si[i]) / (self.time_s[i + 1] - self.time_s[i]),
         }
@@ -264,4 +248,27 @@ pub fn write_csv(path: &Path, unit: CsvUnit, samples: &[(f64, f64)]) -> Result<(
         writer.write_record([t.to_string(), v.to_string()]).map_err(|e| io(e.into()))?;
     }
     writer.flush().map_err(io)
+}
+
+/// Index i of the segment [t_i, t_{i+1}] of the increasing `time_s` holding t; None outside
+/// [t_0, t_n] and with fewer than two samples.
+pub fn segment(time_s: &[f64], t_s: f64) -> Option<usize> {
+    let n = time_s.len();
+    if n < 2 || !(t_s >= time_s[0] && t_s <= time_s[n - 1]) {
+        return None;
+    }
+    // First index whose time exceeds t, minus one; capped at the last segment for t = t_n.
+    let i = time_s.partition_point(|&ti| ti <= t_s);
+    Some(i.saturating_sub(1).min(n - 2))
+}
+
+/// The samples `(time_s, value)` linearly interpolated at t, never outside the segment's two
+/// values; None outside [t_0, t_n] ([`segment`]).
+pub fn interpolate(time_s: &[f64], value: &[f64], t_s: f64) -> Option<f64> {
+    segment(time_s, t_s).map(|i| {
+        let (t0, t1) = (time_s[i], time_s[i + 1]);
+        let (v0, v1) = (value[i], value[i + 1]);
+        let w = (t_s - t0) / (t1 - t0);
+        (v0 + (v1 - v0) * w).clamp(v0.min(v1), v0.max(v1))
+    })
 }
