@@ -38,15 +38,31 @@ pub struct TracerScene {
     count: usize,
     /// When the fines were released, s.
     pub released_at_s: Option<f64>,
-    /// The k the fines feel, weighted by residence: the sum over fluid steps of (mean k at the
-    /// fines) x (fines in the device) x dt, and of (fines in the device) x dt (fine-seconds).
-    k_sum: f64,
-    fine_seconds: f64,
-    /// The same over the output interval (for the series row).
-    interval_k_sum: f64,
-    interval_fine_seconds: f64,
+    /// The k the fines feel over the run and over the output interval (for the series row).
+    k_felt: ResidenceMean,
+    interval_k_felt: ResidenceMean,
     pub impacts: u64,
     pub wall_time_s: f64,
+}
+
+/// A mean weighted by residence: the sum of (value) x (fines in the device) x dt over fluid
+/// steps, and of (fines in the device) x dt (fine-seconds).
+#[derive(Debug, Clone, Copy, Default)]
+struct ResidenceMean {
+    weighted_sum: f64,
+    fine_seconds: f64,
+}
+
+impl ResidenceMean {
+    fn add(&mut self, value: f64, fine_seconds: f64) {
+        self.weighted_sum += value * fine_seconds;
+        self.fine_seconds += fine_seconds;
+    }
+
+    /// None before any fine-second.
+    fn mean(&self) -> Option<f64> {
+        (self.fine_seconds > 0.0).then(|| self.weighted_sum / self.fine_seconds)
+    }
 }
 
 impl TracerScene {
@@ -58,10 +74,8 @@ impl TracerScene {
             walls: None,
             count: case.fines.count as usize,
             released_at_s: None,
-            k_sum: 0.0,
-            fine_seconds: 0.0,
-            interval_k_sum: 0.0,
-            interval_fine_seconds: 0.0,
+            k_felt: ResidenceMean::default(),
+            interval_k_felt: ResidenceMean::default(),
             impacts: 0,
             wall_time_s: 0.0,
         }
@@ -106,10 +120,8 @@ impl TracerScene {
         let report = self.stepper.step(&mut self.set, &flow, &domain, t0, dt_s).map_err(|e| SimError::Tracers(e.to_string()))?;
         self.impacts += report.impacts;
         if let Some(k) = report.mean_k_m2_s2 {
-            self.k_sum += k * weight;
-            self.fine_seconds += weight;
-            self.interval_k_sum += k * weight;
-            self.interval_fine_seconds += weight;
+            self.k_felt.add(k, weight);
+            self.interval_k_felt.add(k, weight);
         }
         self.wall_time_s += started.elapsed().as_secs_f64();
         Ok(())
@@ -129,9 +141,7 @@ impl TracerScene {
     pub fn series_row(&mut self, time_s: f64) -> Vec<f64> {
         let c = self.set.counts();
         let i = self.set.take_interval(time_s);
-        let k = if self.interval_fine_seconds > 0.0 { self.interval_k_sum / self.interval_fine_seconds } else { 0.0 };
-        self.interval_k_sum = 0.0;
-        self.interval_fine_seconds = 0.0;
+        let k = std::mem::take(&mut self.interval_k_felt).mean().unwrap_or(0.0);
         vec![c.in_device as f64, c.emitted as f64, c.lost as f64, i.emitted as f64, k]
     }
 
@@ -162,7 +172,7 @@ impl TracerScene {
         // The mean k a fine feels over its residence (the paper's Fig. 9 averaged over the
         // fines' time in the device): each fine-second counts once, so the last few fines that
         // linger in a corner weigh as little as they are few.
-        s.set("fines_mean_k_m2_s2", if self.fine_seconds > 0.0 { (self.k_sum / self.fine_seconds).into() } else { serde_json::Value::Null });
+        s.set("fines_mean_k_m2_s2", self.k_felt.mean().map_or(serde_json::Value::Null, Into::into));
         s.set("fines_wall_impacts", self.impacts);
         s.set("tracers_wall_time_s", self.wall_time_s);
     }
