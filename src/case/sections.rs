@@ -25,8 +25,8 @@ pub struct CaseInfo {
     /// The one seed of every random choice (cup filling, turbulent dispersion). Default 1.
     #[serde(default = "default_seed")]
     pub seed: u64,
-    /// A coupled scene (fluid and particles) stops by itself, before `end_time_s`, once it no
-    /// longer needs stepping: every carrier and fine has left the device (`end_reason =
+    /// A scene of the air and its particles (carriers, fines or both) stops by itself, before
+    /// `end_time_s`, once it no longer needs stepping: every carrier and fine has left the device (`end_reason =
     /// "dose_emitted"`), or none has left for `trapped_after_s` since the powder was exposed or
     /// since the last departure (`"trapped"`: those left rest or orbit in the device). Default true.
     #[serde(default = "default_true")]

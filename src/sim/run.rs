@@ -361,15 +361,16 @@ impl Simulation {
             .with_scalar(Quantity::PressureDrop, self.state.pressure_drop_pa)
             .with_scalar(Quantity::FlowRate, self.state.flow_rate_m3_s)
             .with_scalar(Quantity::InhaledVolume, self.observed.inhaled_volume_m3);
+        let particles_due = sinks.wants_particles(self.clock.time_s);
         if let Some(dem) = &self.dem {
             frame = frame
                 .with_scalar(Quantity::OutletMassFlow, dem.outlet.last_interval.mass_flow_kg_s)
                 .with_scalar(Quantity::EmittedMass, dem.outlet.totals.emitted_mass_kg);
-            if sinks.wants_particles(self.clock.time_s) {
+            if particles_due {
                 frame.particles = Some(std::sync::Arc::new(crate::io::sinks::ParticleStates::from_set(&dem.state.particles)));
             }
         }
-        if let Some(fines) = self.tracers.as_ref().filter(|_| sinks.wants_particles(self.clock.time_s)) {
+        if let Some(fines) = self.tracers.as_ref().filter(|_| particles_due) {
             frame.fines = Some(std::sync::Arc::new(crate::io::sinks::ParticleStates::from_tracers(&fines.set, fines.diameter_m())));
         }
         if let (Some(time_s), false) = (self.state.dose_protector_opened_s, *protector_announced) {
