@@ -9,7 +9,7 @@ use clap::{Args, Parser, Subcommand};
 
 use dpisim::case::{self, LoadedCase};
 use dpisim::io::OutputDir;
-use dpisim::sim::{Schedule, SimError, Simulation};
+use dpisim::sim::{Schedule, Simulation};
 
 #[derive(Parser)]
 #[command(name = "dpisim", version, about = "Live CFD-DEM simulator of dry powder inhalers")]
@@ -526,19 +526,9 @@ fn load(args: &CaseArgs) -> Result<LoadedCase> {
     Ok(case::load(&args.case, &args.overrides)?)
 }
 
-/// Runs a case, or refuses naming every stage the case needs that this build lacks.
+/// Runs a case.
 fn run(loaded: &LoadedCase, out: Option<&Path>, resume: bool) -> Result<ExitCode> {
-    let mut sim = match Simulation::new(&loaded.case, &loaded.base_dir) {
-        Err(SimError::MissingStages(missing)) => {
-            eprintln!("dpisim run: cannot run {}: this build lacks stages the case needs:", loaded.path.display());
-            for (stage, why) in &missing {
-                eprintln!("  - {stage}: {why}");
-            }
-            eprintln!("nothing was computed and no output was written.");
-            return Ok(ExitCode::from(2));
-        }
-        other => other?,
-    };
+    let mut sim = Simulation::new(&loaded.case, &loaded.base_dir)?;
     let dir = out.map(Path::to_path_buf).unwrap_or_else(|| loaded.case.output_dir());
     let out = OutputDir::create(&dir)?;
     let names: Vec<_> = sim.schedule().stages.iter().map(|s| s.name()).collect();

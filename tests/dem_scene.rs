@@ -198,7 +198,6 @@ fn coupled_paper_case_schedules_every_stage_in_step_order() {
     let schedule = Schedule::for_case(&loaded.case);
     let expected = [Stage::Drive, Stage::Fluid, Stage::CouplingToParticles, Stage::Dem, Stage::CouplingToFluid, Stage::Tracers, Stage::Observe];
     assert_eq!(schedule.stages, expected);
-    assert!(schedule.missing().is_empty(), "missing stages: {:?}", schedule.missing());
 }
 
 #[test]

@@ -1,9 +1,8 @@
 //! The simulation step as a list of named stages (DESIGN.md §3).
 //!
 //! A scene switches off what it does not need; the [`Schedule`] of a case lists the stages it
-//! needs, in step order. `dpisim run` refuses a case whose schedule contains a stage that is not
-//! implemented yet, naming each missing stage: it never produces a partial result that looks like
-//! a whole one.
+//! needs, in step order. Every stage exists in every build; a sink a build lacks (ROS 2, rerun)
+//! is refused by name before anything is computed (`SinkSet::from_case`).
 
 pub mod build;
 pub mod checkpoint;
@@ -59,35 +58,12 @@ impl Stage {
             Stage::Publish => "publish",
         }
     }
-
-    /// Whether the stage exists in this build; the ones that do not say which work item adds
-    /// them.
-    pub fn availability(self) -> Availability {
-        match self {
-            // Every stage exists; Publish: the sinks a build lacks (ROS 2, rerun) are refused by
-            // `SinkSet::from_case`.
-            Stage::Drive
-            | Stage::Fluid
-            | Stage::CouplingToParticles
-            | Stage::Dem
-            | Stage::CouplingToFluid
-            | Stage::Tracers
-            | Stage::Observe
-            | Stage::Publish => Availability::Implemented,
-        }
-    }
 }
 
 impl fmt::Display for Stage {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.write_str(self.name())
     }
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Availability {
-    Implemented,
-    Missing(&'static str),
 }
 
 /// The stages a case needs, in step order.
@@ -124,16 +100,6 @@ impl Schedule {
         Self { stages }
     }
 
-    /// The stages this build cannot run yet, with the reason.
-    pub fn missing(&self) -> Vec<(Stage, &'static str)> {
-        self.stages
-            .iter()
-            .filter_map(|s| match s.availability() {
-                Availability::Missing(why) => Some((*s, why)),
-                Availability::Implemented => None,
-            })
-            .collect()
-    }
 }
 
 /// Wall time spent in each stage, s (STYLE.md: each stage timed).
@@ -164,8 +130,6 @@ pub struct Clock {
 
 #[derive(Debug, thiserror::Error)]
 pub enum SimError {
-    #[error("this build lacks stages the case needs: {}", .0.iter().map(|(s, why)| format!("{s} ({why})")).collect::<Vec<_>>().join("; "))]
-    MissingStages(Vec<(Stage, &'static str)>),
     #[error(transparent)]
     Profile(#[from] crate::profile::ProfileError),
     #[error(transparent)]
@@ -335,10 +299,6 @@ pub struct Simulation {
 impl Simulation {
     pub fn new(case: &Case, base_dir: &std::path::Path) -> Result<Self, SimError> {
         let schedule = Schedule::for_case(case);
-        let missing = schedule.missing();
-        if !missing.is_empty() {
-            return Err(SimError::MissingStages(missing));
-        }
         let build::Built { drive, device, fluid } = build::build(case, base_dir, &schedule)?;
         let tracers = schedule.stages.contains(&Stage::Tracers).then(|| TracerScene::new(case));
         let coupling = match (&fluid, schedule.stages.contains(&Stage::CouplingToParticles)) {
